@@ -1,0 +1,329 @@
+"""`DuctRobot`: the paper's robot, built from the packaged URDF, with Pinocchio dynamics.
+
+Coordinates (paper, Sec. 2):
+- generalised coordinates  q  = (x, y, θ, θ1, θ2, θ3)        shape (6,)  [m, m, rad, rad, rad, rad]
+- actuated, reduced ones   q1 = (θL, θR, θ1, θ2, θ3)         shape (5,)  [rad]
+- q̇ = S(q) q̇1 (eq. 4) with the no-slip differential drive (NOTES.md corrects the printed S):
+      ẋ = (r/2)(θ̇L + θ̇R) cos θ,  ẏ = (r/2)(θ̇L + θ̇R) sin θ,  θ̇ = (r/R)(θ̇R − θ̇L).
+- reduced dynamics (eq. 5):  M̄ q̈1 + C̄ q̇1 + Ḡ + F̄ + d̄ = B̄ τ,   with B̄ = I.
+
+Implementation. Pinocchio builds the model from the URDF with a `JointModelPlanar` root (a
+composite PX·PY·RZ root would make `computeCoriolisMatrix` wrong, Pinocchio issue #2053). The
+planar joint's velocity is expressed in the platform frame, v_base = (vₓ, v_y, ω), so the map from
+q̇1 to Pinocchio's velocity v is a *constant* matrix S_v (vₓ = (r/2)(θ̇L + θ̇R), v_y = 0,
+ω = (r/R)(θ̇R − θ̇L), wheel and arm rows the identity). Because Ṡ_v = 0,
+    M̄ = S_vᵀ M S_v,   C̄ = S_vᵀ C S_v,   Ḡ = S_vᵀ G,   C̄ q̇1 + Ḡ = S_vᵀ h(q, S_v q̇1),
+which equals eq. (5) written with the world-frame S(q) (the two differ by a rotation of the
+platform's velocity, which the projection absorbs). The wheel joints stay in the Pinocchio model
+(massless here) so that wheel torques enter as generalised forces on the wheel joints and
+B̄ = S_vᵀ B = I follows from virtual work instead of being assumed.
+
+Joints are always mapped by name: Pinocchio orders them depth-first (arm before wheels for this
+URDF), yourdfpy in file order.
+
+A `DuctRobot` owns a mutable `pinocchio.Data` workspace: one instance per thread.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import yourdfpy
+
+Q1_JOINT_NAMES: tuple[str, ...] = (
+    "left_wheel_joint",
+    "right_wheel_joint",
+    "arm_joint1",
+    "arm_joint2",
+    "arm_joint3",
+)
+"""Names of the actuated joints, in q1 order (θL, θR, θ1, θ2, θ3)."""
+
+Q_NAMES: tuple[str, ...] = ("x", "y", "theta", "arm_joint1", "arm_joint2", "arm_joint3")
+BASE_FRAME = "base_footprint"
+BRUSH_FRAME = "brush"
+WHEEL_LINKS = ("left_wheel", "right_wheel")
+GRAVITY_MPS2 = 9.81
+
+
+def packaged_urdf_path() -> Path:
+    """Path of the URDF shipped with the package."""
+    return Path(str(resources.files("robot_description") / "urdf" / "ductbot.urdf"))
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Limits of the actuated joints, read from the URDF, in q1 order. Shapes (5,).
+
+    Wheels are continuous: their position limits are ±inf.
+    """
+
+    names: tuple[str, ...]
+    lower_rad: np.ndarray
+    upper_rad: np.ndarray
+    velocity_radps: np.ndarray
+    effort_Nm: np.ndarray
+
+
+def _check_vector(name: str, value, size: int) -> np.ndarray:
+    array = np.asarray(value, dtype=float)
+    if array.shape != (size,):
+        raise ValueError(f"{name} must have shape ({size},), got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite, got {array}")
+    return array
+
+
+class DuctRobot:
+    """The robot model: kinematics and reduced dynamics (eq. 4–5) from the URDF.
+
+    Use `DuctRobot.load()` for the packaged URDF. `payload_kg` (a point mass at the brush) and
+    `mass_scale` (every body's mass and inertia scaled) describe a plant that differs from the
+    nominal model; `set_inertial_uncertainty` changes them at run time.
+    """
+
+    def __init__(self, urdf_path: Path | str, *, payload_kg: float = 0.0, mass_scale: float = 1.0):
+        self.urdf_path = Path(urdf_path)
+        self.urdf = yourdfpy.URDF.load(
+            str(self.urdf_path), load_meshes=False, build_scene_graph=True
+        )
+        self.model: pin.Model = pin.buildModelFromUrdf(str(self.urdf_path), pin.JointModelPlanar())
+        self.model.gravity = pin.Motion(np.array([0.0, 0.0, -GRAVITY_MPS2]), np.zeros(3))
+        self.data: pin.Data = self.model.createData()
+        self._nominal_inertias = [pin.Inertia(inertia) for inertia in self.model.inertias]
+
+        joints = {joint.name: joint for joint in self.urdf.robot.joints}
+        missing = [name for name in Q1_JOINT_NAMES if name not in joints]
+        if missing:
+            raise ValueError(f"URDF {self.urdf_path} lacks the joints {missing}")
+        self.wheel_separation_m = float(
+            joints["left_wheel_joint"].origin[1, 3] - joints["right_wheel_joint"].origin[1, 3]
+        )
+        self.wheel_radius_m = self._wheel_radius_from_urdf()
+        T_base_arm = self.urdf.get_transform("link1", BASE_FRAME)
+        self.arm_mount_offset_m = float(T_base_arm[0, 3])
+        self.limits = self._limits_from_urdf(joints)
+
+        # Index maps, by joint name.
+        self._q1_v_index = np.array(
+            [self.model.joints[self.model.getJointId(n)].idx_v for n in Q1_JOINT_NAMES]
+        )
+        self._arm_q_index = np.array(
+            [self.model.joints[self.model.getJointId(n)].idx_q for n in Q1_JOINT_NAMES[2:]]
+        )
+        self._wheel_q_index = np.array(
+            [self.model.joints[self.model.getJointId(n)].idx_q for n in Q1_JOINT_NAMES[:2]]
+        )
+        root = self.model.joints[self.model.getJointId("root_joint")]
+        self._root_q, self._root_v = root.idx_q, root.idx_v
+        self._brush_frame = self.model.getFrameId(BRUSH_FRAME)
+
+        r, R = self.wheel_radius_m, self.wheel_separation_m
+        S_v = np.zeros((self.model.nv, 5))
+        S_v[self._root_v + 0, 0:2] = (r / 2.0, r / 2.0)  # vₓ in the platform frame
+        S_v[self._root_v + 2, 0:2] = (-r / R, r / R)  # ω
+        S_v[self._q1_v_index, np.arange(5)] = 1.0
+        self.S_v = S_v
+        """(nv, 5) constant map q̇1 -> Pinocchio velocity v (planar root in the platform frame)."""
+        B = np.zeros((self.model.nv, 5))
+        B[self._q1_v_index, np.arange(5)] = 1.0
+        self.B = B
+        """(nv, 5) actuator selection: τ (q1 order) -> Pinocchio generalised forces."""
+
+        self._q_pin = pin.neutral(self.model)
+        self.payload_kg = 0.0
+        self.mass_scale = 1.0
+        self.set_inertial_uncertainty(payload_kg=payload_kg, mass_scale=mass_scale)
+
+    @classmethod
+    def load(cls, urdf_path: Path | str | None = None, **kwargs) -> DuctRobot:
+        """Load the packaged URDF (or `urdf_path`)."""
+        return cls(urdf_path if urdf_path is not None else packaged_urdf_path(), **kwargs)
+
+    # ----------------------------------------------------------------------------- from the URDF
+    def _wheel_radius_from_urdf(self) -> float:
+        radii = []
+        for name in WHEEL_LINKS:
+            link = self.urdf.link_map[name]
+            cylinders = [c.geometry.cylinder for c in link.collisions if c.geometry.cylinder]
+            if not cylinders:
+                raise ValueError(f"URDF link {name!r} needs a cylinder collision (wheel radius)")
+            radii.append(float(cylinders[0].radius))
+        if not np.isclose(radii[0], radii[1]):
+            raise ValueError(f"left and right wheel radii differ: {radii}")
+        return radii[0]
+
+    @staticmethod
+    def _limits_from_urdf(joints) -> JointLimits:
+        lower, upper, velocity, effort = [], [], [], []
+        for name in Q1_JOINT_NAMES:
+            joint = joints[name]
+            if joint.limit is None or joint.limit.effort is None or joint.limit.velocity is None:
+                raise ValueError(f"URDF joint {name!r} needs <limit effort= velocity=>")
+            continuous = joint.type == "continuous"
+            lower.append(-np.inf if continuous else float(joint.limit.lower))
+            upper.append(np.inf if continuous else float(joint.limit.upper))
+            velocity.append(float(joint.limit.velocity))
+            effort.append(float(joint.limit.effort))
+        return JointLimits(
+            Q1_JOINT_NAMES, np.array(lower), np.array(upper), np.array(velocity), np.array(effort)
+        )
+
+    # ------------------------------------------------------------------------------ uncertainty
+    def set_inertial_uncertainty(self, *, payload_kg: float, mass_scale: float) -> None:
+        """Set a point-mass payload at the brush [kg] and a scale on every body's inertia.
+
+        Raises ValueError naming the field if payload_kg ∉ [0, 20] or mass_scale ∉ (0, 10].
+        """
+        if not (np.isfinite(payload_kg) and 0.0 <= payload_kg <= 20.0):
+            raise ValueError(f"payload_kg must be in [0, 20] kg, got {payload_kg}")
+        if not (np.isfinite(mass_scale) and 0.0 < mass_scale <= 10.0):
+            raise ValueError(f"mass_scale must be in (0, 10], got {mass_scale}")
+        for i, nominal in enumerate(self._nominal_inertias):
+            self.model.inertias[i] = pin.Inertia(
+                nominal.mass * mass_scale, nominal.lever, nominal.inertia * mass_scale
+            )
+        if payload_kg > 0.0:
+            frame = self.model.frames[self._brush_frame]
+            joint_id = frame.parentJoint
+            point = pin.Inertia(payload_kg, frame.placement.translation, np.zeros((3, 3)))
+            self.model.inertias[joint_id] = self.model.inertias[joint_id] + point
+        self.payload_kg = float(payload_kg)
+        self.mass_scale = float(mass_scale)
+
+    # ---------------------------------------------------------------------------- configuration
+    def pin_configuration(self, q, wheel_angles_rad=(0.0, 0.0)) -> np.ndarray:
+        """Pinocchio configuration (nq,) from q = (x, y, θ, θ1, θ2, θ3) and the wheel angles."""
+        q_pin = self._q_pin
+        q_pin[self._root_q + 0] = q[0]
+        q_pin[self._root_q + 1] = q[1]
+        q_pin[self._root_q + 2] = np.cos(q[2])
+        q_pin[self._root_q + 3] = np.sin(q[2])
+        q_pin[self._arm_q_index] = q[3:6]
+        q_pin[self._wheel_q_index] = np.cos(wheel_angles_rad)
+        q_pin[self._wheel_q_index + 1] = np.sin(wheel_angles_rad)
+        return q_pin
+
+    def S(self, q) -> np.ndarray:
+        """S(q) of eq. (4), world frame, shape (6, 5): q̇ = S(q) q̇1 (NOTES.md's corrected S)."""
+        q = _check_vector("q", q, 6)
+        r, R = self.wheel_radius_m, self.wheel_separation_m
+        c, s = np.cos(q[2]), np.sin(q[2])
+        S = np.zeros((6, 5))
+        S[0, 0:2] = (r / 2.0 * c, r / 2.0 * c)
+        S[1, 0:2] = (r / 2.0 * s, r / 2.0 * s)
+        S[2, 0:2] = (-r / R, r / R)
+        S[3:6, 2:5] = np.eye(3)
+        return S
+
+    def base_velocity(self, theta_rad: float, dq1) -> np.ndarray:
+        """(ẋ, ẏ, θ̇) in the world frame [m/s, m/s, rad/s] from q̇1 (first three rows of eq. 4)."""
+        r, R = self.wheel_radius_m, self.wheel_separation_m
+        forward = r / 2.0 * (dq1[0] + dq1[1])
+        return np.array(
+            [forward * np.cos(theta_rad), forward * np.sin(theta_rad), r / R * (dq1[1] - dq1[0])]
+        )
+
+    # --------------------------------------------------------------------------------- dynamics
+    def mass_matrix(self, q) -> np.ndarray:
+        """M̄(q) = S_vᵀ M S_v of eq. (5), shape (5, 5) [kg·m²], symmetric positive definite."""
+        return self._project_mass(pin.crba(self.model, self.data, self.pin_configuration(q)))
+
+    def _project_mass(self, M_upper: np.ndarray) -> np.ndarray:
+        """S_vᵀ M S_v from crba's upper triangle, made exactly symmetric."""
+        M = np.triu(M_upper) + np.triu(M_upper, 1).T
+        M_bar = self.S_v.T @ M @ self.S_v
+        return 0.5 * (M_bar + M_bar.T)
+
+    def bias(self, q, dq1) -> np.ndarray:
+        """C̄(q, q̇) q̇1 + Ḡ(q) of eq. (5), shape (5,) [N·m], via RNEA with zero acceleration."""
+        h = pin.nonLinearEffects(self.model, self.data, self.pin_configuration(q), self.S_v @ dq1)
+        return self.S_v.T @ h
+
+    def reduced_dynamics(self, q, dq1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """M̄ (5, 5), C̄ (5, 5), Ḡ (5,) of eq. (5) at q (6,) and q̇1 (5,).
+
+        C̄ = S_vᵀ C S_v with Pinocchio's Coriolis matrix, which makes dM̄/dt − 2C̄ skew-symmetric
+        (Property 2). Units: kg·m², kg·m²/s, N·m (wheel rows: per rad of wheel angle).
+        """
+        q = _check_vector("q", q, 6)
+        dq1 = _check_vector("dq1", dq1, 5)
+        q_pin = self.pin_configuration(q)
+        v = self.S_v @ dq1
+        M_bar = self._project_mass(pin.crba(self.model, self.data, q_pin))
+        C = pin.computeCoriolisMatrix(self.model, self.data, q_pin, v)
+        G = pin.computeGeneralizedGravity(self.model, self.data, q_pin)
+        S_v = self.S_v
+        return M_bar, S_v.T @ C @ S_v, S_v.T @ G
+
+    def forward_dynamics(self, q, dq1, tau_Nm) -> np.ndarray:
+        """q̈1 (5,) [rad/s²] solving M̄ q̈1 = τ − C̄ q̇1 − Ḡ (eq. 5 with B̄ = I).
+
+        `tau_Nm` (5,) is the total generalised force on q1: actuators minus friction and
+        disturbance. No argument checks: this is the plant's inner loop.
+        """
+        return np.linalg.solve(self.mass_matrix(q), tau_Nm - self.bias(q, dq1))
+
+    def inverse_dynamics(self, q, dq1, ddq1) -> np.ndarray:
+        """τ (5,) [N·m] = M̄ q̈1 + C̄ q̇1 + Ḡ (eq. 5 without friction and disturbance)."""
+        q = _check_vector("q", q, 6)
+        dq1 = _check_vector("dq1", dq1, 5)
+        ddq1 = _check_vector("ddq1", ddq1, 5)
+        a = self.S_v @ ddq1
+        tau = pin.rnea(self.model, self.data, self.pin_configuration(q), self.S_v @ dq1, a)
+        return self.S_v.T @ tau
+
+    def kinetic_energy(self, q, dq1) -> float:
+        """½ q̇1ᵀ M̄ q̇1 [J], computed by Pinocchio from the bodies' spatial velocities."""
+        return float(
+            pin.computeKineticEnergy(
+                self.model,
+                self.data,
+                self.pin_configuration(q),
+                self.S_v @ np.asarray(dq1, dtype=float),
+            )
+        )
+
+    def potential_energy(self, q) -> float:
+        """Σ m g z_com [J], zero at the floor (z = 0)."""
+        return float(pin.computePotentialEnergy(self.model, self.data, self.pin_configuration(q)))
+
+    # ------------------------------------------------------------------------------- kinematics
+    def brush_position(self, q) -> np.ndarray:
+        """p_world_brush (3,) [m]: the brush frame's origin, at the tip of link 3."""
+        return self.frame_pose(q, BRUSH_FRAME)[:3, 3].copy()
+
+    def frame_pose(self, q, frame: str, wheel_angles_rad=(0.0, 0.0)) -> np.ndarray:
+        """T_world_frame (4, 4) of a URDF link or joint frame, by name."""
+        q = _check_vector("q", q, 6)
+        if not self.model.existFrame(frame):
+            raise ValueError(f"unknown frame {frame!r}")
+        frame_id = self.model.getFrameId(frame)
+        pin.forwardKinematics(self.model, self.data, self.pin_configuration(q, wheel_angles_rad))
+        return pin.updateFramePlacement(self.model, self.data, frame_id).homogeneous.copy()
+
+    def urdf_configuration(self, q, wheel_angles_rad=(0.0, 0.0)) -> dict[str, float]:
+        """Joint positions by name, as yourdfpy and viser's `ViserUrdf` take them."""
+        return {
+            "left_wheel_joint": float(wheel_angles_rad[0]),
+            "right_wheel_joint": float(wheel_angles_rad[1]),
+            "arm_joint1": float(q[3]),
+            "arm_joint2": float(q[4]),
+            "arm_joint3": float(q[5]),
+        }
+
+    @staticmethod
+    def T_world_base(q) -> np.ndarray:
+        """T_world_base (4, 4): the base frame (axle midpoint on the ground) at (x, y, θ)."""
+        c, s = np.cos(q[2]), np.sin(q[2])
+        T = np.eye(4)
+        T[:2, :2] = ((c, -s), (s, c))
+        T[0, 3], T[1, 3] = q[0], q[1]
+        return T
+
+    def total_mass_kg(self) -> float:
+        return float(sum(inertia.mass for inertia in self.model.inertias))
