@@ -26,6 +26,7 @@ A `DuctRobot` owns a mutable `pinocchio.Data` workspace: one instance per thread
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -33,6 +34,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import yourdfpy
+from scipy.linalg.lapack import dposv as _dposv
 
 Q1_JOINT_NAMES: tuple[str, ...] = (
     "left_wheel_joint",
@@ -135,6 +137,10 @@ class DuctRobot:
         """(nv, 5) actuator selection: τ (q1 order) -> Pinocchio generalised forces."""
 
         self._q_pin = pin.neutral(self.model)
+        self._lower = np.tril_indices(self.model.nv, -1)
+        self._S_template = np.zeros((6, 5))
+        self._S_template[2, 0:2] = (-r / R, r / R)
+        self._S_template[3:6, 2:5] = np.eye(3)
         self.payload_kg = 0.0
         self.mass_scale = 1.0
         self.set_inertial_uncertainty(payload_kg=payload_kg, mass_scale=mass_scale)
@@ -197,27 +203,35 @@ class DuctRobot:
 
     # ---------------------------------------------------------------------------- configuration
     def pin_configuration(self, q, wheel_angles_rad=(0.0, 0.0)) -> np.ndarray:
-        """Pinocchio configuration (nq,) from q = (x, y, θ, θ1, θ2, θ3) and the wheel angles."""
+        """Pinocchio configuration (nq,) from q = (x, y, θ, θ1, θ2, θ3) and the wheel angles.
+
+        Returns the model's internal buffer: copy it to keep it.
+        """
         q_pin = self._q_pin
-        q_pin[self._root_q + 0] = q[0]
-        q_pin[self._root_q + 1] = q[1]
-        q_pin[self._root_q + 2] = np.cos(q[2])
-        q_pin[self._root_q + 3] = np.sin(q[2])
-        q_pin[self._arm_q_index] = q[3:6]
-        q_pin[self._wheel_q_index] = np.cos(wheel_angles_rad)
-        q_pin[self._wheel_q_index + 1] = np.sin(wheel_angles_rad)
+        i = self._root_q
+        q_pin[i] = q[0]
+        q_pin[i + 1] = q[1]
+        q_pin[i + 2] = math.cos(q[2])
+        q_pin[i + 3] = math.sin(q[2])
+        a1, a2, a3 = self._arm_q_index
+        q_pin[a1], q_pin[a2], q_pin[a3] = q[3], q[4], q[5]
+        left, right = self._wheel_q_index
+        q_pin[left], q_pin[left + 1] = math.cos(wheel_angles_rad[0]), math.sin(wheel_angles_rad[0])
+        q_pin[right], q_pin[right + 1] = (math.cos(wheel_angles_rad[1]),
+                                          math.sin(wheel_angles_rad[1]))
         return q_pin
 
     def S(self, q) -> np.ndarray:
         """S(q) of eq. (4), world frame, shape (6, 5): q̇ = S(q) q̇1 (NOTES.md's corrected S)."""
-        q = _check_vector("q", q, 6)
+        return self.S_world(_check_vector("q", q, 6)[2])
+
+    def S_world(self, theta_rad: float) -> np.ndarray:
+        """S(q) of eq. (4), which depends on the heading θ [rad] only; shape (6, 5). No checks."""
         r, R = self.wheel_radius_m, self.wheel_separation_m
-        c, s = np.cos(q[2]), np.sin(q[2])
-        S = np.zeros((6, 5))
-        S[0, 0:2] = (r / 2.0 * c, r / 2.0 * c)
-        S[1, 0:2] = (r / 2.0 * s, r / 2.0 * s)
-        S[2, 0:2] = (-r / R, r / R)
-        S[3:6, 2:5] = np.eye(3)
+        c, s = math.cos(theta_rad), math.sin(theta_rad)
+        S = self._S_template.copy()
+        S[0, 0] = S[0, 1] = r / 2.0 * c
+        S[1, 0] = S[1, 1] = r / 2.0 * s
         return S
 
     def base_velocity(self, theta_rad: float, dq1) -> np.ndarray:
@@ -231,13 +245,14 @@ class DuctRobot:
     # --------------------------------------------------------------------------------- dynamics
     def mass_matrix(self, q) -> np.ndarray:
         """M̄(q) = S_vᵀ M S_v of eq. (5), shape (5, 5) [kg·m²], symmetric positive definite."""
-        return self._project_mass(pin.crba(self.model, self.data, self.pin_configuration(q)))
-
-    def _project_mass(self, M_upper: np.ndarray) -> np.ndarray:
-        """S_vᵀ M S_v from crba's upper triangle, made exactly symmetric."""
-        M = np.triu(M_upper) + np.triu(M_upper, 1).T
-        M_bar = self.S_v.T @ M @ self.S_v
+        M_bar = self._reduced_mass(self.pin_configuration(q))
         return 0.5 * (M_bar + M_bar.T)
+
+    def _reduced_mass(self, q_pin: np.ndarray) -> np.ndarray:
+        """S_vᵀ M S_v from crba, symmetric up to rounding (crba fills the upper triangle only)."""
+        M = pin.crba(self.model, self.data, q_pin)
+        M[self._lower] = M.T[self._lower]
+        return self.S_v.T @ M @ self.S_v
 
     def bias(self, q, dq1) -> np.ndarray:
         """C̄(q, q̇) q̇1 + Ḡ(q) of eq. (5), shape (5,) [N·m], via RNEA with zero acceleration."""
@@ -254,7 +269,8 @@ class DuctRobot:
         dq1 = _check_vector("dq1", dq1, 5)
         q_pin = self.pin_configuration(q)
         v = self.S_v @ dq1
-        M_bar = self._project_mass(pin.crba(self.model, self.data, q_pin))
+        M_bar = self._reduced_mass(q_pin)
+        M_bar = 0.5 * (M_bar + M_bar.T)
         C = pin.computeCoriolisMatrix(self.model, self.data, q_pin, v)
         G = pin.computeGeneralizedGravity(self.model, self.data, q_pin)
         S_v = self.S_v
@@ -264,9 +280,16 @@ class DuctRobot:
         """q̈1 (5,) [rad/s²] solving M̄ q̈1 = τ − C̄ q̇1 − Ḡ (eq. 5 with B̄ = I).
 
         `tau_Nm` (5,) is the total generalised force on q1: actuators minus friction and
-        disturbance. No argument checks: this is the plant's inner loop.
+        disturbance. No argument checks: this is the plant's inner loop. Cholesky (LAPACK dposv)
+        on M̄; raises numpy.linalg.LinAlgError if M̄ is not positive definite.
         """
-        return np.linalg.solve(self.mass_matrix(q), tau_Nm - self.bias(q, dq1))
+        q_pin = self.pin_configuration(q)
+        M_bar = self._reduced_mass(q_pin)
+        h = pin.nonLinearEffects(self.model, self.data, q_pin, self.S_v @ dq1)
+        _, ddq1, info = _dposv(M_bar, tau_Nm - self.S_v.T @ h, lower=0)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"reduced mass matrix not positive definite (info {info})")
+        return ddq1
 
     def inverse_dynamics(self, q, dq1, ddq1) -> np.ndarray:
         """τ (5,) [N·m] = M̄ q̈1 + C̄ q̇1 + Ḡ (eq. 5 without friction and disturbance)."""

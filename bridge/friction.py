@@ -1,0 +1,102 @@
+"""Friction models of the simulated plant: F̄(q, q̇) of eq. (5), in q1 coordinates, shape (5,).
+
+Each model is a frozen dataclass with `reduced(q, dq1, S) -> F̄ (5,) [N·m]`, where q (6,) is
+(x, y, θ, θ1, θ2, θ3), dq1 (5,) is q̇1 and S (6, 5) is S(q) of eq. (4). F̄ enters eq. (5) on the
+left-hand side: M̄ q̈1 + C̄ q̇1 + Ḡ + F̄ + d̄ = τ.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from robot_description import DuctRobot
+
+
+def _vector5(name: str, value, *, non_negative: bool = True) -> np.ndarray:
+    array = np.asarray(value, dtype=float)
+    if array.shape == ():
+        array = np.full(5, float(array))
+    if array.shape != (5,):
+        raise ValueError(f"{name} must be a number or 5 numbers (q1 order), got shape "
+                         f"{array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite, got {array.tolist()}")
+    if non_negative and np.any(array < 0):
+        raise ValueError(f"{name} must be ≥ 0, got {array.tolist()}")
+    array.setflags(write=False)
+    return array
+
+
+@dataclass(frozen=True)
+class NoFriction:
+    """F̄ = 0."""
+
+    def reduced(self, q, dq1, S) -> np.ndarray:
+        return np.zeros(5)
+
+
+@dataclass(frozen=True)
+class PaperFriction:
+    """The friction of Sec. 5.1, as printed, in the generalised coordinates q and projected by Sᵀ:
+
+        F(q̇) = [m0 g cos θ̇, 0, m1 g sin θ̇1, m2 sin θ̇2, 0, m3 g cos θ̇3]ᵀ,   F̄ = Sᵀ(q) F.
+
+    Reproduced for the paper scenario only (NOTES.md): it is not physical — the cosine terms are
+    large and non-zero at rest (m0 g ≈ 98 N on x, m3 g ≈ 39 N·m on θ3) and it does not oppose
+    motion. Masses m0…m3 are the URDF's platform and link masses.
+    """
+
+    masses_kg: tuple[float, float, float, float]
+    gravity_mps2: float = 9.81
+
+    @classmethod
+    def from_robot(cls, robot: DuctRobot) -> PaperFriction:
+        links = robot.urdf.link_map
+        masses = tuple(float(links[n].inertial.mass) for n in ("base_link", "link1", "link2",
+                                                                 "link3"))
+        return cls(masses_kg=masses)
+
+    def reduced(self, q, dq1, S) -> np.ndarray:
+        m0, m1, m2, m3 = self.masses_kg
+        g = self.gravity_mps2
+        theta_dot = S[2] @ dq1
+        F = np.array([
+            m0 * g * np.cos(theta_dot),
+            0.0,
+            m1 * g * np.sin(dq1[2]),
+            m2 * np.sin(dq1[3]),
+            0.0,
+            m3 * g * np.cos(dq1[4]),
+        ])
+        return S.T @ F
+
+
+@dataclass(frozen=True)
+class CoulombViscousFriction:
+    """Joint friction F̄ = F_c tanh(q̇1 / v_s) + b q̇1, per joint in q1 order.
+
+    coulomb_Nm (5,) ≥ 0, viscous_Nms (5,) ≥ 0 [N·m·s/rad], smoothing_radps v_s > 0: the Coulomb
+    step is smoothed over ±v_s so that RK4 sees a Lipschitz right-hand side (departure from an
+    ideal discontinuous Coulomb law, which a fixed-step integrator cannot resolve). The default
+    values are plausible for a small geared arm and track drive; they are not from the paper.
+    """
+
+    coulomb_Nm: np.ndarray = field(default_factory=lambda: np.array([0.3, 0.3, 0.2, 0.5, 0.3]))
+    viscous_Nms: np.ndarray = field(default_factory=lambda: np.array([0.05, 0.05, 0.02, 0.05,
+                                                                      0.03]))
+    smoothing_radps: float = 0.05
+
+    def __post_init__(self):
+        object.__setattr__(self, "coulomb_Nm", _vector5("coulomb_Nm", self.coulomb_Nm))
+        object.__setattr__(self, "viscous_Nms", _vector5("viscous_Nms", self.viscous_Nms))
+        if not (np.isfinite(self.smoothing_radps) and 1e-4 <= self.smoothing_radps <= 10.0):
+            raise ValueError(f"smoothing_radps must be in [1e-4, 10] rad/s, got "
+                             f"{self.smoothing_radps}")
+
+    def reduced(self, q, dq1, S) -> np.ndarray:
+        return self.coulomb_Nm * np.tanh(dq1 / self.smoothing_radps) + self.viscous_Nms * dq1
+
+
+FrictionModel = NoFriction | PaperFriction | CoulombViscousFriction

@@ -1,0 +1,190 @@
+"""The simulated plant: eq. (5) of the paper integrated in time, behind `RobotInterface`.
+
+    M̄(q) q̈1 + C̄(q, q̇) q̇1 + Ḡ(q) + F̄(q, q̇) + d̄(t) = τ          (eq. 5, B̄ = I)
+    (ẋ, ẏ, θ̇) = first three rows of S(q) q̇1                        (eq. 4)
+
+State: base pose (x, y, θ), q1 (5,), q̇1 (5,) — 13 numbers. The torque is held constant over each
+control period (zero-order hold, as a real drive applies it) and the period is integrated with
+`substeps` classical RK4 steps. The dynamics come from a `DuctRobot` (Pinocchio, from the URDF)
+that the plant owns; it may carry a payload and a mass scale the controller's nominal model does
+not know (`set_payload`, `set_mass_scale`, changeable mid-run).
+
+Why RK4 sub-steps: the open-loop plant is slow (the arm's pendulum modes are a few rad/s), but the
+paper's gains close the loop at rates near 10³ s⁻¹, so a run sits near the sampled-data stability
+edge, where integrator damping can hide or create chatter (NOTES.md). RK4 adds almost no numerical
+damping at h·λ ≪ 1; `ductbot bench` measures its accuracy against a 64-sub-step reference, and
+tests check 4th-order convergence and agreement with SciPy's DOP853.
+
+Not thread-safe: one control loop owns a plant.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bridge.disturbance import DisturbanceModel, NoDisturbance
+from bridge.friction import FrictionModel, NoFriction
+from bridge.interface import PlantDivergedError, RobotState, TorqueCommandError
+from robot_description import Q1_JOINT_NAMES, DuctRobot
+
+STATE_SIZE = 13
+MAX_SUBSTEPS = 64
+
+
+class SimulatedPlant:
+    """The paper's robot simulated in-process: read state, send torque, step.
+
+    Args:
+        robot: the plant's own model (default: the packaged URDF). Not shared with a controller.
+        friction, disturbance: see `bridge.friction`, `bridge.disturbance`.
+        substeps: RK4 steps per control period, 1…64.
+        measurement_noise: standard deviation of Gaussian noise added by `read_state` to q1 [rad]
+            and q̇1 [rad/s] (0 = exact); drawn from a generator seeded with `seed`.
+        initial_state: the state at t = 0 (default: at rest at the origin, arm upright).
+    """
+
+    def __init__(
+        self,
+        robot: DuctRobot | None = None,
+        *,
+        friction: FrictionModel | None = None,
+        disturbance: DisturbanceModel | None = None,
+        substeps: int = 2,
+        measurement_noise: tuple[float, float] = (0.0, 0.0),
+        seed: int = 0,
+        initial_state: RobotState | None = None,
+    ):
+        self.robot = robot if robot is not None else DuctRobot.load()
+        self.friction = friction if friction is not None else NoFriction()
+        self.disturbance = disturbance if disturbance is not None else NoDisturbance()
+        if not (isinstance(substeps, int) and 1 <= substeps <= MAX_SUBSTEPS):
+            raise ValueError(f"substeps must be an integer in [1, {MAX_SUBSTEPS}], got {substeps}")
+        self.substeps = substeps
+        noise = np.asarray(measurement_noise, dtype=float)
+        if noise.shape != (2,) or not np.all(np.isfinite(noise)) or np.any(noise < 0):
+            raise ValueError(
+                f"measurement_noise must be two standard deviations ≥ 0 (rad, rad/s), got "
+                f"{measurement_noise}")
+        self.measurement_noise = noise
+        self._seed = seed
+        self._rng = np.random.default_rng(seed)
+        self._effort_Nm = self.robot.limits.effort_Nm
+        self._tau_cmd_Nm = np.zeros(5)
+        self._t_s = 0.0
+        self._x = np.zeros(STATE_SIZE)
+        self.reset(initial_state)
+
+    # ---------------------------------------------------------------------------------- state
+    def reset(self, state: RobotState | None = None) -> None:
+        """Restart at `state` (default: at rest at the origin), zero torque, fresh noise seed."""
+        if state is None:
+            state = RobotState(0.0, np.zeros(3), np.zeros(5), np.zeros(5))
+        if not state.is_finite():
+            raise ValueError("initial state must be finite")
+        self._t_s = state.t_s
+        self._x = np.concatenate([state.base_pose, state.q1, state.dq1])
+        self._tau_cmd_Nm = np.zeros(5)
+        self._rng = np.random.default_rng(self._seed)
+
+    @property
+    def t_s(self) -> float:
+        """Simulation time [s]."""
+        return self._t_s
+
+    def true_state(self) -> RobotState:
+        """The exact state, without measurement noise."""
+        x = self._x
+        return RobotState(self._t_s, x[0:3], x[3:8], x[8:13])
+
+    def read_state(self) -> RobotState:
+        """The state as a sensor reports it (with `measurement_noise`, if any)."""
+        x = self._x
+        sigma_q, sigma_dq = self.measurement_noise
+        q1, dq1 = x[3:8], x[8:13]
+        if sigma_q > 0:
+            q1 = q1 + self._rng.normal(0.0, sigma_q, 5)
+        if sigma_dq > 0:
+            dq1 = dq1 + self._rng.normal(0.0, sigma_dq, 5)
+        return RobotState(self._t_s, x[0:3], q1, dq1)
+
+    @property
+    def applied_torque_Nm(self) -> np.ndarray:
+        """The torque currently held (5,) [N·m]."""
+        return self._tau_cmd_Nm.copy()
+
+    # ---------------------------------------------------------------------------------- input
+    def send_torque(self, tau_cmd_Nm) -> None:
+        """Hold τ (5,) [N·m] from now on. Refuses non-finite values and values beyond the URDF
+        effort limits with `TorqueCommandError` naming the joint; a refused command changes
+        nothing (the previous command stays held)."""
+        tau = np.asarray(tau_cmd_Nm, dtype=float)
+        if tau.shape != (5,):
+            raise TorqueCommandError(f"tau_cmd_Nm must have shape (5,), got {tau.shape}")
+        for i, name in enumerate(Q1_JOINT_NAMES):
+            if not np.isfinite(tau[i]):
+                raise TorqueCommandError(f"tau_cmd_Nm[{i}] ({name}) is not finite: {tau[i]}")
+            if abs(tau[i]) > self._effort_Nm[i]:
+                raise TorqueCommandError(
+                    f"tau_cmd_Nm[{i}] ({name}) = {tau[i]:.6g} N·m is outside the effort limit "
+                    f"±{self._effort_Nm[i]:g} N·m")
+        self._tau_cmd_Nm = tau.copy()
+
+    # -------------------------------------------------------------------------- uncertainties
+    def set_payload(self, payload_kg: float) -> None:
+        """A point mass at the brush [kg], 0…20."""
+        self.robot.set_inertial_uncertainty(payload_kg=payload_kg,
+                                            mass_scale=self.robot.mass_scale)
+
+    def set_mass_scale(self, mass_scale: float) -> None:
+        """Scale every body's mass and inertia, (0, 10]."""
+        self.robot.set_inertial_uncertainty(payload_kg=self.robot.payload_kg,
+                                            mass_scale=mass_scale)
+
+    # ------------------------------------------------------------------------------ integrate
+    def derivative(self, t_s: float, x: np.ndarray, tau_Nm: np.ndarray) -> np.ndarray:
+        """ẋ (13,) of the state x (13,) at time t_s under actuator torque τ (5,)."""
+        robot = self.robot
+        q = x[(0, 1, 2, 5, 6, 7),]
+        dq1 = x[8:13]
+        S = robot.S_world(x[2])
+        generalised_force = tau_Nm - self.friction.reduced(q, dq1, S) - self.disturbance.at(t_s)
+        xdot = np.empty(STATE_SIZE)
+        xdot[0:3] = S[0:3] @ dq1
+        xdot[3:8] = dq1
+        xdot[8:13] = robot.forward_dynamics(q, dq1, generalised_force)
+        return xdot
+
+    def step(self, dt_s: float) -> RobotState:
+        """Advance one control period dt_s [s] (0 < dt_s ≤ 0.1) holding the commanded torque.
+
+        Returns the new state as `read_state` reports it. If the state would become non-finite,
+        raises `PlantDivergedError` and keeps the last finite state.
+        """
+        if not (np.isfinite(dt_s) and 0.0 < dt_s <= 0.1):
+            raise ValueError(f"dt_s must be in (0, 0.1] s, got {dt_s}")
+        h = dt_s / self.substeps
+        t, x, tau = self._t_s, self._x, self._tau_cmd_Nm
+        f = self.derivative
+        with np.errstate(all="ignore"):
+            try:
+                for _ in range(self.substeps):
+                    k1 = f(t, x, tau)
+                    k2 = f(t + h / 2, x + h / 2 * k1, tau)
+                    k3 = f(t + h / 2, x + h / 2 * k2, tau)
+                    k4 = f(t + h, x + h * k3, tau)
+                    x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                    t = t + h
+            except np.linalg.LinAlgError as error:
+                raise PlantDivergedError(f"singular mass matrix at t = {t:.6f} s") from error
+        if not np.all(np.isfinite(x)):
+            raise PlantDivergedError(
+                f"state became non-finite between t = {self._t_s:.6f} s and {t:.6f} s; "
+                "kept the last finite state")
+        self._x, self._t_s = x, self._t_s + dt_s
+        return self.read_state()
+
+    def energy_J(self) -> tuple[float, float]:
+        """(kinetic, potential) energy of the true state [J]; potential is zero at the floor."""
+        state = self.true_state()
+        return (self.robot.kinetic_energy(state.q, state.dq1),
+                self.robot.potential_energy(state.q))
