@@ -15,6 +15,7 @@ from bridge.disturbance import (
 )
 from bridge.friction import CoulombViscousFriction, NoFriction, PaperFriction
 from bridge.interface import PlantDivergedError, RobotState, TorqueCommandError
+from bridge.sim_accuracy import stiff_pd, substep_errors
 from bridge.sim_plant import SimulatedPlant
 from robot_description import DuctRobot
 
@@ -107,30 +108,12 @@ def test_plant_agrees_with_scipy_dop853(friction, atol):
                                atol=atol)
 
 
-def stiff_pd(state: RobotState) -> np.ndarray:
-    """A stiff PD law (closed-loop rates of several hundred s⁻¹ on the light arm)."""
-    q1_ref = np.array([1.0, -1.0, 0.5, 0.4, -0.6])
-    kp = np.array([40.0, 40.0, 60.0, 300.0, 200.0])
-    kd = np.array([2.0, 2.0, 3.0, 20.0, 15.0])
-    tau = kp * (q1_ref - state.q1) - kd * state.dq1
-    return np.clip(tau, -19.0, 19.0)
-
-
-def final_state_with(substeps: int) -> np.ndarray:
-    plant = SimulatedPlant(friction=CoulombViscousFriction(), disturbance=PaperDisturbance(),
-                           substeps=substeps)
-    run(plant, 1.0, stiff_pd)
-    s = plant.true_state()
-    return np.concatenate([s.q1, s.dq1])
-
-
 def test_rk4_substeps_converge_at_fourth_order_in_a_stiff_loop():
-    reference = final_state_with(32)
-    errors = [np.abs(final_state_with(n) - reference).max() for n in (1, 2, 4)]
+    errors = substep_errors((1, 2, 4), reference_substeps=32)
     # Halving the step cuts the error by 2^4 = 16 for a smooth right-hand side; the smoothed
     # Coulomb friction keeps this run short of the asymptotic regime (measured 13× and 7×).
-    assert errors[1] < errors[0] / 6 and errors[2] < errors[1] / 6, errors
-    assert errors[1] < 1e-5  # the default (2 sub-steps) is accurate in this loop
+    assert errors[2] < errors[1] / 6 and errors[4] < errors[2] / 6, errors
+    assert errors[2] < 1e-5  # the default (2 sub-steps) is accurate in this loop
 
 
 def test_refused_torque_changes_nothing():

@@ -1,0 +1,1 @@
+"""The console, the control loop and the command line."""
