@@ -63,14 +63,15 @@ def bare_rk4_step(robot: DuctRobot, substeps: int, dt_s: float) -> Callable[[], 
     r, R = robot.wheel_radius_m, robot.wheel_separation_m
     q_pin = pin.neutral(model)
     root = model.joints[model.getJointId("root_joint")].idx_q
-    arm_q = [model.joints[model.getJointId(n)].idx_q for n in ("arm_joint1", "arm_joint2",
-                                                               "arm_joint3")]
+    arm_q = [
+        model.joints[model.getJointId(n)].idx_q for n in ("arm_joint1", "arm_joint2", "arm_joint3")
+    ]
     tau = np.array([0.5, -0.3, 0.2, 1.0, 0.4])
     x = np.array([0.1, -0.2, 0.3, 0, 0, 0.2, 0.5, -0.3, 1.0, 2.0, 1.0, 0.0, 3.0])
     h = dt_s / substeps
 
     def f(x):
-        q_pin[root:root + 4] = (x[0], x[1], np.cos(x[2]), np.sin(x[2]))
+        q_pin[root : root + 4] = (x[0], x[1], np.cos(x[2]), np.sin(x[2]))
         q_pin[arm_q] = x[5:8]
         dq1 = x[8:13]
         M = pin.crba(model, data, q_pin)
@@ -78,8 +79,9 @@ def bare_rk4_step(robot: DuctRobot, substeps: int, dt_s: float) -> Callable[[], 
         nle = pin.nonLinearEffects(model, data, q_pin, S_v @ dq1)
         ddq1 = dposv(S_v.T @ M @ S_v, tau - S_v.T @ nle)[1]
         v = r / 2 * (dq1[0] + dq1[1])
-        return np.concatenate([(v * np.cos(x[2]), v * np.sin(x[2]), r / R * (dq1[1] - dq1[0])),
-                               dq1, ddq1])
+        return np.concatenate(
+            [(v * np.cos(x[2]), v * np.sin(x[2]), r / R * (dq1[1] - dq1[0])), dq1, ddq1]
+        )
 
     def step():
         y = x
@@ -103,14 +105,20 @@ def measure(quick: bool) -> list[Figure]:
     model, data = robot.model, robot.data
     figures = []
 
-    bare = time_per_call_us(lambda: (pin.crba(model, data, q_pin),
-                                     pin.computeCoriolisMatrix(model, data, q_pin, v),
-                                     pin.computeGeneralizedGravity(model, data, q_pin)), calls)
+    bare = time_per_call_us(
+        lambda: (
+            pin.crba(model, data, q_pin),
+            pin.computeCoriolisMatrix(model, data, q_pin, v),
+            pin.computeGeneralizedGravity(model, data, q_pin),
+        ),
+        calls,
+    )
     value = time_per_call_us(lambda: robot.reduced_dynamics(q, dq1), calls)
     figures.append(Figure("reduced_dynamics call (M̄, C̄, Ḡ)", value, "µs", bare, value / bare))
 
-    bare = time_per_call_us(lambda: (pin.crba(model, data, q_pin),
-                                     pin.nonLinearEffects(model, data, q_pin, v)), calls)
+    bare = time_per_call_us(
+        lambda: (pin.crba(model, data, q_pin), pin.nonLinearEffects(model, data, q_pin, v)), calls
+    )
     tau = np.ones(5)
     value = time_per_call_us(lambda: robot.forward_dynamics(q, dq1, tau), calls)
     figures.append(Figure("forward_dynamics call (q̈1)", value, "µs", bare, value / bare))
@@ -118,28 +126,40 @@ def measure(quick: bool) -> list[Figure]:
     dt_s = 1e-3
     start = RobotState(0.0, [0.1, -0.2, 0.3], [0, 0, 0.2, 0.5, -0.3], [1, 2, 1, 0, 3])
     for substeps in (1, 2, 4):
-        plant = SimulatedPlant(friction=PaperFriction.from_robot(robot),
-                               disturbance=PaperDisturbance(), substeps=substeps,
-                               initial_state=start)
+        plant = SimulatedPlant(
+            friction=PaperFriction.from_robot(robot),
+            disturbance=PaperDisturbance(),
+            substeps=substeps,
+            initial_state=start,
+        )
         plant.send_torque([0.5, -0.3, 0.2, 1.0, 0.4])
         step_calls = max(200, calls // (10 * substeps))
         bare = time_per_call_us(bare_rk4_step(DuctRobot.load(), substeps, dt_s), step_calls)
         value = time_per_call_us(lambda plant=plant: plant.step(dt_s), step_calls)
-        figures.append(Figure(f"plant step, 1 kHz, {substeps} RK4 sub-step(s)", value, "µs",
-                              bare, value / bare))
-        figures.append(Figure(f"plant real-time factor, {substeps} sub-step(s)",
-                              dt_s * 1e6 / value, "×"))
+        figures.append(
+            Figure(
+                f"plant step, 1 kHz, {substeps} RK4 sub-step(s)", value, "µs", bare, value / bare
+            )
+        )
+        figures.append(
+            Figure(f"plant real-time factor, {substeps} sub-step(s)", dt_s * 1e6 / value, "×")
+        )
 
     for substeps, error in substep_errors((1, 2, 4), seconds=0.5 if quick else 1.0).items():
-        figures.append(Figure(f"stiff-loop state error, {substeps} sub-step(s) vs 64", error,
-                              "rad"))
+        figures.append(
+            Figure(f"stiff-loop state error, {substeps} sub-step(s) vs 64", error, "rad")
+        )
     return figures
 
 
 def machine() -> dict[str, object]:
-    return {"node": platform.node(), "machine": platform.machine(),
-            "python": platform.python_version(), "cpus": os.cpu_count(),
-            "pinocchio": pin.__version__}
+    return {
+        "node": platform.node(),
+        "machine": platform.machine(),
+        "python": platform.python_version(),
+        "cpus": os.cpu_count(),
+        "pinocchio": pin.__version__,
+    }
 
 
 def format_table(figures: list[Figure]) -> str:
@@ -147,11 +167,23 @@ def format_table(figures: list[Figure]) -> str:
         return "" if x is None else f"{x:.4g}"
 
     rows = [("figure", "value", "unit", "baseline", "ratio", "goal", "met")]
-    rows += [(f.name, fmt(f.value), f.unit, fmt(f.baseline), fmt(f.ratio), f.goal or "",
-              "" if f.met is None else ("yes" if f.met else "NO")) for f in figures]
+    rows += [
+        (
+            f.name,
+            fmt(f.value),
+            f.unit,
+            fmt(f.baseline),
+            fmt(f.ratio),
+            f.goal or "",
+            "" if f.met is None else ("yes" if f.met else "NO"),
+        )
+        for f in figures
+    ]
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
-    return "\n".join("  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=True))
-                     .rstrip() for row in rows)
+    return "\n".join(
+        "  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=True)).rstrip()
+        for row in rows
+    )
 
 
 def run_bench(*, quick: bool, json_path: str | None) -> int:
@@ -160,8 +192,11 @@ def run_bench(*, quick: bool, json_path: str | None) -> int:
     print(format_table(figures))
     print(f"\n({'quick' if quick else 'full'} bench, {time.perf_counter() - started:.1f} s)")
     if json_path:
-        report = {"figures": [asdict(f) for f in figures], "machine": machine(),
-                  "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")}
+        report = {
+            "figures": [asdict(f) for f in figures],
+            "machine": machine(),
+            "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        }
         with open(json_path, "w") as handle:
             json.dump(report, handle, indent=2)
         print(f"wrote {json_path}")

@@ -21,9 +21,11 @@ NOT_YET = {  # sub-command: (issue, what it brings)
 
 
 def _add_serve(sub) -> None:
-    p = sub.add_parser("serve", help="start the operator console (simulated robot, in-process)",
-                       description="Start the operator console. Binds 127.0.0.1 unless --host "
-                                   "says otherwise.")
+    p = sub.add_parser(
+        "serve",
+        help="start the operator console (simulated robot, in-process)",
+        description="Start the operator console. Binds 127.0.0.1 unless --host says otherwise.",
+    )
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8080, help="port (default 8080; 0 = any free)")
     p.add_argument("--layout", default=None, help="duct layout JSON (default: packaged layout)")
@@ -45,24 +47,30 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ductbot",
         description="Operator console and adaptive robust RBF controller for a duct cleaning "
-                    "robot.")
+        "robot.",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     _add_serve(sub)
-    for name, what in (("headless", "run the control loop without a browser"),
-                       ("robot", "serve the robot side of the Zenoh wire")):
-        p = sub.add_parser(name, help=f"{what} (arrives with issue {NOT_YET[name][0]})")
-        p.add_argument("args", nargs=argparse.REMAINDER)
+    for name, what in (
+        ("headless", "run the control loop without a browser"),
+        ("robot", "serve the robot side of the Zenoh wire"),
+    ):
+        sub.add_parser(name, help=f"{what} (arrives with issue {NOT_YET[name][0]})")
     _add_bench(sub)
     _add_describe(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args, unknown = build_parser().parse_known_args(argv)
+    if unknown and args.command not in NOT_YET:
+        build_parser().parse_args(argv)  # reports the unknown arguments and exits 2
     if args.command in NOT_YET:
         issue, what = NOT_YET[args.command]
-        print(f"ductbot {args.command} is not available yet: it arrives with issue {issue} "
-              f"({what}).", file=sys.stderr)
+        print(
+            f"ductbot {args.command} is not available yet: it arrives with issue {issue} ({what}).",
+            file=sys.stderr,
+        )
         return 2
     if args.command == "serve":
         from app.console import serve

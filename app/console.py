@@ -31,11 +31,19 @@ class PreviewConsole:
         self.server, self.robot, self.duct = server, robot, duct
         self._lock = threading.Lock()
         server.scene.set_up_direction("+z")
+        server.initial_camera.position = (-0.75, -0.85, 0.85)
+        server.initial_camera.look_at = (0.35, 0.0, 0.15)
+        server.initial_camera.up = (0.0, 0.0, 1.0)
         walls = duct.wall_mesh()
-        server.scene.add_mesh_simple("/duct", np.asarray(walls.vertices, dtype=np.float32),
-                                     np.asarray(walls.faces, dtype=np.uint32),
-                                     color=DUCT_COLOUR, opacity=0.35, side="double",
-                                     cast_shadow=False)
+        server.scene.add_mesh_simple(
+            "/duct",
+            np.asarray(walls.vertices, dtype=np.float32),
+            np.asarray(walls.faces, dtype=np.uint32),
+            color=DUCT_COLOUR,
+            opacity=0.35,
+            side="double",
+            cast_shadow=False,
+        )
         self.base_frame = server.scene.add_frame("/robot", show_axes=False)
         self.urdf_view = ViserUrdf(server, robot.urdf, root_node_name="/robot")
         self._joint_order = self.urdf_view.get_actuated_joint_names()
@@ -44,16 +52,27 @@ class PreviewConsole:
 
     def _build_gui(self) -> None:
         gui = self.server.gui
-        gui.add_markdown("**ductbot** — scene preview. The control loop, plots, gains and "
-                         "e-stop arrive with the next release.")
+        gui.add_markdown(
+            "**ductbot** — scene preview. The control loop, plots, gains and "
+            "e-stop arrive with the next release."
+        )
         with gui.add_folder("Pose"):
-            self.s_slider = gui.add_slider("Along duct (m)", min=0.0,
-                                           max=round(self.duct.length_m, 2), step=0.01,
-                                           initial_value=0.5)
+            self.s_slider = gui.add_slider(
+                "Along duct (m)",
+                min=0.0,
+                max=round(self.duct.length_m, 2),
+                step=0.01,
+                initial_value=0.5,
+            )
             lim = self.robot.limits
             self.arm_sliders = [
-                gui.add_slider(f"θ{i + 1} (rad)", min=float(lim.lower_rad[2 + i]),
-                               max=float(lim.upper_rad[2 + i]), step=0.01, initial_value=v)
+                gui.add_slider(
+                    f"θ{i + 1} (rad)",
+                    min=float(lim.lower_rad[2 + i]),
+                    max=float(lim.upper_rad[2 + i]),
+                    step=0.01,
+                    initial_value=v,
+                )
                 for i, v in enumerate((0.0, 0.4, 0.6))
             ]
         self.readout = gui.add_markdown("")
@@ -71,8 +90,9 @@ class PreviewConsole:
             self.urdf_view.update_cfg(np.array([by_name[n] for n in self._joint_order]))
             p = self.robot.brush_position(q)
             inside = "inside" if self.duct.contains(p) else "**outside**"
-            self.readout.content = (f"brush at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m, "
-                                    f"{inside} the duct")
+            self.readout.content = (
+                f"brush at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m, {inside} the duct"
+            )
 
 
 def serve(*, host: str, port: int, layout_path: str | None) -> int:

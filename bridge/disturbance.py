@@ -19,8 +19,9 @@ def _matrix(name: str, value, *, rows: int | None = None) -> np.ndarray:
     if array.ndim == 1:
         array = array[None, :]
     if array.ndim != 2 or array.shape[1] != 5:
-        raise ValueError(f"{name} must be 5 numbers (q1 order) or a list of them, got shape "
-                         f"{np.shape(value)}")
+        raise ValueError(
+            f"{name} must be 5 numbers (q1 order) or a list of them, got shape {np.shape(value)}"
+        )
     if rows is not None and array.shape[0] != rows:
         raise ValueError(f"{name} must have {rows} rows, got {array.shape[0]}")
     if not np.all(np.isfinite(array)):
@@ -43,8 +44,15 @@ class PaperDisturbance:
 
     def at(self, t_s: float) -> np.ndarray:
         t = t_s
-        return np.array([3.0 * np.sin(t), 2.0 * np.cos(t), 0.8 * np.sin(t), 0.7 * np.cos(3 * t),
-                         4.0 * np.sin(4 * t)])
+        return np.array(
+            [
+                3.0 * np.sin(t),
+                2.0 * np.cos(t),
+                0.8 * np.sin(t),
+                0.7 * np.cos(3 * t),
+                4.0 * np.sin(4 * t),
+            ]
+        )
 
 
 @dataclass(frozen=True)
@@ -59,8 +67,11 @@ class SinusoidDisturbance:
     def __post_init__(self):
         a = _matrix("amplitude_Nm", self.amplitude_Nm)
         w = _matrix("omega_radps", self.omega_radps, rows=a.shape[0])
-        p = (np.zeros_like(a) if self.phase_rad is None
-             else _matrix("phase_rad", self.phase_rad, rows=a.shape[0]))
+        p = (
+            np.zeros_like(a)
+            if self.phase_rad is None
+            else _matrix("phase_rad", self.phase_rad, rows=a.shape[0])
+        )
         if np.any(np.abs(w) > 1e4):
             raise ValueError(f"omega_radps must be within ±1e4 rad/s, got {w.tolist()}")
         object.__setattr__(self, "amplitude_Nm", a)
@@ -104,5 +115,6 @@ class SumDisturbance:
         return total
 
 
-DisturbanceModel = (NoDisturbance | PaperDisturbance | SinusoidDisturbance | StepDisturbance
-                    | SumDisturbance)
+DisturbanceModel = (
+    NoDisturbance | PaperDisturbance | SinusoidDisturbance | StepDisturbance | SumDisturbance
+)

@@ -19,8 +19,9 @@ def _vector5(name: str, value, *, non_negative: bool = True) -> np.ndarray:
     if array.shape == ():
         array = np.full(5, float(array))
     if array.shape != (5,):
-        raise ValueError(f"{name} must be a number or 5 numbers (q1 order), got shape "
-                         f"{array.shape}")
+        raise ValueError(
+            f"{name} must be a number or 5 numbers (q1 order), got shape {array.shape}"
+        )
     if not np.all(np.isfinite(array)):
         raise ValueError(f"{name} must be finite, got {array.tolist()}")
     if non_negative and np.any(array < 0):
@@ -54,22 +55,25 @@ class PaperFriction:
     @classmethod
     def from_robot(cls, robot: DuctRobot) -> PaperFriction:
         links = robot.urdf.link_map
-        masses = tuple(float(links[n].inertial.mass) for n in ("base_link", "link1", "link2",
-                                                                 "link3"))
+        masses = tuple(
+            float(links[n].inertial.mass) for n in ("base_link", "link1", "link2", "link3")
+        )
         return cls(masses_kg=masses)
 
     def reduced(self, q, dq1, S) -> np.ndarray:
         m0, m1, m2, m3 = self.masses_kg
         g = self.gravity_mps2
         theta_dot = S[2] @ dq1
-        F = np.array([
-            m0 * g * np.cos(theta_dot),
-            0.0,
-            m1 * g * np.sin(dq1[2]),
-            m2 * np.sin(dq1[3]),
-            0.0,
-            m3 * g * np.cos(dq1[4]),
-        ])
+        F = np.array(
+            [
+                m0 * g * np.cos(theta_dot),
+                0.0,
+                m1 * g * np.sin(dq1[2]),
+                m2 * np.sin(dq1[3]),
+                0.0,
+                m3 * g * np.cos(dq1[4]),
+            ]
+        )
         return S.T @ F
 
 
@@ -84,16 +88,18 @@ class CoulombViscousFriction:
     """
 
     coulomb_Nm: np.ndarray = field(default_factory=lambda: np.array([0.3, 0.3, 0.2, 0.5, 0.3]))
-    viscous_Nms: np.ndarray = field(default_factory=lambda: np.array([0.05, 0.05, 0.02, 0.05,
-                                                                      0.03]))
+    viscous_Nms: np.ndarray = field(
+        default_factory=lambda: np.array([0.05, 0.05, 0.02, 0.05, 0.03])
+    )
     smoothing_radps: float = 0.05
 
     def __post_init__(self):
         object.__setattr__(self, "coulomb_Nm", _vector5("coulomb_Nm", self.coulomb_Nm))
         object.__setattr__(self, "viscous_Nms", _vector5("viscous_Nms", self.viscous_Nms))
         if not (np.isfinite(self.smoothing_radps) and 1e-4 <= self.smoothing_radps <= 10.0):
-            raise ValueError(f"smoothing_radps must be in [1e-4, 10] rad/s, got "
-                             f"{self.smoothing_radps}")
+            raise ValueError(
+                f"smoothing_radps must be in [1e-4, 10] rad/s, got {self.smoothing_radps}"
+            )
 
     def reduced(self, q, dq1, S) -> np.ndarray:
         return self.coulomb_Nm * np.tanh(dq1 / self.smoothing_radps) + self.viscous_Nms * dq1

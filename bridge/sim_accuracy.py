@@ -28,8 +28,9 @@ def stiff_pd(state: RobotState) -> np.ndarray:
 
 def stiff_loop_final_state(substeps: int, *, seconds: float = 1.0, dt_s: float = 1e-3):
     """(q1, q̇1) stacked (10,) after `seconds` of the stiff loop with `substeps` RK4 steps."""
-    plant = SimulatedPlant(friction=CoulombViscousFriction(), disturbance=PaperDisturbance(),
-                           substeps=substeps)
+    plant = SimulatedPlant(
+        friction=CoulombViscousFriction(), disturbance=PaperDisturbance(), substeps=substeps
+    )
     for _ in range(round(seconds / dt_s)):
         plant.send_torque(stiff_pd(plant.read_state()))
         plant.step(dt_s)
@@ -37,9 +38,12 @@ def stiff_loop_final_state(substeps: int, *, seconds: float = 1.0, dt_s: float =
     return np.concatenate([state.q1, state.dq1])
 
 
-def substep_errors(substeps: tuple[int, ...], *, reference_substeps: int = 64,
-                   seconds: float = 1.0) -> dict[int, float]:
+def substep_errors(
+    substeps: tuple[int, ...], *, reference_substeps: int = 64, seconds: float = 1.0
+) -> dict[int, float]:
     """Max |state − reference| [rad or rad/s] after `seconds`, for each sub-step count."""
     reference = stiff_loop_final_state(reference_substeps, seconds=seconds)
-    return {n: float(np.abs(stiff_loop_final_state(n, seconds=seconds) - reference).max())
-            for n in substeps}
+    return {
+        n: float(np.abs(stiff_loop_final_state(n, seconds=seconds) - reference).max())
+        for n in substeps
+    }

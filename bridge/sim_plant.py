@@ -64,7 +64,8 @@ class SimulatedPlant:
         if noise.shape != (2,) or not np.all(np.isfinite(noise)) or np.any(noise < 0):
             raise ValueError(
                 f"measurement_noise must be two standard deviations ≥ 0 (rad, rad/s), got "
-                f"{measurement_noise}")
+                f"{measurement_noise}"
+            )
         self.measurement_noise = noise
         self._seed = seed
         self._rng = np.random.default_rng(seed)
@@ -126,19 +127,18 @@ class SimulatedPlant:
             if abs(tau[i]) > self._effort_Nm[i]:
                 raise TorqueCommandError(
                     f"tau_cmd_Nm[{i}] ({name}) = {tau[i]:.6g} N·m is outside the effort limit "
-                    f"±{self._effort_Nm[i]:g} N·m")
+                    f"±{self._effort_Nm[i]:g} N·m"
+                )
         self._tau_cmd_Nm = tau.copy()
 
     # -------------------------------------------------------------------------- uncertainties
     def set_payload(self, payload_kg: float) -> None:
         """A point mass at the brush [kg], 0…20."""
-        self.robot.set_inertial_uncertainty(payload_kg=payload_kg,
-                                            mass_scale=self.robot.mass_scale)
+        self.robot.set_inertial_uncertainty(payload_kg=payload_kg, mass_scale=self.robot.mass_scale)
 
     def set_mass_scale(self, mass_scale: float) -> None:
         """Scale every body's mass and inertia, (0, 10]."""
-        self.robot.set_inertial_uncertainty(payload_kg=self.robot.payload_kg,
-                                            mass_scale=mass_scale)
+        self.robot.set_inertial_uncertainty(payload_kg=self.robot.payload_kg, mass_scale=mass_scale)
 
     # ------------------------------------------------------------------------------ integrate
     def derivative(self, t_s: float, x: np.ndarray, tau_Nm: np.ndarray) -> np.ndarray:
@@ -179,12 +179,12 @@ class SimulatedPlant:
         if not np.all(np.isfinite(x)):
             raise PlantDivergedError(
                 f"state became non-finite between t = {self._t_s:.6f} s and {t:.6f} s; "
-                "kept the last finite state")
+                "kept the last finite state"
+            )
         self._x, self._t_s = x, self._t_s + dt_s
         return self.read_state()
 
     def energy_J(self) -> tuple[float, float]:
         """(kinetic, potential) energy of the true state [J]; potential is zero at the floor."""
         state = self.true_state()
-        return (self.robot.kinetic_energy(state.q, state.dq1),
-                self.robot.potential_energy(state.q))
+        return (self.robot.kinetic_energy(state.q, state.dq1), self.robot.potential_energy(state.q))

@@ -217,8 +217,10 @@ class DuctRobot:
         q_pin[a1], q_pin[a2], q_pin[a3] = q[3], q[4], q[5]
         left, right = self._wheel_q_index
         q_pin[left], q_pin[left + 1] = math.cos(wheel_angles_rad[0]), math.sin(wheel_angles_rad[0])
-        q_pin[right], q_pin[right + 1] = (math.cos(wheel_angles_rad[1]),
-                                          math.sin(wheel_angles_rad[1]))
+        q_pin[right], q_pin[right + 1] = (
+            math.cos(wheel_angles_rad[1]),
+            math.sin(wheel_angles_rad[1]),
+        )
         return q_pin
 
     def S(self, q) -> np.ndarray:
@@ -227,11 +229,11 @@ class DuctRobot:
 
     def S_world(self, theta_rad: float) -> np.ndarray:
         """S(q) of eq. (4), which depends on the heading θ [rad] only; shape (6, 5). No checks."""
-        r, R = self.wheel_radius_m, self.wheel_separation_m
+        half_r = self.wheel_radius_m / 2.0
         c, s = math.cos(theta_rad), math.sin(theta_rad)
         S = self._S_template.copy()
-        S[0, 0] = S[0, 1] = r / 2.0 * c
-        S[1, 0] = S[1, 1] = r / 2.0 * s
+        S[0, 0] = S[0, 1] = half_r * c
+        S[1, 0] = S[1, 1] = half_r * s
         return S
 
     def base_velocity(self, theta_rad: float, dq1) -> np.ndarray:

@@ -1,8 +1,8 @@
 """The robot's physical parameters: the one place where Table 1 of the paper lives.
 
-Only the URDF generator (`robot_description.generate_urdf`) reads this module. Everything that runs —
-dynamics, kinematics, the plant, the viewer — reads the generated URDF
-(`robot_description/urdf/ductbot.urdf`); a test checks that the URDF is current.
+Only the URDF generator (`robot_description.generate_urdf`) reads this module. Everything that
+runs (dynamics, kinematics, the plant, the viewer) reads the generated URDF
+`robot_description/urdf/ductbot.urdf`; a test checks that the URDF is current.
 
 Units: kg, m, kg·m², rad, rad/s, N·m.
 
@@ -64,8 +64,9 @@ class Limits:
 
     Position: the paper's reference (Sec. 5.1) needs |θ1|, |θ2|, |θ3| ≤ 1 rad; the limits leave
     room for sketched paths that reach the walls and the ceiling. Velocity: the paper's reference
-    needs ≤ 2 rad/s on every joint. Effort: sized so that the paper scenario with its friction as
-    printed (≈ 39 N·m on joint 3 at rest, ≈ 2.5 N·m per wheel) runs unsaturated.
+    needs ≤ 2 rad/s on every joint. Effort: inverse dynamics along the paper's reference, with its
+    friction as printed and d(t), needs at most (6.8, 6.2, 3.6, 11.4, 41.9) N·m (41.9 because the
+    printed friction puts m3 g ≈ 39 N·m on joint 3); the limits leave ≥ 1.9× headroom.
     """
 
     arm_lower_rad: tuple[float, float, float] = (-3.1, -1.75, -2.5)

@@ -34,7 +34,7 @@ def random_states(n: int, seed: int = 0):
 
 def test_packaged_urdf_is_generated_from_parameters():
     assert packaged_urdf_path().read_text() == build_urdf(), (
-        "robot_description/urdf/ductbot.urdf is stale: run python -m robot_description.generate_urdf"
+        "stale URDF: run python -m robot_description.generate_urdf"
     )
 
 

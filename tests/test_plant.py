@@ -93,19 +93,25 @@ def test_gravity_compensation_holds_the_arm_still():
 def test_plant_agrees_with_scipy_dop853(friction, atol):
     """Open loop under constant torque and the paper's disturbance, 4 RK4 sub-steps per
     period, against SciPy's adaptive DOP853 at tight tolerance."""
-    plant = SimulatedPlant(friction=friction, disturbance=PaperDisturbance(), substeps=4,
-                           initial_state=moving_state())
+    plant = SimulatedPlant(
+        friction=friction, disturbance=PaperDisturbance(), substeps=4, initial_state=moving_state()
+    )
     tau = np.array([0.5, -0.3, 0.2, 1.0, 0.4])
     plant.send_torque(tau)
     start = plant.true_state()
     x0 = np.concatenate([start.base_pose, start.q1, start.dq1])
     run(plant, 1.0)
-    ref = solve_ivp(lambda t, x: plant.derivative(t, x, tau), (0.0, 1.0), x0, method="DOP853",
-                    rtol=1e-12, atol=1e-12)
+    ref = solve_ivp(
+        lambda t, x: plant.derivative(t, x, tau),
+        (0.0, 1.0),
+        x0,
+        method="DOP853",
+        rtol=1e-12,
+        atol=1e-12,
+    )
     s = plant.true_state()
     assert np.abs(s.dq1).max() > 1.0  # it moved
-    np.testing.assert_allclose(np.concatenate([s.base_pose, s.q1, s.dq1]), ref.y[:, -1],
-                               atol=atol)
+    np.testing.assert_allclose(np.concatenate([s.base_pose, s.q1, s.dq1]), ref.y[:, -1], atol=atol)
 
 
 def test_rk4_substeps_converge_at_fourth_order_in_a_stiff_loop():
@@ -122,8 +128,11 @@ def test_refused_torque_changes_nothing():
     before = plant.true_state()
     for bad, message in (
         ([1, 1, np.nan, 1, 1], r"tau_cmd_Nm\[2\] \(arm_joint1\) is not finite"),
-        ([1, 1, 1, 500, 1], r"tau_cmd_Nm\[3\] \(arm_joint2\) = 500 N·m is outside the effort "
-                            r"limit ±80 N·m"),
+        (
+            [1, 1, 1, 500, 1],
+            r"tau_cmd_Nm\[3\] \(arm_joint2\) = 500 N·m is outside the effort "
+            r"limit ±80 N·m",
+        ),
         ([1, 1, 1], r"shape \(5,\)"),
     ):
         with pytest.raises(TorqueCommandError, match=message):
@@ -151,8 +160,9 @@ def test_non_finite_state_raises_and_keeps_the_last_finite_state():
 
 def test_same_seed_same_run_and_noise_is_seeded():
     def trajectory(seed):
-        plant = SimulatedPlant(measurement_noise=(1e-3, 1e-2), seed=seed,
-                               friction=CoulombViscousFriction())
+        plant = SimulatedPlant(
+            measurement_noise=(1e-3, 1e-2), seed=seed, friction=CoulombViscousFriction()
+        )
         samples = []
         for _ in range(300):
             state = plant.read_state()
@@ -193,16 +203,22 @@ def test_paper_friction_as_printed():
     F_bar = friction.reduced(q, np.zeros(5), robot.S(q))
     g = 9.81
     # At rest: only the two cosine terms, m0 g on x and m3 g on θ3, projected by Sᵀ.
-    np.testing.assert_allclose(F_bar, [0.025 * np.cos(0.4) * 10 * g, 0.025 * np.cos(0.4) * 10 * g,
-                                       0.0, 0.0, 4 * g], atol=1e-12)
+    np.testing.assert_allclose(
+        F_bar,
+        [0.025 * np.cos(0.4) * 10 * g, 0.025 * np.cos(0.4) * 10 * g, 0.0, 0.0, 4 * g],
+        atol=1e-12,
+    )
 
 
 def test_disturbances():
-    np.testing.assert_allclose(PaperDisturbance().at(np.pi / 2),
-                               [3.0, 0.0, 0.8, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(
+        PaperDisturbance().at(np.pi / 2), [3.0, 0.0, 0.8, 0.0, 0.0], atol=1e-12
+    )
     np.testing.assert_array_equal(NoDisturbance().at(3.0), np.zeros(5))
-    sine = SinusoidDisturbance(amplitude_Nm=[[1, 0, 0, 0, 2], [0, 1, 0, 0, 0]],
-                               omega_radps=[[1, 1, 1, 1, 2], [1, 3, 1, 1, 1]])
+    sine = SinusoidDisturbance(
+        amplitude_Nm=[[1, 0, 0, 0, 2], [0, 1, 0, 0, 0]],
+        omega_radps=[[1, 1, 1, 1, 2], [1, 3, 1, 1, 1]],
+    )
     np.testing.assert_allclose(sine.at(0.25), [np.sin(0.25), np.sin(0.75), 0, 0, 2 * np.sin(0.5)])
     steps = StepDisturbance(times_s=[1.0, 2.0], values_Nm=[[1, 0, 0, 0, 0], [0.5, 0, 0, 0, -1]])
     np.testing.assert_array_equal(steps.at(0.5), np.zeros(5))
@@ -215,10 +231,14 @@ def test_disturbances():
 @pytest.mark.parametrize(
     ("make", "field"),
     [
-        (lambda: SinusoidDisturbance(amplitude_Nm=[1, 2, 3], omega_radps=[1, 1, 1]),
-         "amplitude_Nm"),
-        (lambda: SinusoidDisturbance(amplitude_Nm=[1] * 5, omega_radps=[np.nan] * 5),
-         "omega_radps"),
+        (
+            lambda: SinusoidDisturbance(amplitude_Nm=[1, 2, 3], omega_radps=[1, 1, 1]),
+            "amplitude_Nm",
+        ),
+        (
+            lambda: SinusoidDisturbance(amplitude_Nm=[1] * 5, omega_radps=[np.nan] * 5),
+            "omega_radps",
+        ),
         (lambda: StepDisturbance(times_s=[-1.0], values_Nm=[[0] * 5]), "times_s"),
         (lambda: StepDisturbance(times_s=[1.0, 2.0], values_Nm=[[0] * 5]), "values_Nm"),
         (lambda: CoulombViscousFriction(coulomb_Nm=[-1] * 5), "coulomb_Nm"),

@@ -22,11 +22,22 @@ def solve_arm(robot: DuctRobot, base_pose, p_world_target) -> tuple[np.ndarray, 
     lim = robot.limits
     lower, upper = lim.lower_rad[2:], lim.upper_rad[2:]
     best = None
-    for guess in ([0.0, 0.5, 0.5], [1.5, 0.8, 0.6], [-1.5, 0.8, 0.6], [0.0, -0.5, -0.5],
-                  [1.5, -0.5, 1.5], [-1.5, -0.5, 1.5]):
-        fit = least_squares(lambda a: robot.brush_position(np.concatenate([base_pose, a]))
-                            - p_world_target, guess, bounds=(lower, upper), xtol=1e-14,
-                            ftol=1e-14, gtol=1e-14)
+    for guess in (
+        [0.0, 0.5, 0.5],
+        [1.5, 0.8, 0.6],
+        [-1.5, 0.8, 0.6],
+        [0.0, -0.5, -0.5],
+        [1.5, -0.5, 1.5],
+        [-1.5, -0.5, 1.5],
+    ):
+        fit = least_squares(
+            lambda a: robot.brush_position(np.concatenate([base_pose, a])) - p_world_target,
+            guess,
+            bounds=(lower, upper),
+            xtol=1e-14,
+            ftol=1e-14,
+            gtol=1e-14,
+        )
         if best is None or fit.cost < best.cost:
             best = fit
     return best.x, float(np.linalg.norm(best.fun))
@@ -43,8 +54,9 @@ def test_brush_reaches_both_walls_and_the_ceiling_from_the_centre_line(robot, s_
     targets = {
         Surface.LEFT_WALL: [p_arm + half_width * left + [0, 0, dz] for dz in (-0.1, 0.0, 0.1)],
         Surface.RIGHT_WALL: [p_arm - half_width * left + [0, 0, dz] for dz in (-0.1, 0.0, 0.1)],
-        Surface.CEILING: [np.array([p_arm[0], p_arm[1], height]) + 0.12 * left * k
-                          for k in (-1, 0, 1)],
+        Surface.CEILING: [
+            np.array([p_arm[0], p_arm[1], height]) + 0.12 * left * k for k in (-1, 0, 1)
+        ],
     }
     for surface, points in targets.items():
         for target in points:

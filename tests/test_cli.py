@@ -1,0 +1,98 @@
+"""The `ductbot` command line, run as the installed console script."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+import sys
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def ductbot_command() -> list[str]:
+    script = Path(sys.executable).with_name("ductbot")
+    if script.exists():
+        return [str(script)]
+    found = shutil.which("ductbot")
+    if found is None:
+        pytest.fail("the ductbot console script is not installed: pip install -e .")
+    return [found]
+
+
+def run(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [*ductbot_command(), *args], capture_output=True, text=True, timeout=timeout, cwd=REPO
+    )
+
+
+def test_help_lists_the_sub_commands():
+    result = run("--help")
+    assert result.returncode == 0
+    for command in ("serve", "headless", "robot", "bench", "describe"):
+        assert re.search(rf"^\s+{command}\s", result.stdout, re.MULTILINE), command
+
+
+def test_commands_of_later_issues_say_so_and_exit_2():
+    result = run("robot", "--sim")
+    assert result.returncode == 2
+    assert "not available yet" in result.stderr and "#6" in result.stderr
+
+
+def test_describe_prints_the_model_read_from_the_urdf():
+    result = run("describe")
+    assert result.returncode == 0, result.stderr
+    assert "wheel radius r = 0.05 m" in result.stdout
+    assert "arm_joint3" in result.stdout
+    assert "0.5 m wide × 0.4 m high" in result.stdout
+
+
+def test_describe_refuses_a_bad_layout_naming_the_field(tmp_path):
+    layout = json.loads((REPO / "robot_description/layouts/default.json").read_text())
+    layout["segments"][1]["radius_m"] = 0.1
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(layout))
+    result = run("describe", "--layout", str(path))
+    assert result.returncode == 2
+    assert "segments[1].radius_m" in result.stderr
+
+
+def test_bench_quick_writes_the_figures(tmp_path):
+    out = tmp_path / "bench.json"
+    result = run("bench", "--quick", "--json", str(out), timeout=300)
+    assert result.returncode == 0, result.stderr
+    report = json.loads(out.read_text())
+    assert set(report) == {"figures", "machine", "date"}
+    names = [f["name"] for f in report["figures"]]
+    assert any(name.startswith("plant step") for name in names)
+    for figure in report["figures"]:
+        assert set(figure) == {"name", "value", "unit", "baseline", "ratio", "goal", "met"}
+        assert figure["value"] > 0
+
+
+def test_serve_binds_loopback_and_serves_the_console():
+    process = subprocess.Popen(
+        [*ductbot_command(), "serve", "--port", "0"],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        line = ""
+        for line in process.stdout:
+            if "http://" in line:
+                break
+        match = re.search(r"http://(127\.0\.0\.1):(\d+)", line)
+        assert match, f"no loopback URL printed: {line!r}"
+        with urllib.request.urlopen(f"http://127.0.0.1:{match.group(2)}/", timeout=10) as page:
+            assert page.status == 200
+            assert b"<html" in page.read().lower()
+    finally:
+        process.terminate()
+        process.wait(timeout=20)
