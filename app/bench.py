@@ -69,13 +69,14 @@ def bare_rk4_step(robot: DuctRobot, substeps: int, dt_s: float) -> Callable[[], 
     tau = np.array([0.5, -0.3, 0.2, 1.0, 0.4])
     x = np.array([0.1, -0.2, 0.3, 0, 0, 0.2, 0.5, -0.3, 1.0, 2.0, 1.0, 0.0, 3.0])
     h = dt_s / substeps
+    lower = np.tril_indices(model.nv, -1)
 
     def f(x):
         q_pin[root : root + 4] = (x[0], x[1], np.cos(x[2]), np.sin(x[2]))
         q_pin[arm_q] = x[5:8]
         dq1 = x[8:13]
         M = pin.crba(model, data, q_pin)
-        M = np.triu(M) + np.triu(M, 1).T
+        M[lower] = M.T[lower]
         nle = pin.nonLinearEffects(model, data, q_pin, S_v @ dq1)
         ddq1 = dposv(S_v.T @ M @ S_v, tau - S_v.T @ nle)[1]
         v = r / 2 * (dq1[0] + dq1[1])

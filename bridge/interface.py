@@ -21,10 +21,10 @@ class PlantDivergedError(RuntimeError):
     """The simulated state became non-finite; the plant kept its last finite state."""
 
 
-def _frozen(array, shape: tuple[int, ...]) -> np.ndarray:
+def _frozen(name: str, array, shape: tuple[int, ...]) -> np.ndarray:
     out = np.array(array, dtype=float)
     if out.shape != shape:
-        raise ValueError(f"expected shape {shape}, got {out.shape}")
+        raise ValueError(f"{name} must have shape {shape}, got {out.shape}")
     out.setflags(write=False)
     return out
 
@@ -46,9 +46,9 @@ class RobotState:
 
     def __post_init__(self):
         object.__setattr__(self, "t_s", float(self.t_s))
-        object.__setattr__(self, "base_pose", _frozen(self.base_pose, (3,)))
-        object.__setattr__(self, "q1", _frozen(self.q1, (5,)))
-        object.__setattr__(self, "dq1", _frozen(self.dq1, (5,)))
+        object.__setattr__(self, "base_pose", _frozen("base_pose", self.base_pose, (3,)))
+        object.__setattr__(self, "q1", _frozen("q1", self.q1, (5,)))
+        object.__setattr__(self, "dq1", _frozen("dq1", self.dq1, (5,)))
 
     @property
     def q(self) -> np.ndarray:
