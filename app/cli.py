@@ -15,7 +15,6 @@ import argparse
 import sys
 
 NOT_YET = {  # sub-command: (issue, what it brings)
-    "headless": ("#3", "the RBF adaptive robust controller and the headless mode"),
     "robot": ("#6", "the Zenoh bridge"),
 }
 
@@ -29,6 +28,43 @@ def _add_serve(sub) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8080, help="port (default 8080; 0 = any free)")
     p.add_argument("--layout", default=None, help="duct layout JSON (default: packaged layout)")
+
+
+def _add_headless(sub) -> None:
+    p = sub.add_parser(
+        "headless",
+        help="run the control loop without a browser",
+        description="Run a scenario's closed loop at a fixed control rate against "
+        "the simulated plant; write metrics.json, log.mcap and the "
+        "paper's figures. Exit 0 completed, 1 diverged, 2 bad input.",
+    )
+    p.add_argument("--scenario", default="paper", help="'paper' or a scenario .toml file")
+    p.add_argument("--out", default=None, help="output directory (default runs/<scenario>)")
+    p.add_argument(
+        "--controller",
+        choices=("arc", "baseline"),
+        default=None,
+        help="override the scenario's controller",
+    )
+    p.add_argument(
+        "--disturbance",
+        choices=("on", "off"),
+        default=None,
+        help="override d(t): off = none, on = the scenario's (or the paper's)",
+    )
+    p.add_argument("--rate", type=float, default=None, help="control rate [Hz] override")
+    p.add_argument("--substeps", type=int, default=None, help="plant RK4 sub-steps override")
+    p.add_argument(
+        "--compare",
+        action="store_true",
+        help="run ARC and the baseline, with and without d(t); print one table",
+    )
+    p.add_argument(
+        "--no-overlay",
+        action="store_true",
+        help="skip the companion run with d(t) toggled that the figures overlay",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def _add_bench(sub) -> None:
@@ -51,11 +87,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     _add_serve(sub)
-    for name, what in (
-        ("headless", "run the control loop without a browser"),
-        ("robot", "serve the robot side of the Zenoh wire"),
-    ):
-        sub.add_parser(name, help=f"{what} (arrives with issue {NOT_YET[name][0]})")
+    _add_headless(sub)
+    sub.add_parser(
+        "robot",
+        help=f"serve the robot side of the Zenoh wire (arrives with issue {NOT_YET['robot'][0]})",
+    )
     _add_bench(sub)
     _add_describe(sub)
     return parser
@@ -72,6 +108,10 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
+    if args.command == "headless":
+        from app.headless import main as headless_main
+
+        return headless_main(args)
     if args.command == "serve":
         from app.console import serve
 

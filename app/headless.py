@@ -1,0 +1,416 @@
+"""`ductbot headless`: the control loop with no browser — metrics, figures and a log out.
+
+The same `ControlLoop`, controller, plant and reference code as the console, stepped as fast as
+the machine allows at a fixed control period (sim time, not wall time).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from app.loop import ControlLoop
+from app.scenario import Scenario
+from bridge.interface import PlantDivergedError, RobotState
+from bridge.sim_plant import SimulatedPlant
+from controller.law import AdaptiveRobustController
+from controller.rbf import PaperSigmoidNetwork, RBFNetwork
+from controller.stability import StabilityReport, check_gains, require_stable
+from robot_description import Q1_JOINT_NAMES, DuctRobot
+
+SIGNALS5 = ("q1", "dq1", "q1d", "dq1d", "ddq1d", "e", "x2", "tau", "f_hat", "d_hat")
+
+
+@dataclass
+class Run:
+    """Everything one run recorded, one row per control period."""
+
+    scenario: Scenario
+    t: np.ndarray
+    q: np.ndarray  # (n, 6)
+    dq: np.ndarray  # (n, 6)
+    signals: dict[str, np.ndarray]  # SIGNALS5 → (n, 5)
+    weight_norm: np.ndarray
+    saturated: np.ndarray  # (n, 5) bool
+    stability: StabilityReport
+    diverged: bool = False
+    divergence_reason: str = ""
+    wall_s: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+
+def build_controller(scenario: Scenario, nominal: DuctRobot) -> AdaptiveRobustController:
+    arc = scenario.controller == "arc"
+    net_cfg = scenario.network
+    network = None
+    if arc:
+        if net_cfg.inputs == "paper-sigmoid":
+            network = PaperSigmoidNetwork(n_hidden=net_cfg.n_hidden)
+        else:
+            span = scenario.reference_period_s or scenario.duration_s
+            network = RBFNetwork.along_reference(
+                scenario.reference,
+                span,
+                n_hidden=net_cfg.n_hidden,
+                inputs=net_cfg.inputs,
+                width_factor=net_cfg.width_factor,
+                wheel_radius_m=nominal.wheel_radius_m,
+                wheel_separation_m=nominal.wheel_separation_m,
+            )
+    return AdaptiveRobustController(
+        network,
+        nominal,
+        rate_hz=scenario.rate_hz,
+        use_network=arc,
+        use_robust=arc,
+        discretisation=scenario.discretisation,
+        prediction_fraction=scenario.prediction_fraction,
+    )
+
+
+def max_feature_energy(controller: AdaptiveRobustController, scenario: Scenario) -> float:
+    """max ‖σ‖² along the reference (the network's largest learning gain per unit K1)."""
+    network = controller.network
+    if network is None:
+        return 0.0
+    span = scenario.reference_period_s or scenario.duration_s
+    best = 0.0
+    for t in np.linspace(0.0, span, 400, endpoint=False):
+        s = scenario.reference.sample(float(t))
+        u = (
+            np.concatenate([s.q1d, s.dq1d])
+            if network.inputs == "reference"
+            else np.concatenate([np.zeros(3), s.q1d[2:], np.zeros(3), s.dq1d[2:], s.q1d, s.dq1d])
+        )
+        best = max(best, float(np.sum(network.features(u) ** 2)))
+    return best
+
+
+def stability_of(
+    scenario: Scenario, controller: AdaptiveRobustController, nominal: DuctRobot
+) -> StabilityReport:
+    arc = scenario.controller == "arc"
+    span = scenario.reference_period_s or scenario.duration_s
+    learning = scenario.gains.K1 * max_feature_energy(controller, scenario) if arc else 0.0
+    return check_gains(
+        scenario.gains,
+        scenario.rate_hz,
+        nominal,
+        scenario.reference,
+        span,
+        prediction_fraction=controller.prediction_fraction,
+        robust=arc,
+        learning_gain=learning,
+    )
+
+
+def initial_state(scenario: Scenario) -> RobotState:
+    """The scenario's initial state; by default at rest at q1 = q1d(0), platform at the origin."""
+    q1d0 = scenario.reference.sample(0.0).q1d
+    base = scenario.initial_base_pose if scenario.initial_base_pose is not None else np.zeros(3)
+    q1 = scenario.initial_q1 if scenario.initial_q1 is not None else q1d0
+    dq1 = scenario.initial_dq1 if scenario.initial_dq1 is not None else np.zeros(5)
+    return RobotState(0.0, base, q1, dq1)
+
+
+def simulate(scenario: Scenario, *, progress: bool = False) -> Run:
+    """Run the scenario's closed loop. Raises UnstableGains before running if the stability
+    check refuses the gains at the scenario's rate."""
+    nominal = DuctRobot.load()
+    controller = build_controller(scenario, nominal)
+    stability = require_stable(stability_of(scenario, controller, nominal))
+
+    plant_robot = DuctRobot.load(payload_kg=scenario.payload_kg, mass_scale=scenario.mass_scale)
+    plant = SimulatedPlant(
+        plant_robot,
+        friction=scenario.friction_model(plant_robot),
+        disturbance=scenario.disturbance,
+        substeps=scenario.plant_substeps,
+        measurement_noise=scenario.noise,
+        seed=scenario.seed,
+        initial_state=initial_state(scenario),
+    )
+    loop = ControlLoop(plant, controller, scenario.gains, scenario.reference)
+    dt = 1.0 / scenario.rate_hz
+    n = round(scenario.duration_s * scenario.rate_hz)
+    t = np.arange(n) * dt
+    q = np.full((n, 6), np.nan)
+    dq = np.full((n, 6), np.nan)
+    sig = {name: np.full((n, 5), np.nan) for name in SIGNALS5}
+    weight_norm = np.full(n, np.nan)
+    saturated = np.zeros((n, 5), dtype=bool)
+    changes = list(scenario.changes)
+    run = Run(scenario, t, q, dq, sig, weight_norm, saturated, stability)
+
+    bar = _progress(n, scenario.name, scenario.controller) if progress else None
+    started = time.perf_counter()
+    k = 0
+    try:
+        for k in range(n):
+            while changes and changes[0].time_s <= t[k]:
+                change = changes.pop(0)
+                plant.robot.set_inertial_uncertainty(
+                    payload_kg=change.payload_kg, mass_scale=change.mass_scale
+                )
+            tick = loop.tick(t[k])
+            m, r, o = tick.measured, tick.ref, tick.output
+            q[k] = m.q
+            dq[k, :3] = nominal.base_velocity(m.base_pose[2], m.dq1)
+            dq[k, 3:] = m.dq1[2:]
+            for name, value in (
+                ("q1", m.q1),
+                ("dq1", m.dq1),
+                ("q1d", r.q1d),
+                ("dq1d", r.dq1d),
+                ("ddq1d", r.ddq1d),
+                ("e", o.e),
+                ("x2", o.x2),
+                ("tau", o.tau_cmd_Nm),
+                ("f_hat", o.f_hat_Nm),
+                ("d_hat", o.d_hat_Nm),
+            ):
+                sig[name][k] = value
+            weight_norm[k] = o.weight_norm
+            saturated[k] = o.saturated
+            if not np.all(np.abs(o.e) <= scenario.divergence_bound_rad):
+                joint = int(np.argmax(np.abs(o.e)))
+                raise PlantDivergedError(
+                    f"tracking error of {Q1_JOINT_NAMES[joint]} reached {o.e[joint]:.3g} rad at "
+                    f"t = {t[k]:.3f} s (bound ±{scenario.divergence_bound_rad:g} rad)"
+                )
+            plant.step(dt)
+            if bar is not None and k % 500 == 499:
+                bar.update(500)
+    except PlantDivergedError as error:
+        run.diverged, run.divergence_reason = True, str(error)
+        keep = slice(0, k + 1)
+        run.t, run.q, run.dq = t[keep], q[keep], dq[keep]
+        run.signals = {name: value[keep] for name, value in sig.items()}
+        run.weight_norm, run.saturated = weight_norm[keep], saturated[keep]
+    finally:
+        run.wall_s = time.perf_counter() - started
+        if bar is not None:
+            bar.close()
+    return run
+
+
+def _progress(total: int, name: str, controller: str):
+    from tqdm import tqdm
+
+    return tqdm(
+        total=total,
+        desc=f"{name} {controller}",
+        unit="tick",
+        unit_scale=True,
+        file=sys.stderr,
+        leave=False,
+        mininterval=0.5,
+    )
+
+
+def _rms(x: np.ndarray) -> list[float]:
+    return np.sqrt(np.mean(x**2, axis=0)).tolist() if len(x) else [float("nan")] * x.shape[1]
+
+
+def metrics(run: Run) -> dict:
+    """metrics.json for one run (errors in rad, per joint in q1 order)."""
+    s = run.scenario
+    e = run.signals["e"]
+    after = e[run.t >= s.transient_s]
+    duration = float(run.t[-1] + 1.0 / s.rate_hz) if len(run.t) else 0.0
+    return {
+        "controller": s.controller,
+        "scenario": s.name,
+        "disturbance": s.disturbance_kind,
+        "friction": s.friction_kind,
+        "rate_hz": s.rate_hz,
+        "plant_substeps": s.plant_substeps,
+        "duration_s": duration,
+        "transient_s": s.transient_s,
+        "joints": list(Q1_JOINT_NAMES),
+        "rms_error": _rms(e),
+        "max_error": np.max(np.abs(e), axis=0).tolist(),
+        "rms_error_after_transient": _rms(after),
+        "max_error_after_transient": (
+            np.max(np.abs(after), axis=0).tolist() if len(after) else [float("nan")] * 5
+        ),
+        "max_abs_torque": np.max(np.abs(run.signals["tau"]), axis=0).tolist(),
+        "saturated_fraction": float(np.mean(np.any(run.saturated, axis=1))),
+        "weight_norm_final": float(run.weight_norm[-1]),
+        "weight_norm_max": float(np.max(run.weight_norm)),
+        "diverged": run.diverged,
+        "divergence_reason": run.divergence_reason,
+        "stability_spectral_radius": run.stability.spectral_radius,
+        "gains": s.gains.to_dict(),
+        "discretisation": s.discretisation,
+        "prediction_fraction": s.prediction_fraction,
+        "wall_s": run.wall_s,
+        "real_time_factor": duration / run.wall_s if run.wall_s > 0 else float("nan"),
+    }
+
+
+def write_log(run: Run, path: Path) -> int:
+    from app.recording import McapRecorder
+
+    with McapRecorder(
+        path,
+        metadata={
+            "scenario": run.scenario.name,
+            "controller": run.scenario.controller,
+            "disturbance": run.scenario.disturbance_kind,
+        },
+    ) as rec:
+        for k in range(len(run.t)):
+            record = {"t": float(run.t[k]), "q": run.q[k], "dq": run.dq[k]}
+            for name in SIGNALS5:
+                record[name] = run.signals[name][k]
+            record["tau"] = run.signals["tau"][k]
+            record["weight_norm"] = float(run.weight_norm[k])
+            record["saturated"] = run.saturated[k].tolist()
+            rec.write(record)
+        return rec.count
+
+
+def write_outputs(run: Run, out_dir: Path, *, companion: Run | None = None) -> dict:
+    """metrics.json, log.mcap and the figures; returns the metrics."""
+    from app.figures import write_figures
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    result = metrics(run)
+    if companion is not None:
+        result["companion"] = {
+            k: metrics(companion)[k]
+            for k in (
+                "disturbance",
+                "rms_error_after_transient",
+                "max_error_after_transient",
+                "diverged",
+            )
+        }
+    write_log(run, out_dir / "log.mcap")
+    result["figures"] = write_figures(run, out_dir, companion=companion)
+    (out_dir / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
+# ----------------------------------------------------------------------------- command line
+def preflight(scenario: Scenario) -> StabilityReport:
+    """The stability check alone: raises UnstableGains if the run would be refused."""
+    nominal = DuctRobot.load()
+    return require_stable(stability_of(scenario, build_controller(scenario, nominal), nominal))
+
+
+def _variant(scenario: Scenario, controller: str, disturbance: str) -> Scenario:
+    return scenario.with_overrides(controller=controller, disturbance=disturbance)
+
+
+def _toggled(scenario: Scenario) -> Scenario:
+    return scenario.with_overrides(
+        disturbance="on" if scenario.disturbance_kind == "none" else "off"
+    )
+
+
+def compare_table(results: dict[str, dict]) -> str:
+    """ARC vs baseline, with and without d(t): RMS after the transient, per joint [rad]."""
+    rows = [
+        (
+            "joint",
+            "baseline d on",
+            "ARC d on",
+            "ARC/base",
+            "baseline d off",
+            "ARC d off",
+            "ARC on/off",
+        )
+    ]
+    rms = {k: v["rms_error_after_transient"] for k, v in results.items()}
+    for j, name in enumerate(Q1_JOINT_NAMES):
+        b_on, a_on = rms["baseline-on"][j], rms["arc-on"][j]
+        b_off, a_off = rms["baseline-off"][j], rms["arc-off"][j]
+        rows.append(
+            (
+                name,
+                f"{b_on:.3e}",
+                f"{a_on:.3e}",
+                f"{a_on / b_on:.3f}",
+                f"{b_off:.3e}",
+                f"{a_off:.3e}",
+                f"{a_on / a_off:.2f}",
+            )
+        )
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
+    extra = [
+        f"{k}: max |τ| {np.round(v['max_abs_torque'], 1).tolist()} N·m, saturated "
+        f"{100 * v['saturated_fraction']:.1f} %, ‖Ŵ‖ final {v['weight_norm_final']:.1f}, "
+        f"diverged {v['diverged']}, real time ×{v['real_time_factor']:.1f}"
+        for k, v in results.items()
+    ]
+    return "\n".join(lines + [""] + extra)
+
+
+def main(args) -> int:
+    """Entry point of `ductbot headless` (args from app.cli)."""
+    from app.scenario import ScenarioError, load_scenario
+    from controller.exceptions import ControllerError
+
+    try:
+        scenario = load_scenario(args.scenario)
+        scenario = scenario.with_overrides(
+            controller=args.controller,
+            disturbance=args.disturbance,
+            rate_hz=args.rate,
+            plant_substeps=args.substeps,
+        )
+        if args.compare:
+            variants = {
+                f"{c}-{d}": _variant(scenario, c, d)
+                for c in ("arc", "baseline")
+                for d in ("on", "off")
+            }
+        else:
+            variants = {"run": scenario}
+        for variant in variants.values():
+            preflight(variant)
+    except (ScenarioError, ControllerError) as error:
+        print(f"ductbot headless: {error}", file=sys.stderr)
+        return 2
+
+    out = Path(args.out) if args.out else Path("runs") / scenario.name
+    progress = not args.quiet
+    if args.compare:
+        runs = {key: simulate(v, progress=progress) for key, v in variants.items()}
+        results = {}
+        for key, run in runs.items():
+            controller, disturbance = key.split("-")
+            other = runs[f"{controller}-{'off' if disturbance == 'on' else 'on'}"]
+            results[key] = write_outputs(run, out / key, companion=other)
+        table = compare_table(results)
+        print(table)
+        (out / "compare.json").write_text(json.dumps(results, indent=2) + "\n")
+        (out / "compare.txt").write_text(table + "\n")
+        print(f"\nwrote {out}/<controller>-<on|off>/ and {out}/compare.json")
+        return 1 if any(r["diverged"] for r in results.values()) else 0
+
+    run = simulate(scenario, progress=progress)
+    companion = None if args.no_overlay else simulate(_toggled(scenario), progress=progress)
+    result = write_outputs(run, out, companion=companion)
+    rms = np.array(result["rms_error_after_transient"])
+    print(
+        f"{scenario.name}: {scenario.controller}, d(t) {scenario.disturbance_kind}, "
+        f"{scenario.rate_hz:g} Hz, {result['duration_s']:g} s in {result['wall_s']:.1f} s "
+        f"(×{result['real_time_factor']:.1f} real time)"
+    )
+    print(
+        f"RMS error after {scenario.transient_s:g} s [rad]: "
+        + ", ".join(f"{n} {v:.2e}" for n, v in zip(Q1_JOINT_NAMES, rms, strict=True))
+    )
+    if run.diverged:
+        print(f"DIVERGED: {run.divergence_reason}")
+    print(f"wrote {out}/metrics.json, log.mcap and {len(result['figures'])} figures")
+    return 1 if run.diverged else 0

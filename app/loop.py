@@ -1,0 +1,65 @@
+"""The control loop's one period, shared by `ductbot headless` and the console.
+
+    measured = robot.read_state()
+    ref      = reference.sample(t)
+    state, output = controller.step(state, gains, measured, ref)
+    robot.send_torque(output.tau_cmd_Nm)
+
+The loop owns the controller state and the current gains; `set_gains` swaps in a new, already
+validated `Gains` object, which the next tick picks up (a single reference assignment, atomic in
+CPython, so a GUI thread may call it while the loop runs).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from bridge.interface import RobotInterface, RobotState
+from controller.gains import Gains
+from controller.law import AdaptiveRobustController, ControllerState, ControlOutput
+from controller.reference import Reference, ReferenceSample
+
+
+@dataclass(frozen=True)
+class Tick:
+    """What one period measured, wanted and commanded."""
+
+    t_s: float
+    measured: RobotState
+    ref: ReferenceSample
+    output: ControlOutput
+
+
+class ControlLoop:
+    def __init__(
+        self,
+        robot: RobotInterface,
+        controller: AdaptiveRobustController,
+        gains: Gains,
+        reference: Reference,
+    ):
+        self.robot = robot
+        self.controller = controller
+        self.reference = reference
+        self._gains = gains
+        self.state: ControllerState = controller.initial_state()
+
+    @property
+    def gains(self) -> Gains:
+        return self._gains
+
+    def set_gains(self, gains: Gains) -> None:
+        if not isinstance(gains, Gains):
+            raise TypeError(f"gains must be a Gains, got {type(gains).__name__}")
+        self._gains = gains
+
+    def reset_weights(self) -> None:
+        """Ŵ = 0 and ∫x2 = 0: the network starts learning afresh."""
+        self.state = self.controller.initial_state()
+
+    def tick(self, t_s: float) -> Tick:
+        measured = self.robot.read_state()
+        ref = self.reference.sample(t_s)
+        self.state, output = self.controller.step(self.state, self._gains, measured, ref)
+        self.robot.send_torque(output.tau_cmd_Nm)
+        return Tick(t_s, measured, ref, output)

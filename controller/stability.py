@@ -1,0 +1,140 @@
+"""Sampled-data stability of the control loop: are these gains safe at this control rate?
+
+The loop is linearised about the reference. With the computed-torque part of eq. (8) cancelling the
+nominal dynamics, the tracking error obeys M̄(q) ë = −τ̄ between samples, τ̄ held over each period h
+(zero-order hold). The law's linear part, eq. (15):
+    τ̄ = x1 + K_v x2 + P_eff ∫x2,      K_v = Λ + K_d/δ,      P_eff = P + K1 max‖σ‖²,
+- d̂ = K_d x2/(‖x2‖ + δ) is taken at its largest gain, K_d/δ at x2 = 0 (the network shrinks ‖x2‖, so
+  a working network drives the robust term towards this gain; NOTES.md);
+- the network's learning acts on f̂ = Ŵᵀσ like integral action on x2 with gain K1‖σ‖²
+  (d f̂/dt = K1 ‖σ‖² x2 for slowly moving σ, leakage off at x2 = 0), taken at its largest ‖σ‖²;
+- with the predictive discretisation, x1 and K_v x2 are evaluated at the nominal prediction θh
+  ahead (`controller.law.auxiliary_torque`), which is linear in the state and included exactly.
+The per-period map of the error state s = (e, ė, ∫x2) (15 numbers) is then exact for the linear
+model, s⁺ = Φ(M̄) s; the loop is accepted if the spectral radius ρ(Φ) < 1 at every configuration
+sampled along the reference, with a margin stated as a slowest decay rate −ln(ρ)·f ≥ σ_min
+[1/s] (a margin on ρ itself would depend on the rate f). Ignored: C̄ (small at the reference's speeds), the
+friction and disturbance (inputs, not feedback), the mismatch between nominal and real masses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from controller.exceptions import UnstableGains
+from controller.gains import Gains
+from controller.reference import Reference
+from robot_description import DuctRobot
+
+MIN_DECAY_RATE_PER_S = 0.01  # σ_min: the slowest mode must decay at least this fast
+N_CONFIGURATIONS = 48
+
+
+def period_map(
+    M_bar: np.ndarray,
+    gains: Gains,
+    dt_s: float,
+    *,
+    horizon_s: float,
+    robust: bool,
+    learning_gain: float,
+) -> np.ndarray:
+    """Φ (15, 15): s⁺ = Φ s for s = (e, ė, ∫x2), one period dt_s of the linearised loop.
+
+    horizon_s: θh of the predictive discretisation (0 = explicit). learning_gain: K1 max‖σ‖²
+    (0 without the network). robust: include K_d/δ.
+    """
+    n = 5
+    identity = np.eye(n)
+    K_v = gains.Lambda + (gains.K_d / gains.delta if robust else 0.0)
+    K_e = 1.0 + gains.alpha * K_v
+    P_eff = gains.P + learning_gain
+    M_inv = np.linalg.inv(M_bar)
+    th = horizon_s
+    # τ̄ = T⁻¹ (K_e (e + θh ė) + K_v ė + P_eff z), T = I + D M̄⁻¹ (auxiliary_torque's solve).
+    T = identity + np.diag(0.5 * K_e * th**2 + K_v * th) @ M_inv
+    feedback = np.linalg.solve(
+        T, np.hstack([np.diag(K_e), np.diag(K_e * th + K_v), np.diag(P_eff)])
+    )
+    Phi = np.zeros((3 * n, 3 * n))
+    Phi[0:n, 0:n] = identity
+    Phi[0:n, n : 2 * n] = dt_s * identity
+    Phi[0:n] -= 0.5 * dt_s**2 * M_inv @ feedback
+    Phi[n : 2 * n, n : 2 * n] = identity
+    Phi[n : 2 * n] -= dt_s * M_inv @ feedback
+    Phi[2 * n :, 0:n] = dt_s * gains.alpha * identity
+    Phi[2 * n :, n : 2 * n] = dt_s * identity
+    Phi[2 * n :, 2 * n :] = identity
+    return Phi
+
+
+@dataclass(frozen=True)
+class StabilityReport:
+    rate_hz: float
+    spectral_radius: float
+    worst_time_s: float  # where along the reference ρ was largest
+    min_decay_rate_per_s: float = MIN_DECAY_RATE_PER_S
+
+    @property
+    def decay_rate_per_s(self) -> float:
+        """−ln(ρ)·f [1/s]: how fast the slowest mode decays (negative: it grows)."""
+        return -float(np.log(self.spectral_radius)) * self.rate_hz
+
+    @property
+    def stable(self) -> bool:
+        return self.decay_rate_per_s >= self.min_decay_rate_per_s
+
+    def reason(self) -> str:
+        verdict = "stable" if self.stable else "UNSTABLE"
+        return (
+            f"{verdict} at {self.rate_hz:g} Hz: the sampled loop linearised about the "
+            f"reference has spectral radius {self.spectral_radius:.6f} (slowest mode decays "
+            f"at {self.decay_rate_per_s:.3g}/s, required ≥ {self.min_decay_rate_per_s:g}/s), "
+            f"worst at t = {self.worst_time_s:.2f} s of the reference"
+        )
+
+
+def check_gains(
+    gains: Gains,
+    rate_hz: float,
+    nominal: DuctRobot,
+    reference: Reference,
+    duration_s: float,
+    *,
+    prediction_fraction: float,
+    robust: bool,
+    learning_gain: float,
+    min_decay_rate_per_s: float = MIN_DECAY_RATE_PER_S,
+) -> StabilityReport:
+    """ρ(Φ) over configurations sampled along the reference over [0, duration_s)."""
+    dt_s = 1.0 / rate_hz
+    r, R = nominal.wheel_radius_m, nominal.wheel_separation_m
+    worst, worst_t = 0.0, 0.0
+    for t in np.linspace(0.0, duration_s, N_CONFIGURATIONS, endpoint=False):
+        sample = reference.sample(float(t))
+        theta = r / R * (sample.q1d[1] - sample.q1d[0])  # heading does not change M̄
+        q = np.concatenate([[0.0, 0.0, theta], sample.q1d[2:]])
+        Phi = period_map(
+            nominal.mass_matrix(q),
+            gains,
+            dt_s,
+            horizon_s=prediction_fraction * dt_s,
+            robust=robust,
+            learning_gain=learning_gain,
+        )
+        rho = float(np.max(np.abs(np.linalg.eigvals(Phi))))
+        if rho > worst:
+            worst, worst_t = rho, float(t)
+    return StabilityReport(float(rate_hz), worst, worst_t, min_decay_rate_per_s)
+
+
+def require_stable(report: StabilityReport) -> StabilityReport:
+    """Return the report if stable; raise UnstableGains with its reason otherwise."""
+    if not report.stable:
+        raise UnstableGains(
+            report.reason() + ": refused before reaching the loop; lower Λ, K_d/δ "
+            "or K1, or raise the control rate"
+        )
+    return report
