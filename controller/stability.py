@@ -13,8 +13,9 @@ nominal dynamics, the tracking error obeys M̄(q) ë = −τ̄ between samples, 
 The per-period map of the error state s = (e, ė, ∫x2) (15 numbers) is then exact for the linear
 model, s⁺ = Φ(M̄) s; the loop is accepted if the spectral radius ρ(Φ) < 1 at every configuration
 sampled along the reference, with a margin stated as a slowest decay rate −ln(ρ)·f ≥ σ_min
-[1/s] (a margin on ρ itself would depend on the rate f). Ignored: C̄ (small at the reference's speeds), the
-friction and disturbance (inputs, not feedback), the mismatch between nominal and real masses.
+[1/s] (a margin on ρ itself would depend on the rate f). Ignored: C̄ (small at the reference's
+speeds), the friction and disturbance (inputs, not feedback), the mismatch between nominal and
+real masses.
 """
 
 from __future__ import annotations
