@@ -384,18 +384,7 @@ def main(args) -> int:
     out = Path(args.out) if args.out else Path("runs") / scenario.name
     progress = not args.quiet
     if args.compare:
-        runs = {key: simulate(v, progress=progress) for key, v in variants.items()}
-        results = {}
-        for key, run in runs.items():
-            controller, disturbance = key.split("-")
-            other = runs[f"{controller}-{'off' if disturbance == 'on' else 'on'}"]
-            results[key] = write_outputs(run, out / key, companion=other)
-        table = compare_table(results)
-        print(table)
-        (out / "compare.json").write_text(json.dumps(results, indent=2) + "\n")
-        (out / "compare.txt").write_text(table + "\n")
-        print(f"\nwrote {out}/<controller>-<on|off>/ and {out}/compare.json")
-        return 1 if any(r["diverged"] for r in results.values()) else 0
+        return _compare(scenario, variants, out)
 
     run = simulate(scenario, progress=progress)
     companion = None if args.no_overlay else simulate(_toggled(scenario), progress=progress)
@@ -414,3 +403,91 @@ def main(args) -> int:
         print(f"DIVERGED: {run.divergence_reason}")
     print(f"wrote {out}/metrics.json, log.mcap and {len(result['figures'])} figures")
     return 1 if run.diverged else 0
+
+
+ROBUSTNESS_RATES_HZ = (250.0, 500.0, 2000.0)
+
+
+def _simulate_quietly(scenario: Scenario) -> Run:
+    return simulate(scenario, progress=False)
+
+
+def simulate_many(scenarios: dict[str, Scenario]) -> dict[str, Run]:
+    """Run several scenarios on all cores (one process each); results by key."""
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    workers = max(1, min(len(scenarios), os.cpu_count() or 1))
+    if workers == 1:
+        return {key: _simulate_quietly(s) for key, s in scenarios.items()}
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = {key: pool.submit(_simulate_quietly, s) for key, s in scenarios.items()}
+        runs = {}
+        for key, future in futures.items():
+            runs[key] = future.result()
+            print(f"  {key}: done in {runs[key].wall_s:.1f} s", file=sys.stderr, flush=True)
+        return runs
+
+
+def robustness(scenario: Scenario) -> tuple[dict[str, Scenario], dict[str, str]]:
+    """ARC with d(t) at other rates and with 4 plant sub-steps; rates whose stability check
+    refuses the gains are reported, not run."""
+    from controller.exceptions import UnstableGains
+
+    arc = _variant(scenario, "arc", "on")
+    runs, refused = {}, {}
+    for rate in ROBUSTNESS_RATES_HZ:
+        variant = arc.with_overrides(rate_hz=rate)
+        try:
+            preflight(variant)
+            runs[f"arc-on-{rate:g}Hz"] = variant
+        except UnstableGains as error:
+            refused[f"arc-on-{rate:g}Hz"] = str(error)
+    runs[f"arc-on-{arc.plant_substeps * 2}substeps"] = arc.with_overrides(
+        plant_substeps=arc.plant_substeps * 2
+    )
+    return runs, refused
+
+
+def robustness_table(base: dict, results: dict[str, dict], refused: dict[str, str]) -> str:
+    lines = [
+        "robustness (ARC with d(t)): RMS after the transient [rad], ratio to the "
+        f"{base['rate_hz']:g} Hz / {base['plant_substeps']}-sub-step run"
+    ]
+    reference = np.array(base["rms_error_after_transient"])
+    for key, result in results.items():
+        rms = np.array(result["rms_error_after_transient"])
+        lines.append(
+            f"  {key:18s} "
+            + " ".join(f"{v:.3e}" for v in rms)
+            + "   ratio "
+            + " ".join(f"{v:.2f}" for v in rms / reference)
+            + f"   diverged {result['diverged']}, saturated "
+            f"{100 * result['saturated_fraction']:.1f} %"
+        )
+    for key, reason in refused.items():
+        lines.append(f"  {key:18s} refused by the stability check: {reason}")
+    return "\n".join(lines)
+
+
+def _compare(scenario: Scenario, variants: dict[str, Scenario], out: Path) -> int:
+    extra, refused = robustness(scenario)
+    print(f"running {len(variants) + len(extra)} simulations...", file=sys.stderr, flush=True)
+    runs = simulate_many({**variants, **extra})
+    results = {}
+    for key in variants:
+        controller, disturbance = key.split("-")
+        other = runs[f"{controller}-{'off' if disturbance == 'on' else 'on'}"]
+        results[key] = write_outputs(runs[key], out / key, companion=other)
+    extra_results = {key: metrics(runs[key]) for key in extra}
+    table = (
+        compare_table(results)
+        + "\n\n"
+        + robustness_table(results["arc-on"], extra_results, refused)
+    )
+    print(table)
+    report = {**results, "robustness": extra_results, "refused": refused}
+    (out / "compare.json").write_text(json.dumps(report, indent=2) + "\n")
+    (out / "compare.txt").write_text(table + "\n")
+    print(f"\nwrote {out}/<controller>-<on|off>/, {out}/compare.json and compare.txt")
+    return 1 if any(r["diverged"] for r in [*results.values(), *extra_results.values()]) else 0
