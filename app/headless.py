@@ -69,7 +69,6 @@ def build_controller(scenario: Scenario, nominal: DuctRobot) -> AdaptiveRobustCo
         use_network=arc,
         use_robust=arc,
         discretisation=scenario.discretisation,
-        prediction_fraction=scenario.prediction_fraction,
     )
 
 
@@ -103,9 +102,10 @@ def stability_of(
         nominal,
         scenario.reference,
         span,
-        prediction_fraction=controller.prediction_fraction,
         robust=arc,
         learning_gain=learning,
+        discretisation=controller.discretisation,
+        step_gain_limit=controller.step_gain_limit,
     )
 
 
@@ -248,7 +248,6 @@ def metrics(run: Run) -> dict:
         "stability_spectral_radius": run.stability.spectral_radius,
         "gains": s.gains.to_dict(),
         "discretisation": s.discretisation,
-        "prediction_fraction": s.prediction_fraction,
         "wall_s": run.wall_s,
         "real_time_factor": duration / run.wall_s if run.wall_s > 0 else float("nan"),
     }

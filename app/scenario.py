@@ -26,6 +26,7 @@ from bridge.disturbance import (
 from bridge.friction import CoulombViscousFriction, NoFriction, PaperFriction
 from controller.exceptions import ControllerError
 from controller.gains import Gains, preset
+from controller.law import DISCRETISATIONS
 from controller.reference import PaperReference, SinusoidReference
 from robot_description import DuctRobot
 
@@ -140,7 +141,6 @@ class Scenario:
     controller: str  # arc | baseline
     gains: Gains
     discretisation: str
-    prediction_fraction: float
     network: NetworkConfig
     reference: Any
     reference_period_s: float | None
@@ -292,8 +292,7 @@ def parse_scenario(data: dict, *, name: str, source: str = "") -> Scenario:
     ctl = top.table("controller")
     kind = ctl.choice("kind", "arc", ("arc", "baseline"))
     gains = _gains(ctl)
-    discretisation = ctl.choice("discretisation", "predictive", ("predictive", "explicit"))
-    fraction = ctl.number("prediction_fraction", 0.5, 0.0, 2.0)
+    discretisation = ctl.choice("discretisation", "gain-limited", DISCRETISATIONS)
     ctl.done()
 
     net = top.table("network")
@@ -352,7 +351,6 @@ def parse_scenario(data: dict, *, name: str, source: str = "") -> Scenario:
         controller=kind,
         gains=gains,
         discretisation=discretisation,
-        prediction_fraction=fraction,
         network=network,
         reference=reference,
         reference_period_s=period,

@@ -94,16 +94,19 @@ class Gains:
         return hash(repr(self.to_dict()))
 
 
-# Sec. 5.1 (simulation): α, μ, Λ, P. The simulation gives no K_d: Sec. 5.2's is used.
-# δ and K1 are ductbot's (the paper has δ = 0 and an unusable K1); see README "Controller".
+# Sec. 5.1 (simulation): α, μ, Λ, P. The simulation gives no K_d: Sec. 5.2's is used. The paper
+# has δ = 0 (d̂ = K_d x2/‖x2‖, which chatters) and K1 = random('unif', 0, 0.5, 5, 15), which does
+# not fit eq. (18): δ = 2 (the thinnest layer an independent study found bounded at 1 kHz,
+# NOTES.md) and K1 = 0.25 (that distribution's mean) stand in. With K1/μ this small the network
+# learns almost nothing (NOTES.md); "sim-tuned" below is the set that works.
 PAPER_SIM = Gains(
     alpha=13.0,
     Lambda=(1.5, 1.95, 3.18, 15.0, 27.0),
     P=(2.6132, 3.6721, 7.5628, 15.7323, 30.12),
     K_d=(5.0, 6.5, 10.7, 17.0, 30.0),
-    delta=20.0,
+    delta=2.0,
     mu=12.0,
-    K1=50.0,
+    K1=0.25,
 )
 
 # Sec. 5.2 (experiment).
@@ -112,12 +115,30 @@ PAPER_EXP = Gains(
     Lambda=(2.79, 1.95, 3.56, 16.78, 29.23),
     P=(2.851, 3.676, 8.785, 15.49, 30.25),
     K_d=(5.0, 6.5, 10.7, 17.0, 30.0),
-    delta=20.0,
+    delta=2.0,
     mu=15.0,
-    K1=50.0,
+    K1=0.25,  # random('unif', 0, 0.5, 5, 10): its mean, as for PAPER_SIM
 )
 
-PRESETS: dict[str, Gains] = {"paper-sim": PAPER_SIM, "paper-exp": PAPER_EXP}
+# Sec. 5.1's α, Λ, P with ductbot's K_d, δ, μ, K1, for discretisation="gain-limited" (README
+# "Controller"): one set for 500 Hz – 2 kHz, used by the paper scenario.
+# - δ = 20 keeps d̂ ≈ (K_d/δ) x2, a gain that barely moves with ‖x2‖, so joint 3's friction chatter
+#   (‖x2‖ ≈ 2) does not modulate the other joints' gains; K_d/δ = (2.5, 3.25, 5.35, 8.5, 5) is the
+#   paper's K_d over δ = 2 on the first four joints; more on joint 3 made joint 2 worse.
+# - μ = 1 lets ‖Ŵ‖ reach the 20–100 that cancelling the friction and d(t) needs (‖Ŵ‖ settles
+#   near K1‖σ‖/μ); K1 = 1000: 500 misses 0.2× on arm_joint2, 2000 saturates at 500 Hz.
+SIM_TUNED = PAPER_SIM.replace(
+    K_d=(50.0, 65.0, 107.0, 170.0, 100.0),
+    delta=20.0,
+    mu=1.0,
+    K1=1000.0,
+)
+
+PRESETS: dict[str, Gains] = {
+    "paper-sim": PAPER_SIM,
+    "paper-exp": PAPER_EXP,
+    "sim-tuned": SIM_TUNED,
+}
 
 
 def preset(name: str) -> Gains:

@@ -16,12 +16,18 @@ Departures from the printed law, each for the sampled-data loop (README "Control
 - Eq. (18) is integrated exactly for σ, x2 held over the period:
   Ŵ⁺ = a Ŵ + (1 − a)/(μ‖x2‖) K1 σ x2ᵀ, a = exp(−μ‖x2‖h). The leakage can never overshoot
   (forward Euler is unstable once μ‖x2‖h > 2) and ‖Ŵ‖ stays bounded by K1 max‖σ‖ / μ.
-- `discretisation="predictive"` (default): the terms x1, Λ x2 and d̂ are evaluated at the error the
-  nominal model predicts for the middle of the hold, t + θh with θ = ½, given the torque being
-  computed (a 5×5 solve; see `auxiliary_torque`). The zero-order hold delays the loop by about
-  half a period on average; with the paper's Λ on this light arm (Λ M̄⁻¹ ≈ 1900 s⁻¹ on joint 3)
-  that delay makes the printed, explicit evaluation unstable below ≈ 2 kHz. As h → 0 both agree.
-  `discretisation="explicit"` evaluates everything at the sample, as printed.
+- `discretisation="gain-limited"` (default): each joint evaluates x1, Λ x2 and d̂ at its own
+  nominal prediction of its error a horizon τ_j ahead, the shortest horizons that keep the sampled
+  loop's per-period velocity gains h·eig(M̄⁻¹K_v) ≤ g_max = 1.9 (`gain_limited_scaling`). With the
+  paper's Λ on this light arm (1/(M̄⁻¹)_jj ≈ 0.014 kg·m² on joint 3), the printed, explicit
+  evaluation has per-period gains up to ≈ 3 at 1 kHz, beyond the limit 2 of a zero-order-hold loop,
+  and diverges below ≈ 2 kHz. τ_j = 0 — exactly the printed law — wherever the explicit gain is
+  within the limit (every joint from ≈ 2 kHz up). Predicting with each joint's own inertia keeps
+  τ̄ free of inertial coupling, as the printed τ̄ is. And f̂ = Ŵ⁺ᵀσ uses this period's weight update
+  (backward Euler in Ŵ): the learning acts as integral action of gain ≈ K1‖σ‖² on x2, which the
+  previous Ŵ would delay by a period; its h K1‖σ‖² x2 is counted in K_v. Both differences vanish
+  as h → 0. `discretisation="explicit"` evaluates everything at the sample with the previous Ŵ,
+  as printed.
 - Torque saturates at the URDF effort limits; ∫x2 is frozen on a saturated joint (anti-windup).
 
 The baseline is this law without f̂ and d̂: PID + computed torque with the same α, Λ, P, and the
@@ -34,7 +40,6 @@ from dataclasses import dataclass
 from typing import Literal, Protocol
 
 import numpy as np
-from scipy.linalg.lapack import dposv
 
 from controller.exceptions import InvalidGain
 from controller.gains import Gains
@@ -42,8 +47,10 @@ from controller.rbf import Network, network_input
 from controller.reference import ReferenceSample
 from robot_description import DuctRobot
 
-Discretisation = Literal["predictive", "explicit"]
-PREDICTION_FRACTION = 0.5  # θ: predict the error at the middle of the hold
+Discretisation = Literal["gain-limited", "explicit"]
+DISCRETISATIONS = ("gain-limited", "explicit")
+_ONES, _ZEROS = np.ones(5), np.zeros(5)
+STEP_GAIN_LIMIT = 1.9  # g: largest nominal per-period velocity gain h K_v/m ("gain-limited")
 
 
 class Measurement(Protocol):
@@ -112,6 +119,46 @@ def adapt_weights(
     return decay * W_hat + ((1.0 - decay) / rate * K1) * np.outer(sigma, x2)
 
 
+def gain_limited_scaling(
+    M_bar: np.ndarray, K_v: np.ndarray, K_e: np.ndarray, dt_s: float, step_gain_limit: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gain scaling s, prediction horizons τ [s] and inertias m of "gain-limited", each (5,).
+
+    Joint j evaluates its own x1, Λx2 and d̂ at the error predicted τ_j ahead by its own nominal
+    dynamics m_j ë_j = −τ̄_j, m_j = 1/(M̄⁻¹)_jj (its inertia with the other joints free). That
+    scales its explicit τ̄_j by s_j = m_j / (m_j + D_j), D_j = ½ K_e,j τ_j² + K_v,j τ_j, and the
+    nominal sampled loop's error rate evolves, per period h of zero-order hold, as
+    ė⁺ ≈ (I − h M̄⁻¹ diag(s K_v)) ė. Explicit evaluation (s = 1, as printed) has per-period gains
+    h·eig(M̄⁻¹K_v) up to ≈ 3 on the light arm at 1 kHz with the paper's Λ, beyond the limit 2
+    (period-2 divergence). The horizons are the shortest that keep every gain ≤ g_max < 2:
+
+        s_j = min(1, g_max / g_j⁰),  g_j⁰ = h K_v,j / m_j    each joint on its own, then
+        s_j ← s_j · min(1, g_max / g(s))   for the coupled arm, on the fast joints g_j⁰ > g_max/2
+                                           (three passes), then once on all joints if needed,
+
+    g(s) = h λ_max((sK_v)^½ M̄⁻¹ (sK_v)^½) being the largest per-period gain,
+    and τ_j ≥ 0 solves D_j = m_j (1/s_j − 1). s = 1, τ = 0 (exactly the printed law) on the
+    joints whose explicit gain is within the limit (unless the last, uniform step is needed),
+    and on all joints once h ≤ g_max / λ_max(M̄⁻¹K_v) (here from ≈ 2 kHz up).
+    """
+    M_inv = np.linalg.inv(M_bar)
+    m = 1.0 / np.diag(M_inv)
+
+    def largest_gain(scale):
+        k = np.sqrt(scale * K_v)
+        return dt_s * float(np.linalg.eigvalsh(k[:, None] * M_inv * k[None, :])[-1])
+
+    explicit_gain = dt_s * K_v / m
+    scale = np.minimum(1.0, step_gain_limit / explicit_gain)
+    fast = explicit_gain > 0.5 * step_gain_limit  # the joints that make the coupled mode
+    for _ in range(3):
+        scale[fast] *= min(1.0, step_gain_limit / largest_gain(scale))
+    scale *= min(1.0, step_gain_limit / largest_gain(scale))
+    D = m * (1.0 / scale - 1.0)
+    horizon = 2.0 * D / (K_v + np.sqrt(K_v**2 + 2.0 * K_e * D))  # root of ½K_e τ² + K_v τ = D
+    return scale, horizon, m
+
+
 def auxiliary_torque(
     gains: Gains,
     e: np.ndarray,
@@ -119,30 +166,28 @@ def auxiliary_torque(
     f_hat: np.ndarray,
     integral_x2: np.ndarray,
     robust: np.ndarray,
-    M_bar: np.ndarray,
-    horizon_s: float,
+    scale: np.ndarray,
+    horizon_s: np.ndarray,
+    m: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """τ̄ of eq. (15) and the d̂ inside it, with x1, x2 taken at the predicted error.
+    """τ̄ of eq. (15) and the d̂ inside it, each joint's x1, x2 taken at its predicted error.
 
-    robust: K_d/(‖x2‖+δ) (5,) or zeros (baseline). horizon_s = θh (0 = explicit, as printed).
-    With K_v = Λ + robust and y = M̄⁻¹ τ̄ (the nominal error acceleration is −y), the error at
-    t + θh is e_p = e + θh ė − ½(θh)² y, ė_p = ė − θh y, and
-        τ̄ = e_p + K_v (ė_p + α e_p) + P ∫x2 + f̂
-    is linear in y: (M̄ + D) y = K_e (e + θh ė) + K_v ė + P ∫x2 + f̂, τ̄ = M̄ y, with
-    K_e = 1 + α K_v and D = diag(½ K_e (θh)² + K_v θh). Returns (τ̄, d̂ = robust ∘ x2_p).
+    robust: K_d/(‖x2‖+δ) (5,), or zeros (baseline). With K_v = Λ + robust, K_e = 1 + α K_v and
+    joint j's nominal error dynamics m_j ë_j = −τ̄_j over its horizon τ_j (`gain_limited_scaling`):
+    e_p = e + τ ė − ½ τ² y, ė_p = ė − τ y, y = τ̄ / m, and
+        τ̄ = e_p + K_v (ė_p + α e_p) + P ∫x2 + f̂  ⇔  τ̄ = s ∘ (K_e (e + τ ė) + K_v ė + P ∫x2 + f̂),
+    s = m / (m + ½ K_e τ² + K_v τ). Returns (τ̄, d̂ = robust ∘ x2_p). scale = 1, horizon = 0 is the
+    explicit, printed eq. (15). No inertial coupling (a coupled prediction M̄(M̄ + D)⁻¹ would feed
+    the light joint 3's corrections into joint 2's torque).
     """
     K_v = gains.Lambda + robust
     K_e = 1.0 + gains.alpha * K_v
     rhs = K_e * (e + horizon_s * de) + K_v * de + gains.P * integral_x2 + f_hat
-    if horizon_s == 0.0:
-        return rhs, robust * (de + gains.alpha * e)
-    D = 0.5 * K_e * horizon_s**2 + K_v * horizon_s
-    _, y, info = dposv(M_bar + np.diag(D), rhs, lower=0)
-    if info != 0:
-        raise np.linalg.LinAlgError(f"M̄ + D not positive definite (info {info})")
+    tau_bar = scale * rhs
+    y = tau_bar / m
     de_p = de - horizon_s * y
     e_p = e + horizon_s * de - 0.5 * horizon_s**2 * y
-    return M_bar @ y, robust * (de_p + gains.alpha * e_p)
+    return tau_bar, robust * (de_p + gains.alpha * e_p)
 
 
 class AdaptiveRobustController:
@@ -162,15 +207,18 @@ class AdaptiveRobustController:
         rate_hz: float,
         use_network: bool = True,
         use_robust: bool = True,
-        discretisation: Discretisation = "predictive",
-        prediction_fraction: float = PREDICTION_FRACTION,
+        discretisation: Discretisation = "gain-limited",
+        step_gain_limit: float = STEP_GAIN_LIMIT,
     ):
         if not (np.isfinite(rate_hz) and 10.0 <= rate_hz <= 100_000.0):
             raise InvalidGain(f"rate_hz must be in [10, 100000] Hz, got {rate_hz}")
-        if discretisation not in ("predictive", "explicit"):
+        if discretisation not in DISCRETISATIONS:
             raise InvalidGain(
-                f"discretisation must be 'predictive' or 'explicit', got {discretisation!r}"
+                f"discretisation must be one of {list(DISCRETISATIONS)}, got {discretisation!r}"
             )
+        if not (np.isfinite(step_gain_limit) and 0.0 < step_gain_limit < 2.0):
+            raise InvalidGain(f"step_gain_limit must be in (0, 2), got {step_gain_limit}")
+        self.step_gain_limit = float(step_gain_limit)
         if use_network and network is None:
             raise InvalidGain("use_network needs a network")
         self.network = network
@@ -180,10 +228,6 @@ class AdaptiveRobustController:
         self.use_network = use_network
         self.use_robust = use_robust
         self.discretisation = discretisation
-        if not (np.isfinite(prediction_fraction) and 0.0 <= prediction_fraction <= 2.0):
-            raise InvalidGain(f"prediction_fraction must be in [0, 2], got {prediction_fraction}")
-        self.prediction_fraction = prediction_fraction if discretisation == "predictive" else 0.0
-        self.horizon_s = self.prediction_fraction * self.dt_s
         self.effort_limit_Nm = nominal.limits.effort_Nm
         self.name = "arc" if (use_network or use_robust) else "baseline"
 
@@ -216,23 +260,38 @@ class AdaptiveRobustController:
             sigma = self.network.features(
                 network_input(self.network.inputs, q, dq, ref.q1d, ref.dq1d)
             )
-            f_hat = state.W_hat.T @ sigma
+            W_next = (
+                adapt_weights(state.W_hat, sigma, x2, gains.K1, gains.mu, self.dt_s)
+                if adapt
+                else state.W_hat
+            )
+            # "gain-limited" updates first, then uses: f̂ = Ŵ⁺ᵀσ (backward Euler in Ŵ). The
+            # old Ŵ delays the learning, an integral action of gain ≈ K1‖σ‖², by a period.
+            f_hat = (W_next if self.discretisation == "gain-limited" else state.W_hat).T @ sigma
         else:
-            sigma, f_hat = None, np.zeros(5)
+            f_hat, W_next = np.zeros(5), state.W_hat
         robust = robust_gain(x2, gains.K_d, gains.delta) if self.use_robust else np.zeros(5)
-
+        if self.discretisation == "gain-limited":
+            # Velocity gain of the sampled loop: Λ + d̂'s K_d/(‖x2‖+δ) + the network's, since
+            # f̂ = Ŵ⁺ᵀσ holds h K1 ‖σ‖² x2 from this period's update.
+            K_v = gains.Lambda + robust
+            if self.use_network and adapt:
+                K_v = K_v + self.dt_s * gains.K1 * float(sigma @ sigma)
+            scale, horizon, m = gain_limited_scaling(
+                M_bar, K_v, 1.0 + gains.alpha * K_v, self.dt_s, self.step_gain_limit
+            )
+        else:
+            scale, horizon, m = _ONES, _ZEROS, _ONES
         tau_bar, d_hat = auxiliary_torque(
-            gains, e, de, f_hat, state.integral_x2, robust, M_bar, self.horizon_s
+            gains, e, de, f_hat, state.integral_x2, robust, scale, horizon, m
         )
         tau = M_bar @ ref.ddq1d + C_bar @ ref.dq1d + G_bar + tau_bar  # eq. (8), B̄ = I
         limit = self.effort_limit_Nm
         tau_cmd = np.clip(tau, -limit, limit)
         saturated = np.abs(tau) > limit
 
-        W_hat, integral = state.W_hat, state.integral_x2
+        W_hat, integral = W_next, state.integral_x2
         if adapt:
-            if self.use_network:
-                W_hat = adapt_weights(W_hat, sigma, x2, gains.K1, gains.mu, self.dt_s)
             integral = integral + np.where(saturated, 0.0, self.dt_s * x2)
         new_state = ControllerState(W_hat, integral)
         output = ControlOutput(

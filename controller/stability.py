@@ -8,8 +8,9 @@ nominal dynamics, the tracking error obeys M̄(q) ë = −τ̄ between samples, 
   a working network drives the robust term towards this gain; NOTES.md);
 - the network's learning acts on f̂ = Ŵᵀσ like integral action on x2 with gain K1‖σ‖²
   (d f̂/dt = K1 ‖σ‖² x2 for slowly moving σ, leakage off at x2 = 0), taken at its largest ‖σ‖²;
-- with the predictive discretisation, x1 and K_v x2 are evaluated at the nominal prediction θh
-  ahead (`controller.law.auxiliary_torque`), which is linear in the state and included exactly.
+- with the gain-limited discretisation, τ̄ = s ∘ (K_e (e + τ ė) + K_v ė + P_eff ∫x2 + h K1‖σ‖² x2),
+  s and the per-joint horizons τ from `controller.law.gain_limited_scaling` at the configuration
+  (the last term: f̂ = Ŵ⁺ᵀσ uses this period's update); linear in the state, included exactly.
 The per-period map of the error state s = (e, ė, ∫x2) (15 numbers) is then exact for the linear
 model, s⁺ = Φ(M̄) s; the loop is accepted if the spectral radius ρ(Φ) < 1 at every configuration
 sampled along the reference, with a margin stated as a slowest decay rate −ln(ρ)·f ≥ σ_min
@@ -26,6 +27,7 @@ import numpy as np
 
 from controller.exceptions import UnstableGains
 from controller.gains import Gains
+from controller.law import STEP_GAIN_LIMIT, gain_limited_scaling
 from controller.reference import Reference
 from robot_description import DuctRobot
 
@@ -38,27 +40,35 @@ def period_map(
     gains: Gains,
     dt_s: float,
     *,
-    horizon_s: float,
     robust: bool,
     learning_gain: float,
+    discretisation: str = "gain-limited",
+    step_gain_limit: float = STEP_GAIN_LIMIT,
 ) -> np.ndarray:
     """Φ (15, 15): s⁺ = Φ s for s = (e, ė, ∫x2), one period dt_s of the linearised loop.
 
-    horizon_s: θh of the predictive discretisation (0 = explicit). learning_gain: K1 max‖σ‖²
-    (0 without the network). robust: include K_d/δ.
+    learning_gain: K1 max‖σ‖² (0 without the network). robust: include K_d/δ.
+    "gain-limited": τ̄ = s ∘ (K_e (e + τ ė) + K_v ė + P_eff ∫x2 + h K1‖σ‖² x2) with s, τ from
+    `gain_limited_scaling` (the last term: f̂ = Ŵ⁺ᵀσ uses this period's update); "explicit":
+    s = 1, τ = 0 and the previous Ŵ.
     """
     n = 5
-    identity = np.eye(n)
     K_v = gains.Lambda + (gains.K_d / gains.delta if robust else 0.0)
     K_e = 1.0 + gains.alpha * K_v
     P_eff = gains.P + learning_gain
     M_inv = np.linalg.inv(M_bar)
-    th = horizon_s
-    # τ̄ = T⁻¹ (K_e (e + θh ė) + K_v ė + P_eff z), T = I + D M̄⁻¹ (auxiliary_torque's solve).
-    T = identity + np.diag(0.5 * K_e * th**2 + K_v * th) @ M_inv
-    feedback = np.linalg.solve(
-        T, np.hstack([np.diag(K_e), np.diag(K_e * th + K_v), np.diag(P_eff)])
+    if discretisation == "gain-limited":
+        extra = dt_s * learning_gain
+        K_loop = K_v + extra
+        scale, th, _ = gain_limited_scaling(
+            M_bar, K_loop, 1.0 + gains.alpha * K_loop, dt_s, step_gain_limit
+        )
+    else:
+        extra, scale, th = 0.0, np.ones(n), np.zeros(n)
+    feedback = scale[:, None] * np.hstack(
+        [np.diag(K_e + gains.alpha * extra), np.diag(K_e * th + K_v + extra), np.diag(P_eff)]
     )
+    identity = np.eye(n)
     Phi = np.zeros((3 * n, 3 * n))
     Phi[0:n, 0:n] = identity
     Phi[0:n, n : 2 * n] = dt_s * identity
@@ -104,10 +114,11 @@ def check_gains(
     reference: Reference,
     duration_s: float,
     *,
-    prediction_fraction: float,
     robust: bool,
     learning_gain: float,
+    discretisation: str = "gain-limited",
     min_decay_rate_per_s: float = MIN_DECAY_RATE_PER_S,
+    step_gain_limit: float = STEP_GAIN_LIMIT,
 ) -> StabilityReport:
     """ρ(Φ) over configurations sampled along the reference over [0, duration_s)."""
     dt_s = 1.0 / rate_hz
@@ -121,9 +132,10 @@ def check_gains(
             nominal.mass_matrix(q),
             gains,
             dt_s,
-            horizon_s=prediction_fraction * dt_s,
             robust=robust,
             learning_gain=learning_gain,
+            discretisation=discretisation,
+            step_gain_limit=step_gain_limit,
         )
         rho = float(np.max(np.abs(np.linalg.eigvals(Phi))))
         if rho > worst:

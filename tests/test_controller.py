@@ -7,12 +7,13 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from controller.exceptions import InvalidGain, InvalidReference
-from controller.gains import PAPER_EXP, PAPER_SIM, Gains, preset
+from controller.gains import PAPER_EXP, PAPER_SIM, SIM_TUNED, Gains, preset
 from controller.law import (
     AdaptiveRobustController,
     ControllerState,
     adapt_weights,
     auxiliary_torque,
+    gain_limited_scaling,
     robust_gain,
     tracking_errors,
 )
@@ -103,7 +104,9 @@ def test_explicit_auxiliary_torque_is_eq_15():
     f_hat = np.array([1.0, 0, 0, 0, -1])
     z = np.array([0.01, 0.02, 0.0, 0.0, -0.03])
     robust = robust_gain(de + g.alpha * e, g.K_d, g.delta)
-    tau_bar, d_hat = auxiliary_torque(g, e, de, f_hat, z, robust, np.eye(5), horizon_s=0.0)
+    tau_bar, d_hat = auxiliary_torque(
+        g, e, de, f_hat, z, robust, np.ones(5), np.zeros(5), np.ones(5)
+    )
     x2 = de + g.alpha * e
     expected_d = g.K_d * x2 / (np.linalg.norm(x2) + g.delta)
     np.testing.assert_allclose(d_hat, expected_d, rtol=1e-12)
@@ -112,17 +115,19 @@ def test_explicit_auxiliary_torque_is_eq_15():
     )
 
 
-def test_predictive_auxiliary_torque_is_eq_15_at_the_predicted_error(robot):
-    """τ̄ equals eq. (15) evaluated at e, ė predicted θh ahead under ë = −M̄⁻¹ τ̄ itself."""
-    g = PAPER_SIM
+def test_gain_limited_auxiliary_torque_is_eq_15_at_the_predicted_error(robot):
+    """Each joint's τ̄ equals eq. (15) at its error predicted τ_j ahead under m_j ë = −τ̄."""
+    g = SIM_TUNED
     M_bar = robot.mass_matrix(np.array([0, 0, 0.3, 0.2, 0.5, -0.4]))
     e = np.array([0.01, -0.02, 0.005, 0.003, -0.01])
     de = np.array([0.1, 0.05, -0.1, 0.02, 0.3])
     f_hat, z = np.array([0.2, 0, 0, 0, 3.0]), np.array([0.0, 0.001, 0, 0, -0.002])
     robust = robust_gain(de + g.alpha * e, g.K_d, g.delta)
-    horizon = 0.5e-3
-    tau_bar, d_hat = auxiliary_torque(g, e, de, f_hat, z, robust, M_bar, horizon)
-    acc = -np.linalg.solve(M_bar, tau_bar)  # nominal error acceleration under this τ̄
+    K_v = g.Lambda + robust
+    scale, horizon, m = gain_limited_scaling(M_bar, K_v, 1 + g.alpha * K_v, 1e-3, 1.9)
+    assert horizon[4] > 0 and scale[4] < 1  # the light joint 3 needs a horizon at 1 kHz
+    tau_bar, d_hat = auxiliary_torque(g, e, de, f_hat, z, robust, scale, horizon, m)
+    acc = -tau_bar / m  # each joint's nominal error acceleration under this τ̄
     e_p = e + horizon * de + 0.5 * horizon**2 * acc
     de_p = de + horizon * acc
     x2_p = de_p + g.alpha * e_p
@@ -130,8 +135,10 @@ def test_predictive_auxiliary_torque_is_eq_15_at_the_predicted_error(robot):
         tau_bar, e_p + g.Lambda * x2_p + f_hat + g.P * z + robust * x2_p, rtol=1e-10
     )
     np.testing.assert_allclose(d_hat, robust * x2_p, rtol=1e-10)
-    explicit, _ = auxiliary_torque(g, e, de, f_hat, z, robust, M_bar, 0.0)
-    assert not np.allclose(tau_bar, explicit)  # the prediction matters at these gains
+    # At 20 kHz every joint is within the per-period gain limit: the printed law, unchanged.
+    scale, horizon, _ = gain_limited_scaling(M_bar, K_v, 1 + g.alpha * K_v, 5e-5, 1.9)
+    np.testing.assert_array_equal(scale, np.ones(5))
+    np.testing.assert_array_equal(horizon, np.zeros(5))
 
 
 def test_weight_update_is_the_exact_solution_of_eq_18():
