@@ -118,12 +118,15 @@ def initial_state(scenario: Scenario) -> RobotState:
     return RobotState(0.0, base, q1, dq1)
 
 
-def simulate(scenario: Scenario, *, progress: bool = False) -> Run:
+def simulate(scenario: Scenario, *, progress: bool = False, enforce_stability: bool = True) -> Run:
     """Run the scenario's closed loop. Raises UnstableGains before running if the stability
-    check refuses the gains at the scenario's rate."""
+    check refuses the gains at the scenario's rate (enforce_stability=False runs anyway, to
+    study what the check prevents)."""
     nominal = DuctRobot.load()
     controller = build_controller(scenario, nominal)
-    stability = require_stable(stability_of(scenario, controller, nominal))
+    stability = stability_of(scenario, controller, nominal)
+    if enforce_stability:
+        require_stable(stability)
 
     plant_robot = DuctRobot.load(payload_kg=scenario.payload_kg, mass_scale=scenario.mass_scale)
     plant = SimulatedPlant(

@@ -96,3 +96,43 @@ def test_serve_binds_loopback_and_serves_the_console():
     finally:
         process.terminate()
         process.wait(timeout=20)
+
+
+@pytest.mark.slow
+def test_readme_headless_paper_run(tmp_path):
+    """README: ductbot headless --scenario paper --out runs/paper"""
+    out = tmp_path / "paper"
+    result = run("headless", "--scenario", "paper", "--out", str(out), "--quiet", timeout=600)
+    assert result.returncode == 0, result.stdout + result.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["controller"] == "arc" and metrics["diverged"] is False
+    assert metrics["companion"]["disturbance"] == "none"
+    assert (out / "log.mcap").stat().st_size > 1_000_000
+    assert len(list(out.glob("fig*.png"))) == 4
+
+
+@pytest.mark.slow
+def test_readme_headless_compare(tmp_path):
+    """README: ductbot headless --compare --out runs/compare — and the numbers it must reach."""
+    out = tmp_path / "compare"
+    result = run("headless", "--compare", "--out", str(out), "--quiet", timeout=900)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "ARC/base" in result.stdout and "refused by the stability check" in result.stdout
+    report = json.loads((out / "compare.json").read_text())
+    for key in ("arc-on", "arc-off", "baseline-on", "baseline-off"):
+        assert (out / key / "metrics.json").exists()
+    arc_on = report["arc-on"]["rms_error_after_transient"]
+    ratio = [
+        a / b
+        for a, b in zip(arc_on, report["baseline-on"]["rms_error_after_transient"], strict=True)
+    ]
+    on_off = [
+        a / b for a, b in zip(arc_on, report["arc-off"]["rms_error_after_transient"], strict=True)
+    ]
+    assert max(ratio) <= 0.2, ratio
+    assert max(on_off) <= 1.5, on_off
+    assert set(report["refused"]) == {"arc-on-250Hz"}
+    for key in ("arc-on-500Hz", "arc-on-2000Hz", "arc-on-4substeps"):
+        assert report["robustness"][key]["diverged"] is False
+    two, four = arc_on, report["robustness"]["arc-on-4substeps"]["rms_error_after_transient"]
+    assert all(abs(f / t - 1) <= 0.1 for f, t in zip(four, two, strict=True))
