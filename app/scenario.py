@@ -185,13 +185,13 @@ class Scenario:
 
 
 def _gains(table: _Table) -> Gains:
-    value = table.raw("gains", "paper-sim")
+    value = table.raw("gains", "sim-tuned")
     path = table._name("gains")
     try:
         if isinstance(value, str):
             return preset(value)
         gains_table = _Table(value, path)
-        base = preset(gains_table.raw("preset", "paper-sim"))
+        base = preset(gains_table.raw("preset", "sim-tuned"))
         overrides = {}
         for key in ("alpha", "delta", "mu", "K1"):
             if gains_table.has(key):
