@@ -48,9 +48,23 @@ def test_paper_scenario_is_the_papers_section_5_1():
 def test_an_empty_scenario_is_the_paper_scenario():
     """README: every key is optional and the defaults are the paper scenario."""
     empty, paper = parse_scenario({}, name="paper"), load_scenario("paper")
-    for field in ("duration_s", "rate_hz", "transient_s", "seed", "plant_substeps", "controller",
-                  "gains", "discretisation", "network", "disturbance_kind", "friction_kind",
-                  "payload_kg", "mass_scale", "noise", "divergence_bound_rad"):
+    for field in (
+        "duration_s",
+        "rate_hz",
+        "transient_s",
+        "seed",
+        "plant_substeps",
+        "controller",
+        "gains",
+        "discretisation",
+        "network",
+        "disturbance_kind",
+        "friction_kind",
+        "payload_kg",
+        "mass_scale",
+        "noise",
+        "divergence_bound_rad",
+    ):
         assert getattr(empty, field) == getattr(paper, field), field
 
 

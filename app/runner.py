@@ -1,0 +1,595 @@
+"""The console's control loop, run at a fixed rate in the background — in a thread or a process.
+
+`LoopCore` is one period of work and its bookkeeping, with no threads: the `ControlLoop` against the
+simulated plant, the commands the console sends (start, pause, e-stop, reset, gains, controller,
+disturbance, payload, weights, recording), a snapshot of the latest tick and a 100 Hz history for
+the plots. Two runners drive it with the same API:
+
+- `ThreadRunner`: a thread in the console's process. Commands take a lock; `estop()` zeroes the
+  plant's held torque at once from the caller's thread.
+- `ProcessRunner`: a child process with its own interpreter (no GIL shared with the GUI and the
+  websocket). Commands go down a pipe that the loop polls every period, so an e-stop lands within
+  one period; snapshots, history and timing come back up another pipe at 50 Hz.
+
+Timing: the loop sleeps until each deadline (start + k/f), records how late it woke (period
+error) and how many whole periods it missed, and never catches up: after a stall it skips the
+missed periods. The simulated plant is stepped one period per tick, so sim time falls behind wall
+time by the missed periods; both are reported.
+
+Gains are validated (dataclass) and checked for sampled-data stability (`GainsChecker`) in the
+caller's process before they are sent: a refused set never reaches the loop.
+"""
+
+from __future__ import annotations
+
+import collections
+import multiprocessing as mp
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.headless import build_controller, initial_state, max_feature_energy
+from app.loop import ControlLoop
+from app.scenario import Scenario
+from bridge.disturbance import NoDisturbance, PaperDisturbance
+from bridge.interface import PlantDivergedError, RobotState
+from bridge.sim_plant import SimulatedPlant
+from controller.gains import Gains
+from controller.stability import StabilityReport, check_gains, require_stable
+from robot_description import DuctRobot
+
+HISTORY_RATE_HZ = 100.0  # plot samples per second kept in the history
+PERIOD_WINDOW = 20_000  # periods kept for the timing statistics
+STATUS_PERIOD_S = 0.02  # ProcessRunner: status messages up the pipe at 50 Hz
+TIMING_PERIOD_S = 0.5  # ProcessRunner: timing statistics refreshed at 2 Hz
+CONTROLLERS = ("arc", "baseline")
+SPIN_S = 0.3e-3  # ProcessRunner: spin the last 0.3 ms before each deadline (its own core)
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Loop timing over the last `PERIOD_WINDOW` periods."""
+
+    mean_rate_hz: float
+    p50_period_error_ms: float
+    p99_period_error_ms: float
+    missed_periods: int
+    periods: int  # periods counted (running or not)
+    ticks: int  # control periods actually run
+    sim_t_s: float
+    wall_t_s: float
+
+    @property
+    def missed_fraction(self) -> float:
+        return self.missed_periods / max(1, self.periods + self.missed_periods)
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The latest tick, for the scene and the status panel."""
+
+    sim_t_s: float
+    state: RobotState
+    q_desired: np.ndarray  # (6,) the pose the reference drives to
+    tau_cmd_Nm: np.ndarray  # the torque the plant holds now
+    e: np.ndarray
+    weight_norm: float
+    saturated: np.ndarray
+    running: bool
+    estopped: bool
+    controller: str
+    disturbance_on: bool
+    payload_kg: float
+    gains: Gains
+    recording: bool
+    error: str
+    estop_latency_s: float  # last e-stop: from the command being sent to zero torque held
+
+
+class GainsChecker:
+    """The sampled-data stability check for a scenario's loop, for any gains and controller."""
+
+    def __init__(self, scenario: Scenario):
+        self.scenario = scenario
+        self._nominal = DuctRobot.load()
+        arc = build_controller(scenario.with_overrides(controller="arc"), self._nominal)
+        self._feature_energy = max_feature_energy(arc, scenario)
+        self._discretisation, self._limit = arc.discretisation, arc.step_gain_limit
+
+    def check(self, gains: Gains, controller: str) -> StabilityReport:
+        span = self.scenario.reference_period_s or self.scenario.duration_s
+        arc = controller == "arc"
+        return check_gains(
+            gains,
+            self.scenario.rate_hz,
+            self._nominal,
+            self.scenario.reference,
+            span,
+            robust=arc,
+            learning_gain=gains.K1 * self._feature_energy if arc else 0.0,
+            discretisation=self._discretisation,
+            step_gain_limit=self._limit,
+        )
+
+
+class LoopCore:
+    """One control period at a time, and the commands between periods. Not thread-safe."""
+
+    def __init__(self, scenario: Scenario, *, history_s: float = 10.0):
+        self.scenario = scenario
+        self.dt_s = 1.0 / scenario.rate_hz
+        self._nominal = DuctRobot.load()
+        self._controllers = {
+            name: build_controller(scenario.with_overrides(controller=name), self._nominal)
+            for name in CONTROLLERS
+        }
+        self.gains = scenario.gains
+        self.controller = scenario.controller
+        self.disturbance_on = scenario.disturbance_kind != "none"
+        self.payload_kg = scenario.payload_kg
+        self.history = collections.deque(maxlen=int(history_s * HISTORY_RATE_HZ))
+        self._history_every = max(1, round(scenario.rate_hz / HISTORY_RATE_HZ))
+        self._recorder = None
+        self.ticks = 0
+        self.history_count = 0  # rows ever appended to `history`
+        self.estop_latency_s = float("nan")
+        self._reset_plant()
+
+    def _reset_plant(self) -> None:
+        s = self.scenario
+        robot = DuctRobot.load(payload_kg=self.payload_kg, mass_scale=s.mass_scale)
+        self.plant = SimulatedPlant(
+            robot,
+            friction=s.friction_model(robot),
+            disturbance=self._disturbance_model(),
+            substeps=s.plant_substeps,
+            measurement_noise=s.noise,
+            seed=s.seed,
+            initial_state=initial_state(s),
+        )
+        self.loop = ControlLoop(
+            self.plant, self._controllers[self.controller], self.gains, s.reference
+        )
+        self.running = False
+        self.estopped = False
+        self.error = ""
+        self.sim_t_s = 0.0
+        self.last = None
+        self.q_desired = self.plant.true_state().q.copy()
+        self.history.clear()
+
+    def _disturbance_model(self):
+        if not self.disturbance_on:
+            return NoDisturbance()
+        s = self.scenario
+        return s.disturbance if s.disturbance_kind != "none" else PaperDisturbance()
+
+    # ---------------------------------------------------------------------------- commands
+    def command(self, name: str, *args, sent_at: float | None = None) -> None:
+        """Apply one command (the console's buttons and sliders). Gains arrive checked.
+
+        sent_at: time.perf_counter() when the command was sent (same clock across processes on
+        Linux), to measure the e-stop's latency.
+        """
+        if name == "start":
+            self.running = not self.estopped
+        elif name == "pause":
+            self.running = False
+            self.plant.send_torque(np.zeros(5))
+        elif name == "estop":
+            self.estopped, self.running = True, False
+            self.plant.send_torque(np.zeros(5))
+            if sent_at is not None:
+                self.estop_latency_s = time.perf_counter() - sent_at
+        elif name == "reset":
+            self._reset_plant()
+        elif name == "gains":
+            self.gains = args[0]
+            self.loop.set_gains(self.gains)
+        elif name == "controller":
+            self.controller = args[0]
+            self.loop = ControlLoop(
+                self.plant, self._controllers[self.controller], self.gains, self.scenario.reference
+            )
+        elif name == "disturbance":
+            self.disturbance_on = bool(args[0])
+            self.plant.disturbance = self._disturbance_model()
+        elif name == "payload":
+            self.plant.set_payload(args[0])
+            self.payload_kg = float(args[0])
+        elif name == "reset_weights":
+            self.loop.reset_weights()
+        elif name == "record":
+            from app.recording import McapRecorder
+
+            old, self._recorder = self._recorder, (McapRecorder(args[0]) if args[0] else None)
+            if old is not None:
+                old.close()
+        else:
+            raise ValueError(f"unknown loop command {name!r}")
+
+    # -------------------------------------------------------------------------------- tick
+    def tick(self) -> None:
+        """One control period, if running."""
+        if not self.running:
+            return
+        plant = self.plant
+        try:
+            tick = self.loop.tick(self.sim_t_s)
+            self.last = tick
+            self._advance_desired_pose(tick.ref)
+            if self._recorder is not None:
+                self._record(tick)
+            plant.step(self.dt_s)
+        except Exception as error:  # diverged plant or a bug: never leave torque applied
+            kind = "diverged" if isinstance(error, PlantDivergedError) else "loop stopped"
+            self.error = f"{kind}: {type(error).__name__}: {error}"
+            self.command("estop")
+            return
+        self.sim_t_s += self.dt_s
+        self.ticks += 1
+        if self.ticks % self._history_every == 0:
+            out = tick.output
+            self.history.append(
+                (
+                    self.sim_t_s,
+                    out.e.copy(),
+                    out.tau_cmd_Nm.copy(),
+                    plant.true_state().base_pose[:2].copy(),
+                    self.q_desired[:2].copy(),
+                    out.weight_norm,
+                )
+            )
+            self.history_count += 1
+
+    def _advance_desired_pose(self, ref) -> None:
+        r, R = self._nominal.wheel_radius_m, self._nominal.wheel_separation_m
+        qd = self.q_desired
+        qd[2] += self.dt_s * r / R * (ref.dq1d[1] - ref.dq1d[0])
+        forward = r / 2 * (ref.dq1d[0] + ref.dq1d[1])
+        qd[0] += self.dt_s * forward * np.cos(qd[2])
+        qd[1] += self.dt_s * forward * np.sin(qd[2])
+        qd[3:] = ref.q1d[2:]
+
+    def _record(self, tick) -> None:
+        m, r, o = tick.measured, tick.ref, tick.output
+        self._recorder.write(
+            {
+                "t": tick.t_s,
+                "q": m.q,
+                "dq": np.concatenate(
+                    [self._nominal.base_velocity(m.base_pose[2], m.dq1), m.dq1[2:]]
+                ),
+                "q1": m.q1,
+                "dq1": m.dq1,
+                "q1d": r.q1d,
+                "dq1d": r.dq1d,
+                "ddq1d": r.ddq1d,
+                "e": o.e,
+                "x2": o.x2,
+                "tau": o.tau_cmd_Nm,
+                "f_hat": o.f_hat_Nm,
+                "d_hat": o.d_hat_Nm,
+                "weight_norm": o.weight_norm,
+                "saturated": o.saturated.tolist(),
+            }
+        )
+
+    def close(self) -> None:
+        self.command("record", None)
+
+    # ------------------------------------------------------------------------------- reads
+    def snapshot(self) -> Snapshot:
+        last = self.last
+        return Snapshot(
+            sim_t_s=self.sim_t_s,
+            state=self.plant.true_state(),
+            q_desired=self.q_desired.copy(),
+            tau_cmd_Nm=self.plant.applied_torque_Nm,
+            e=last.output.e if last else np.zeros(5),
+            weight_norm=last.output.weight_norm if last else 0.0,
+            saturated=last.output.saturated if last else np.zeros(5, bool),
+            running=self.running,
+            estopped=self.estopped,
+            controller=self.controller,
+            disturbance_on=self.disturbance_on,
+            payload_kg=self.payload_kg,
+            gains=self.gains,
+            recording=self._recorder is not None,
+            error=self.error,
+            estop_latency_s=self.estop_latency_s,
+        )
+
+
+class _Clock:
+    """Fixed-rate deadlines and their statistics.
+
+    `spin_s`: sleep until this long before the deadline, then spin (time.sleep overshoots by
+    0.1–0.6 ms on this kind of machine; spinning the last stretch holds the deadline at the cost of
+    that stretch of CPU). 0 = sleep only.
+    """
+
+    def __init__(self, period_s: float, spin_s: float = 0.0):
+        self.period_s = period_s
+        self.spin_s = spin_s
+        self.deadline = time.perf_counter()
+        self.errors = collections.deque(maxlen=PERIOD_WINDOW)
+        self.wakes = collections.deque(maxlen=PERIOD_WINDOW)
+        self.missed = 0
+        self.periods = 0
+        self.started = time.perf_counter()
+
+    def wait(self) -> None:
+        period = self.period_s
+        self.deadline += period
+        now = time.perf_counter()
+        if now < self.deadline - self.spin_s:
+            time.sleep(self.deadline - self.spin_s - now)
+        now = time.perf_counter()
+        while now < self.deadline:
+            now = time.perf_counter()
+        late = now - self.deadline
+        if late > period:  # whole periods missed: skip them, do not catch up
+            skipped = int(late // period)
+            self.missed += skipped
+            self.deadline += skipped * period
+            late -= skipped * period
+        self.errors.append(late)
+        self.wakes.append(now)
+        self.periods += 1
+
+    def timing(self, ticks: int, sim_t_s: float) -> Timing:
+        errors, wakes = np.array(self.errors), np.array(self.wakes)
+        rate = (len(wakes) - 1) / (wakes[-1] - wakes[0]) if len(wakes) > 1 else 0.0
+        p50, p99 = np.percentile(errors, [50, 99]) * 1e3 if len(errors) else (0.0, 0.0)
+        return Timing(
+            float(rate),
+            float(p50),
+            float(p99),
+            self.missed,
+            self.periods,
+            ticks,
+            sim_t_s,
+            time.perf_counter() - self.started,
+        )
+
+
+def _history_arrays(rows) -> dict[str, np.ndarray]:
+    if not rows:
+        return {
+            "t": np.zeros(0),
+            "e": np.zeros((0, 5)),
+            "tau": np.zeros((0, 5)),
+            "xy": np.zeros((0, 2)),
+            "xy_desired": np.zeros((0, 2)),
+            "weight_norm": np.zeros(0),
+        }
+    t, e, tau, xy, xyd, wn = zip(*rows, strict=True)
+    return {
+        "t": np.array(t),
+        "e": np.array(e),
+        "tau": np.array(tau),
+        "xy": np.array(xy),
+        "xy_desired": np.array(xyd),
+        "weight_norm": np.array(wn),
+    }
+
+
+class _RunnerApi:
+    """The commands every runner offers; subclasses implement `_send` and the reads."""
+
+    def __init__(self, scenario: Scenario):
+        self.scenario = scenario
+        self.rate_hz = scenario.rate_hz
+        self.checker = GainsChecker(scenario)
+
+    def start(self) -> None:
+        self._send("start")
+
+    def pause(self) -> None:
+        self._send("pause")
+
+    def estop(self) -> None:
+        """Zero torque, latched until `reset()`."""
+        self._send("estop")
+
+    def reset(self) -> None:
+        """Initial state, paused, e-stop cleared, weights zeroed."""
+        self._send("reset")
+
+    def set_gains(self, gains: Gains) -> StabilityReport:
+        """Check, then swap in at the next tick; UnstableGains (old gains kept) if refused."""
+        report = require_stable(self.checker.check(gains, self.snapshot().controller))
+        self._send("gains", gains)
+        return report
+
+    def set_controller(self, name: str) -> None:
+        if name not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {list(CONTROLLERS)}, got {name!r}")
+        require_stable(self.checker.check(self.snapshot().gains, name))
+        self._send("controller", name)
+
+    def set_disturbance(self, on: bool) -> None:
+        self._send("disturbance", bool(on))
+
+    def set_payload(self, payload_kg: float) -> None:
+        if not (np.isfinite(payload_kg) and 0.0 <= payload_kg <= 20.0):
+            raise ValueError(f"payload_kg must be in [0, 20] kg, got {payload_kg}")
+        self._send("payload", float(payload_kg))
+
+    def reset_weights(self) -> None:
+        self._send("reset_weights")
+
+    def set_recording(self, path) -> None:
+        """Write the headless MCAP log to `path` from now on; None stops."""
+        self._send("record", str(path) if path else None)
+
+
+class ThreadRunner(_RunnerApi):
+    """`LoopCore` in a background thread of this process."""
+
+    def __init__(self, scenario: Scenario, *, history_s: float = 10.0):
+        super().__init__(scenario)
+        self._core = LoopCore(scenario, history_s=history_s)
+        self._lock = threading.Lock()
+        self._clock = _Clock(self._core.dt_s)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="ductbot-loop", daemon=True)
+        self._thread.start()
+
+    def _send(self, name: str, *args) -> None:
+        sent_at = time.perf_counter()
+        with self._lock:
+            self._core.command(name, *args, sent_at=sent_at)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            with self._lock:
+                self._core.tick()
+            self._clock.wait()
+
+    def snapshot(self) -> Snapshot:
+        with self._lock:
+            return self._core.snapshot()
+
+    def history(self) -> dict[str, np.ndarray]:
+        with self._lock:
+            rows = list(self._core.history)
+        return _history_arrays(rows)
+
+    def timing(self) -> Timing:
+        with self._lock:
+            return self._clock.timing(self._core.ticks, self._core.sim_t_s)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self._core.close()
+
+
+def _process_main(scenario: Scenario, history_s: float, commands, status) -> None:
+    """The child process: run the loop, poll commands each period, report at 50 Hz."""
+    import gc
+
+    core = LoopCore(scenario, history_s=history_s)
+    clock = _Clock(core.dt_s, spin_s=SPIN_S)
+    gc.freeze()  # the loop's objects are long-lived; keep the collector's pauses short
+    next_status = next_timing = 0.0
+    timing = clock.timing(0, 0.0)
+    sent_history = 0
+    try:
+        while True:
+            while commands.poll():
+                name, sent_at, *args = commands.recv()
+                if name == "close":
+                    return
+                core.command(name, *args, sent_at=sent_at)
+                next_status = 0.0  # report the effect of a command at once
+            core.tick()
+            now = time.perf_counter()
+            if now >= next_status:
+                new_rows = min(core.history_count - sent_history, len(core.history))
+                rows = list(core.history)[len(core.history) - new_rows :] if new_rows > 0 else []
+                sent_history = core.history_count
+                if now >= next_timing:  # percentiles over 20 000 periods: ≈ 1 ms, so at 2 Hz
+                    timing = clock.timing(core.ticks, core.sim_t_s)
+                    next_timing = now + TIMING_PERIOD_S
+                status.send((core.snapshot(), rows, timing))
+                next_status = now + STATUS_PERIOD_S
+            clock.wait()
+    finally:
+        core.command("estop")
+        core.close()
+
+
+class ProcessRunner(_RunnerApi):
+    """`LoopCore` in a child process; commands and status over pipes."""
+
+    def __init__(self, scenario: Scenario, *, history_s: float = 10.0):
+        super().__init__(scenario)
+        context = mp.get_context("spawn")
+        child_commands, self._commands = context.Pipe(duplex=False)  # (receive end, send end)
+        self._status, child_status = context.Pipe(duplex=False)
+        self._process = context.Process(
+            target=_process_main,
+            name="ductbot-loop",
+            args=(scenario, history_s, child_commands, child_status),
+            daemon=True,
+        )
+        self._process.start()
+        self._lock = threading.Lock()
+        self._history = collections.deque(maxlen=int(history_s * HISTORY_RATE_HZ))
+        self._snapshot: Snapshot | None = None
+        self._timing: Timing | None = None
+        self._updated = threading.Condition(self._lock)
+        self._receiver = threading.Thread(
+            target=self._receive, name="ductbot-loop-status", daemon=True
+        )
+        self._receiver.start()
+        deadline = time.monotonic() + 60.0
+        with self._updated:
+            while self._snapshot is None:
+                if not self._process.is_alive():
+                    raise RuntimeError(
+                        f"the loop process exited with code "
+                        f"{self._process.exitcode} before it started"
+                    )
+                if time.monotonic() > deadline:
+                    raise RuntimeError("the loop process did not start within 60 s")
+                self._updated.wait(timeout=0.2)
+
+    def _send(self, name: str, *args) -> None:
+        self._commands.send((name, time.perf_counter(), *args))
+
+    def _receive(self) -> None:
+        while True:
+            try:
+                snapshot, rows, timing = self._status.recv()
+            except (EOFError, OSError):
+                return
+            with self._updated:
+                if snapshot.sim_t_s < (self._snapshot.sim_t_s if self._snapshot else 0.0):
+                    self._history.clear()  # a reset
+                self._snapshot, self._timing = snapshot, timing
+                self._history.extend(rows)
+                self._updated.notify_all()
+
+    def wait_for(self, predicate, timeout: float = 5.0) -> Snapshot:
+        """Block until a snapshot satisfies `predicate` (for tests and the console)."""
+        with self._updated:
+            if not self._updated.wait_for(lambda: predicate(self._snapshot), timeout=timeout):
+                raise TimeoutError("the loop did not reach the expected state")
+            return self._snapshot
+
+    def snapshot(self) -> Snapshot:
+        with self._lock:
+            return self._snapshot
+
+    def history(self) -> dict[str, np.ndarray]:
+        with self._lock:
+            rows = list(self._history)
+        return _history_arrays(rows)
+
+    def timing(self) -> Timing:
+        with self._lock:
+            return self._timing
+
+    def close(self) -> None:
+        try:
+            self._send("close")
+        except OSError:
+            pass
+        self._process.join(timeout=5.0)
+        if self._process.is_alive():
+            self._process.terminate()
+
+
+def make_runner(scenario: Scenario, mode: str = "process", **kwargs):
+    """A `ProcessRunner` ("process") or a `ThreadRunner` ("thread")."""
+    if mode == "process":
+        return ProcessRunner(scenario, **kwargs)
+    if mode == "thread":
+        return ThreadRunner(scenario, **kwargs)
+    raise ValueError(f"loop mode must be 'process' or 'thread', got {mode!r}")
