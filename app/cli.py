@@ -28,6 +28,13 @@ def _add_serve(sub) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8080, help="port (default 8080; 0 = any free)")
     p.add_argument("--layout", default=None, help="duct layout JSON (default: packaged layout)")
+    p.add_argument("--scenario", default="paper", help="'paper' or a scenario .toml file")
+    p.add_argument(
+        "--loop",
+        choices=("process", "thread"),
+        default="process",
+        help="run the control loop in its own process (default) or a thread",
+    )
 
 
 def _add_headless(sub) -> None:
@@ -115,7 +122,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "serve":
         from app.console import serve
 
-        return serve(host=args.host, port=args.port, layout_path=args.layout)
+        return serve(
+            host=args.host,
+            port=args.port,
+            layout_path=args.layout,
+            scenario_name=args.scenario,
+            loop_mode=args.loop,
+        )
     if args.command == "bench":
         from app.bench import run_bench
 

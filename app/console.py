@@ -1,41 +1,116 @@
 """`ductbot serve`: the operator console.
 
-This is the console's first stage (issue #2): the duct scene and the robot from its URDF, posed
-with sliders, so the model can be inspected in the browser. The background control loop, live
-plots, gain sliders and the e-stop arrive with issue #4.
+The duct and the robot from its URDF, moved by the background control loop (`app.runner`);
+Start / Pause / Reset / E-stop; controller, disturbance, payload, weights, recording; gain
+sliders checked for sampled-data stability before they reach the loop; live plots; loop timing.
+
+Threads: viser runs GUI callbacks in its thread pool; they only call the runner's thread-safe
+commands (which swap an immutable object or set a flag) and set handle values. One display
+thread refreshes the scene at 30 Hz, the plots at 20 Hz and the status at 4 Hz. The control loop
+itself runs in its own process by default (`--loop thread` keeps it in this one).
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import viser
+import viser.uplot
 from viser.extras import ViserUrdf
 
-from robot_description import DuctRobot
+from app.runner import make_runner
+from app.scenario import Scenario, ScenarioError, load_scenario
+from controller.exceptions import ControllerError
+from controller.gains import PRESETS, Gains
+from robot_description import Q1_JOINT_NAMES, DuctRobot
 from robot_description.duct import DuctLayoutError, DuctScene, default_layout, load_layout
 
 DUCT_COLOUR = (150, 160, 170)
+JOINT_COLOURS = ("#d62728", "#1f77b4", "#2ca02c", "#ff7f0e", "#9467bd")
+SHORT_NAMES = ("θL", "θR", "θ1", "θ2", "θ3")
+SCENE_HZ, PLOT_HZ, STATUS_HZ = 30.0, 20.0, 4.0
+TRAIL_POINTS = 400
 
 
 def _wxyz_about_z(angle_rad: float) -> tuple[float, float, float, float]:
     return (float(np.cos(angle_rad / 2)), 0.0, 0.0, float(np.sin(angle_rad / 2)))
 
 
-class PreviewConsole:
-    """The scene and a pose panel on a running `viser.ViserServer`."""
+@dataclass
+class GainSliders:
+    """The slider handles of every gain, by field (per-joint ones as lists of 5)."""
 
-    def __init__(self, server: viser.ViserServer, robot: DuctRobot, duct: DuctScene):
-        self.server, self.robot, self.duct = server, robot, duct
-        self._lock = threading.Lock()
-        server.scene.set_up_direction("+z")
-        server.initial_camera.position = (-0.75, -0.85, 0.85)
-        server.initial_camera.look_at = (0.35, 0.0, 0.15)
-        server.initial_camera.up = (0.0, 0.0, 1.0)
-        walls = duct.wall_mesh()
-        server.scene.add_mesh_simple(
+    alpha: object
+    mu: object
+    delta: object
+    K1: object
+    Lambda: list
+    P: list
+    K_d: list
+
+    def read(self) -> dict:
+        return {
+            "alpha": self.alpha.value,
+            "mu": self.mu.value,
+            "delta": self.delta.value,
+            "K1": self.K1.value,
+            "Lambda": [s.value for s in self.Lambda],
+            "P": [s.value for s in self.P],
+            "K_d": [s.value for s in self.K_d],
+        }
+
+    def write(self, gains: Gains) -> None:
+        for name in ("alpha", "mu", "delta", "K1"):
+            getattr(self, name).value = float(getattr(gains, name))
+        for name in ("Lambda", "P", "K_d"):
+            for slider, value in zip(getattr(self, name), getattr(gains, name), strict=True):
+                slider.value = float(value)
+
+    def all(self) -> list:
+        return [self.alpha, self.mu, self.delta, self.K1, *self.Lambda, *self.P, *self.K_d]
+
+
+class Console:
+    """The console on a running `viser.ViserServer`, driving a loop runner."""
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        scenario: Scenario,
+        duct: DuctScene,
+        *,
+        loop_mode: str = "process",
+        record_dir: Path = Path("runs/recordings"),
+    ):
+        self.server, self.scenario, self.duct = server, scenario, duct
+        self.robot = DuctRobot.load()
+        self.runner = make_runner(scenario, loop_mode)
+        self.record_dir = record_dir
+        self._gui_lock = threading.Lock()  # slider writes made by the console itself
+        self._writing_sliders = False
+        self._stop = threading.Event()
+        self._trails = {k: [] for k in ("brush", "brush_desired", "base", "base_desired")}
+        self._build_scene()
+        self._build_gui()
+        self._display = threading.Thread(
+            target=self._display_loop, name="ductbot-display", daemon=True
+        )
+        self._display.start()
+
+    # -------------------------------------------------------------------------------- scene
+    def _build_scene(self) -> None:
+        scene = self.server.scene
+        scene.set_up_direction("+z")
+        self.server.initial_camera.position = (-0.75, -0.85, 0.85)
+        self.server.initial_camera.look_at = (0.35, 0.0, 0.15)
+        self.server.initial_camera.up = (0.0, 0.0, 1.0)
+        scene.add_light_hemisphere("/light", intensity=1.2)
+        walls = self.duct.wall_mesh()
+        scene.add_mesh_simple(
             "/duct",
             np.asarray(walls.vertices, dtype=np.float32),
             np.asarray(walls.faces, dtype=np.uint32),
@@ -44,65 +119,335 @@ class PreviewConsole:
             side="double",
             cast_shadow=False,
         )
-        self.base_frame = server.scene.add_frame("/robot", show_axes=False)
-        self.urdf_view = ViserUrdf(server, robot.urdf, root_node_name="/robot")
+        self.base_frame = scene.add_frame("/robot", show_axes=False)
+        self.urdf_view = ViserUrdf(self.server, self.robot.urdf, root_node_name="/robot")
         self._joint_order = self.urdf_view.get_actuated_joint_names()
-        self._build_gui()
-        self.update_pose()
+        self._trail_handles = {}
 
+    def _update_scene(self, snapshot) -> None:
+        state = snapshot.state
+        pose = state.base_pose
+        with self.server.atomic():
+            self.base_frame.position = (float(pose[0]), float(pose[1]), 0.0)
+            self.base_frame.wxyz = _wxyz_about_z(float(pose[2]))
+            by_name = self.robot.urdf_configuration(state.q, state.wheel_angles)
+            self.urdf_view.update_cfg(np.array([by_name[n] for n in self._joint_order]))
+        if self.follow.value:
+            for client in self.server.get_clients().values():
+                client.camera.look_at = (float(pose[0]), float(pose[1]), 0.15)
+
+    def _update_trails(self, snapshot) -> None:
+        points = {
+            "brush": self.robot.brush_position(snapshot.state.q),
+            "brush_desired": self.robot.brush_position(snapshot.q_desired),
+            "base": np.array([*snapshot.state.base_pose[:2], 0.005]),
+            "base_desired": np.array([*snapshot.q_desired[:2], 0.005]),
+        }
+        colours = {
+            "brush": (230, 120, 20),
+            "brush_desired": (40, 40, 40),
+            "base": (20, 120, 230),
+            "base_desired": (120, 120, 120),
+        }
+        for key, point in points.items():
+            trail = self._trails[key]
+            if trail and np.linalg.norm(trail[-1] - point) < 2e-3:
+                continue
+            trail.append(point)
+            del trail[:-TRAIL_POINTS]
+            if len(trail) < 2:
+                continue
+            segments = np.stack([np.array(trail[:-1]), np.array(trail[1:])], axis=1)
+            self._trail_handles[key] = self.server.scene.add_line_segments(
+                f"/trails/{key}", segments.astype(np.float32), colours[key], thickness=0.004
+            )
+
+    # ---------------------------------------------------------------------------------- gui
     def _build_gui(self) -> None:
         gui = self.server.gui
-        gui.add_markdown(
-            "**ductbot** — scene preview. The control loop, plots, gains and "
-            "e-stop arrive with the next release."
-        )
-        with gui.add_folder("Pose"):
-            self.s_slider = gui.add_slider(
-                "Along duct (m)",
+        gui.configure_theme(control_width="large")
+        self.status = gui.add_markdown("starting…")
+        with gui.add_folder("Run"):
+            self.start_button = gui.add_button("Start", icon=viser.Icon.PLAYER_PLAY)
+            self.pause_button = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
+            self.reset_button = gui.add_button("Reset", icon=viser.Icon.REFRESH)
+            self.estop_button = gui.add_button(
+                "E-STOP",
+                color="red",
+                icon=viser.Icon.HAND_STOP,
+                hint="Zero torque now; latched until Reset",
+            )
+        self.start_button.on_click(lambda _: self.runner.start())
+        self.pause_button.on_click(lambda _: self.runner.pause())
+        self.estop_button.on_click(lambda _: self.runner.estop())
+        self.reset_button.on_click(lambda _: self._reset())
+
+        with gui.add_folder("Controller"):
+            self.controller = gui.add_dropdown(
+                "Controller", ("arc", "baseline"), initial_value=self.scenario.controller
+            )
+            self.reference = gui.add_dropdown(
+                "Reference",
+                ("paper",),
+                initial_value="paper",
+                hint="sketched paths and teleop: next release",
+            )
+            self.disturbance = gui.add_checkbox(
+                "Disturbance d(t)", self.scenario.disturbance_kind != "none"
+            )
+            self.payload = gui.add_slider(
+                "Payload at brush (kg)",
                 min=0.0,
-                max=round(self.duct.length_m, 2),
-                step=0.01,
-                initial_value=0.5,
+                max=2.0,
+                step=0.05,
+                initial_value=float(self.scenario.payload_kg),
             )
-            lim = self.robot.limits
-            self.arm_sliders = [
-                gui.add_slider(
-                    f"θ{i + 1} (rad)",
-                    min=float(lim.lower_rad[2 + i]),
-                    max=float(lim.upper_rad[2 + i]),
-                    step=0.01,
-                    initial_value=v,
-                )
-                for i, v in enumerate((0.0, 0.4, 0.6))
-            ]
-        self.readout = gui.add_markdown("")
-        for handle in (self.s_slider, *self.arm_sliders):
-            handle.on_update(lambda _event: self.update_pose())
+            self.reset_weights = gui.add_button("Reset network weights")
+            self.record = gui.add_checkbox("Record (MCAP)", False)
+            self.follow = gui.add_checkbox("Follow robot", False)
+        self.controller.on_update(lambda _: self._set_controller())
+        self.disturbance.on_update(lambda _: self.runner.set_disturbance(self.disturbance.value))
+        self.payload.on_update(lambda _: self.runner.set_payload(self.payload.value))
+        self.reset_weights.on_click(lambda _: self.runner.reset_weights())
+        self.record.on_update(lambda _: self._set_recording())
 
-    def update_pose(self) -> None:
-        with self._lock:
-            xy, heading = self.duct.centerline_pose(float(self.s_slider.value))
-            q = np.array([xy[0], xy[1], heading, *(s.value for s in self.arm_sliders)])
-            wheel = float(self.s_slider.value) / self.robot.wheel_radius_m
-            by_name = self.robot.urdf_configuration(q, (wheel, wheel))
-            self.base_frame.position = (float(xy[0]), float(xy[1]), 0.0)
-            self.base_frame.wxyz = _wxyz_about_z(heading)
-            self.urdf_view.update_cfg(np.array([by_name[n] for n in self._joint_order]))
-            p = self.robot.brush_position(q)
-            inside = "inside" if self.duct.contains(p) else "**outside**"
-            self.readout.content = (
-                f"brush at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m, {inside} the duct"
+        self.gain_message = None
+        with gui.add_folder("Gains"):
+            self.preset = gui.add_dropdown("Preset", tuple(PRESETS), initial_value="sim-tuned")
+            self.apply_preset = gui.add_button("Apply preset")
+            self.gain_message = gui.add_markdown("")
+            self.sliders = self._build_gain_sliders(self.scenario.gains)
+        self.apply_preset.on_click(lambda _: self._apply_gains(PRESETS[self.preset.value]))
+        for slider in self.sliders.all():
+            slider.on_update(lambda event: self._slider_moved(event))
+
+        with gui.add_folder("Plots"):
+            self.window_s = gui.add_slider(
+                "Window (s)", min=2.0, max=10.0, step=1.0, initial_value=10.0
             )
+            self.plots = self._build_plots()
+
+    def _build_gain_sliders(self, g: Gains) -> GainSliders:
+        gui = self.server.gui
+        alpha = gui.add_slider("α (1/s)", min=1.0, max=40.0, step=0.01, initial_value=g.alpha)
+        mu = gui.add_slider("μ", min=0.1, max=20.0, step=0.1, initial_value=g.mu)
+        delta = gui.add_slider("δ (rad/s)", min=0.5, max=50.0, step=0.5, initial_value=g.delta)
+        K1 = gui.add_slider("K1", min=1.0, max=3000.0, step=1.0, initial_value=g.K1)
+        ranges = {
+            "Lambda": ("Λ", 0.1, 60.0, 0.01),
+            "P": ("P", 0.1, 60.0, 0.01),
+            "K_d": ("K_d", 0.0, 300.0, 0.5),
+        }
+        per_joint = {}
+        for field, (symbol, lo, hi, step) in ranges.items():
+            with gui.add_folder(f"{symbol} per joint", expand_by_default=False):
+                per_joint[field] = [
+                    gui.add_slider(
+                        f"{symbol} {SHORT_NAMES[j]}",
+                        min=lo,
+                        max=hi,
+                        step=step,
+                        initial_value=float(getattr(g, field)[j]),
+                    )
+                    for j in range(5)
+                ]
+        return GainSliders(
+            alpha, mu, delta, K1, per_joint["Lambda"], per_joint["P"], per_joint["K_d"]
+        )
+
+    def _build_plots(self) -> dict:
+        gui = self.server.gui
+        empty = np.zeros(1)
+        plots = {}
+        scales = {"x": {"time": False, "auto": True}, "y": {"auto": True}}
+        for key, title in (("e", "tracking error e (rad)"), ("tau", "torque τ (N·m)")):
+            series = (
+                viser.uplot.Series(label="t (s)"),
+                *(
+                    viser.uplot.Series(label=SHORT_NAMES[j], stroke=JOINT_COLOURS[j], width=1.5)
+                    for j in range(5)
+                ),
+            )
+            plots[key] = gui.add_uplot(
+                (empty, *(empty for _ in range(5))), series, title=title, scales=scales, aspect=1.6
+            )
+        plots["xy"] = gui.add_uplot(
+            (empty, empty, empty, empty, empty),
+            (
+                viser.uplot.Series(label="t (s)"),
+                viser.uplot.Series(label="x", stroke="#1f77b4", width=1.5),
+                viser.uplot.Series(label="x desired", stroke="#1f77b4", width=1, dash=(4, 4)),
+                viser.uplot.Series(label="y", stroke="#d62728", width=1.5),
+                viser.uplot.Series(label="y desired", stroke="#d62728", width=1, dash=(4, 4)),
+            ),
+            title="platform position (m): actual and desired",
+            scales=scales,
+            aspect=1.6,
+        )
+        plots["w"] = gui.add_uplot(
+            (empty, empty),
+            (
+                viser.uplot.Series(label="t (s)"),
+                viser.uplot.Series(label="‖Ŵ‖", stroke="#9467bd", width=1.5),
+            ),
+            title="network weight norm ‖Ŵ‖",
+            scales=scales,
+            aspect=2.0,
+        )
+        return plots
+
+    # ----------------------------------------------------------------------------- actions
+    def _reset(self) -> None:
+        self.runner.reset()
+        for trail in self._trails.values():
+            trail.clear()
+
+    def _set_controller(self) -> None:
+        try:
+            self.runner.set_controller(self.controller.value)
+            self._message("")
+        except ControllerError as error:
+            self._message(f"**Controller not changed:** {error}")
+
+    def _set_recording(self) -> None:
+        if self.record.value:
+            self.record_dir.mkdir(parents=True, exist_ok=True)
+            path = self.record_dir / time.strftime("console-%Y%m%d-%H%M%S.mcap")
+            self.runner.set_recording(path)
+            self._message(f"recording to `{path}`")
+        else:
+            self.runner.set_recording(None)
+            self._message("recording stopped")
+
+    def _message(self, text: str) -> None:
+        if self.gain_message is not None:
+            self.gain_message.content = text
+
+    def _slider_moved(self, _event) -> None:
+        if self._writing_sliders:
+            return
+        try:
+            gains = self.runner.snapshot().gains.replace(**self.sliders.read())
+        except ControllerError as error:
+            self._refuse(f"**Refused:** {error}")
+            return
+        self._apply_gains(gains)
+
+    def _apply_gains(self, gains: Gains) -> None:
+        try:
+            report = self.runner.set_gains(gains)
+        except ControllerError as error:
+            self._refuse(f"**Refused:** {error}")
+            return
+        self._write_sliders(gains)
+        self._message(f"applied · ρ = {report.spectral_radius:.4f}")
+
+    def _refuse(self, text: str) -> None:
+        self._message(text)
+        self._write_sliders(self.runner.snapshot().gains)  # back to the gains in use
+
+    def _write_sliders(self, gains: Gains) -> None:
+        with self._gui_lock:
+            self._writing_sliders = True
+            try:
+                self.sliders.write(gains)
+            finally:
+                self._writing_sliders = False
+
+    # ----------------------------------------------------------------------------- display
+    def _update_plots(self) -> None:
+        h = self.runner.history()
+        if len(h["t"]) < 2:
+            return
+        keep = h["t"] >= h["t"][-1] - self.window_s.value
+        t = h["t"][keep]
+        x_range = (float(t[0]), float(t[-1]))
+        with self.server.atomic():
+            for key in ("e", "tau"):
+                plot = self.plots[key]
+                plot.data = (t, *(h[key][keep, j] for j in range(5)))
+                plot.scales = {
+                    "x": {"time": False, "auto": False, "range": x_range},
+                    "y": {"auto": True},
+                }
+            xy, xyd = h["xy"][keep], h["xy_desired"][keep]
+            self.plots["xy"].data = (t, xy[:, 0], xyd[:, 0], xy[:, 1], xyd[:, 1])
+            self.plots["w"].data = (t, h["weight_norm"][keep])
+            for key in ("xy", "w"):
+                self.plots[key].scales = {
+                    "x": {"time": False, "auto": False, "range": x_range},
+                    "y": {"auto": True},
+                }
+
+    def _update_status(self, snapshot) -> None:
+        timing = self.runner.timing()
+        if snapshot.estopped:
+            state = "🛑 **E-STOPPED** — zero torque, latched: press Reset"
+        elif snapshot.running:
+            state = "▶ **RUNNING**"
+        else:
+            state = "⏸ **PAUSED**"
+        lines = [
+            state,
+            f"controller **{snapshot.controller}**, d(t) "
+            f"{'on' if snapshot.disturbance_on else 'off'}, payload {snapshot.payload_kg:.2f} kg"
+            + (", recording" if snapshot.recording else ""),
+            f"sim {snapshot.sim_t_s:.2f} s · wall {timing.wall_t_s:.1f} s · loop "
+            f"{timing.mean_rate_hz:.0f} Hz · p99 period error {timing.p99_period_error_ms:.2f} ms"
+            f" · missed {timing.missed_periods} ({100 * timing.missed_fraction:.2f} %)",
+            "max |e| "
+            + ", ".join(f"{SHORT_NAMES[j]} {abs(snapshot.e[j]):.1e}" for j in range(5))
+            + f" · ‖Ŵ‖ {snapshot.weight_norm:.1f}",
+        ]
+        if snapshot.saturated.any():
+            names = [Q1_JOINT_NAMES[j] for j in np.flatnonzero(snapshot.saturated)]
+            lines.append(f"⚠ torque saturated: {', '.join(names)}")
+        if snapshot.error:
+            lines.append(f"⚠ {snapshot.error}")
+        self.status.content = "  \n".join(lines)
+
+    def _display_loop(self) -> None:
+        next_scene = next_plot = next_status = 0.0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            try:
+                snapshot = self.runner.snapshot()
+                if now >= next_scene:
+                    self._update_scene(snapshot)
+                    self._update_trails(snapshot)
+                    next_scene = now + 1.0 / SCENE_HZ
+                if now >= next_plot:
+                    self._update_plots()
+                    next_plot = now + 1.0 / PLOT_HZ
+                if now >= next_status:
+                    self._update_status(snapshot)
+                    next_status = now + 1.0 / STATUS_HZ
+            except Exception as error:  # the display must never die silently
+                self.status.content = f"⚠ display error: {type(error).__name__}: {error}"
+            time.sleep(0.005)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._display.join(timeout=2.0)
+        self.runner.close()
 
 
-def serve(*, host: str, port: int, layout_path: str | None) -> int:
+def serve(
+    *,
+    host: str,
+    port: int,
+    layout_path: str | None,
+    scenario_name: str = "paper",
+    loop_mode: str = "process",
+) -> int:
     try:
         layout = load_layout(layout_path) if layout_path else default_layout()
-    except (DuctLayoutError, OSError) as error:
-        print(f"ductbot serve: bad layout {layout_path}: {error}")
+        scenario = load_scenario(scenario_name)
+    except (DuctLayoutError, ScenarioError, OSError) as error:
+        print(f"ductbot serve: {error}")
         return 2
     server = viser.ViserServer(host=host, port=port, label="ductbot", verbose=False)
-    PreviewConsole(server, DuctRobot.load(), DuctScene.build(layout))
+    console = Console(server, scenario, DuctScene.build(layout), loop_mode=loop_mode)
     print(f"ductbot console: http://{host}:{server.get_port()}  (Ctrl-C to stop)", flush=True)
     try:
         while True:
@@ -110,5 +455,6 @@ def serve(*, host: str, port: int, layout_path: str | None) -> int:
     except KeyboardInterrupt:
         pass
     finally:
+        console.close()
         server.stop()
     return 0
