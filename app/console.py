@@ -32,8 +32,9 @@ from robot_description.duct import DuctLayoutError, DuctScene, default_layout, l
 DUCT_COLOUR = (150, 160, 170)
 JOINT_COLOURS = ("#d62728", "#1f77b4", "#2ca02c", "#ff7f0e", "#9467bd")
 SHORT_NAMES = ("θL", "θR", "θ1", "θ2", "θ3")
-SCENE_HZ, PLOT_HZ, STATUS_HZ = 30.0, 20.0, 4.0
-TRAIL_POINTS = 400
+SCENE_HZ, PLOT_HZ, STATUS_HZ, TRAIL_HZ = 30.0, 20.0, 4.0, 5.0
+TRAIL_POINTS = 300
+PLOT_POINTS = 300  # per series: every plot update re-sends whole series (browser-testing.md)
 
 
 def _wxyz_about_z(angle_rad: float) -> tuple[float, float, float, float]:
@@ -359,7 +360,8 @@ class Console:
         h = self.runner.history()
         if len(h["t"]) < 2:
             return
-        keep = h["t"] >= h["t"][-1] - self.window_s.value
+        keep = np.flatnonzero(h["t"] >= h["t"][-1] - self.window_s.value)
+        keep = keep[:: max(1, len(keep) // PLOT_POINTS)]
         t = h["t"][keep]
         x_range = (float(t[0]), float(t[-1]))
         with self.server.atomic():
@@ -407,15 +409,17 @@ class Console:
         self.status.content = "  \n".join(lines)
 
     def _display_loop(self) -> None:
-        next_scene = next_plot = next_status = 0.0
+        next_scene = next_plot = next_status = next_trail = 0.0
         while not self._stop.is_set():
             now = time.monotonic()
             try:
                 snapshot = self.runner.snapshot()
                 if now >= next_scene:
                     self._update_scene(snapshot)
-                    self._update_trails(snapshot)
                     next_scene = now + 1.0 / SCENE_HZ
+                if now >= next_trail:
+                    self._update_trails(snapshot)
+                    next_trail = now + 1.0 / TRAIL_HZ
                 if now >= next_plot:
                     self._update_plots()
                     next_plot = now + 1.0 / PLOT_HZ
@@ -446,6 +450,9 @@ def serve(
     except (DuctLayoutError, ScenarioError, OSError) as error:
         print(f"ductbot serve: {error}")
         return 2
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM cleans up like Ctrl-C
     server = viser.ViserServer(host=host, port=port, label="ductbot", verbose=False)
     console = Console(server, scenario, DuctScene.build(layout), loop_mode=loop_mode)
     print(f"ductbot console: http://{host}:{server.get_port()}  (Ctrl-C to stop)", flush=True)

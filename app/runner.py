@@ -8,8 +8,10 @@ the plots. Two runners drive it with the same API:
 - `ThreadRunner`: a thread in the console's process. Commands take a lock; `estop()` zeroes the
   plant's held torque at once from the caller's thread.
 - `ProcessRunner`: a child process with its own interpreter (no GIL shared with the GUI and the
-  websocket). Commands go down a pipe that the loop polls every period, so an e-stop lands within
-  one period; snapshots, history and timing come back up another pipe at 50 Hz.
+  websocket), at real-time priority where the OS allows it. Between periods the loop waits on the
+  command pipe instead of sleeping, so a command — an e-stop — is applied as soon as it arrives,
+  or right after the tick in progress: within one period. Snapshots, history and timing come
+  back up another pipe at 50 Hz.
 
 Timing: the loop sleeps until each deadline (start + k/f), records how late it woke (period
 error) and how many whole periods it missed, and never catches up: after a stall it skips the
@@ -45,6 +47,7 @@ PERIOD_WINDOW = 20_000  # periods kept for the timing statistics
 STATUS_PERIOD_S = 0.02  # ProcessRunner: status messages up the pipe at 50 Hz
 TIMING_PERIOD_S = 0.5  # ProcessRunner: timing statistics refreshed at 2 Hz
 CONTROLLERS = ("arc", "baseline")
+LOOP_RT_PRIORITY = 20  # SCHED_FIFO priority of the loop process, where the OS allows it
 SPIN_S = 0.3e-3  # ProcessRunner: spin the last 0.3 ms before each deadline (its own core)
 
 
@@ -321,13 +324,20 @@ class _Clock:
         self.periods = 0
         self.started = time.perf_counter()
 
-    def wait(self) -> None:
+    def wait(self, idle=None) -> None:
+        """Wait for the next deadline. `idle(timeout_s)`, if given, is called instead of
+        sleeping and may return early (to handle a command at once); it is called again until
+        the deadline."""
         period = self.period_s
         self.deadline += period
         now = time.perf_counter()
-        if now < self.deadline - self.spin_s:
-            time.sleep(self.deadline - self.spin_s - now)
-        now = time.perf_counter()
+        while now < self.deadline - self.spin_s:
+            remaining = self.deadline - self.spin_s - now
+            if idle is None:
+                time.sleep(remaining)
+            else:
+                idle(remaining)
+            now = time.perf_counter()
         while now < self.deadline:
             now = time.perf_counter()
         late = now - self.deadline
@@ -469,24 +479,63 @@ class ThreadRunner(_RunnerApi):
         self._core.close()
 
 
+def _raise_priority() -> str:
+    """Ask the OS to run this process ahead of the GUI and the browsers: real-time FIFO
+    scheduling where allowed (root, or CAP_SYS_NICE), else a lower nice value, else nothing.
+    Returns what was granted."""
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(LOOP_RT_PRIORITY))
+        return f"SCHED_FIFO {LOOP_RT_PRIORITY}"
+    except (AttributeError, PermissionError, OSError):
+        pass
+    try:
+        os.nice(-10)
+        return "nice -10"
+    except (AttributeError, PermissionError, OSError):
+        return "normal"
+
+
 def _process_main(scenario: Scenario, history_s: float, commands, status) -> None:
     """The child process: run the loop, poll commands each period, report at 50 Hz."""
     import gc
+    import select
 
+    priority = _raise_priority()
     core = LoopCore(scenario, history_s=history_s)
-    clock = _Clock(core.dt_s, spin_s=SPIN_S)
+    # Real-time scheduling wakes the loop on time; without it, spin the last stretch.
+    clock = _Clock(core.dt_s, spin_s=0.0 if priority.startswith("SCHED_FIFO") else SPIN_S)
     gc.freeze()  # the loop's objects are long-lived; keep the collector's pauses short
     next_status = next_timing = 0.0
     timing = clock.timing(0, 0.0)
     sent_history = 0
-    try:
-        while True:
-            while commands.poll():
+    closing = False
+
+    command_fd = commands.fileno()
+
+    def handle(timeout_s: float) -> None:
+        """Apply every command that arrives within timeout_s (an e-stop lands at once).
+        select() has microsecond timeouts (Connection.poll rounds up to whole milliseconds)."""
+        nonlocal closing, next_status
+        while not closing and select.select([command_fd], [], [], timeout_s)[0]:
+            try:
                 name, sent_at, *args = commands.recv()
-                if name == "close":
-                    return
-                core.command(name, *args, sent_at=sent_at)
-                next_status = 0.0  # report the effect of a command at once
+            except (EOFError, OSError):  # the console is gone: stop, zero torque
+                closing = True
+                return
+            if name == "close":
+                closing = True
+                return
+            core.command(name, *args, sent_at=sent_at)
+            next_status = 0.0  # report the effect of a command at once
+            timeout_s = 0.0
+
+    try:
+        while not closing:
+            handle(0.0)
+            if closing:
+                return
             core.tick()
             now = time.perf_counter()
             if now >= next_status:
@@ -496,9 +545,12 @@ def _process_main(scenario: Scenario, history_s: float, commands, status) -> Non
                 if now >= next_timing:  # percentiles over 20 000 periods: ≈ 1 ms, so at 2 Hz
                     timing = clock.timing(core.ticks, core.sim_t_s)
                     next_timing = now + TIMING_PERIOD_S
-                status.send((core.snapshot(), rows, timing))
+                try:
+                    status.send((core.snapshot(), rows, timing))
+                except (BrokenPipeError, OSError):
+                    return
                 next_status = now + STATUS_PERIOD_S
-            clock.wait()
+            clock.wait(idle=handle)
     finally:
         core.command("estop")
         core.close()
