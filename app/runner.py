@@ -25,6 +25,7 @@ caller's process before they are sent: a refused set never reaches the loop.
 from __future__ import annotations
 
 import collections
+import math
 import multiprocessing as mp
 import threading
 import time
@@ -249,11 +250,14 @@ class LoopCore:
 
     def _advance_desired_pose(self, ref) -> None:
         r, R = self._nominal.wheel_radius_m, self._nominal.wheel_separation_m
-        qd = self.q_desired
-        qd[2] += self.dt_s * r / R * (ref.dq1d[1] - ref.dq1d[0])
-        forward = r / 2 * (ref.dq1d[0] + ref.dq1d[1])
-        qd[0] += self.dt_s * forward * np.cos(qd[2])
-        qd[1] += self.dt_s * forward * np.sin(qd[2])
+        qd, dt = self.q_desired, self.dt_s
+        x, y, theta = qd[:3].tolist()
+        rate_left, rate_right = ref.dq1d[:2].tolist()
+        theta += dt * r / R * (rate_right - rate_left)
+        forward = r / 2 * (rate_left + rate_right)
+        qd[0] = x + dt * forward * math.cos(theta)
+        qd[1] = y + dt * forward * math.sin(theta)
+        qd[2] = theta
         qd[3:] = ref.q1d[2:]
 
     def _record(self, tick) -> None:

@@ -9,6 +9,7 @@ Each model is a frozen dataclass with `at(t_s) -> (5,)`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,6 +45,17 @@ class PaperDisturbance:
 
     def at(self, t_s: float) -> np.ndarray:
         t = t_s
+        if isinstance(t, float) and math.isfinite(t):  # the plant's inner loop: math on scalars
+            sin_t = math.sin(t)
+            return np.array(
+                [
+                    3.0 * sin_t,
+                    2.0 * math.cos(t),
+                    0.8 * sin_t,
+                    0.7 * math.cos(3 * t),
+                    4.0 * math.sin(4 * t),
+                ]
+            )
         return np.array(
             [
                 3.0 * np.sin(t),

@@ -3,10 +3,18 @@
 Each model is a frozen dataclass with `reduced(q, dq1, S) -> F̄ (5,) [N·m]`, where q (6,) is
 (x, y, θ, θ1, θ2, θ3), dq1 (5,) is q̇1 and S (6, 5) is S(q) of eq. (4). F̄ enters eq. (5) on the
 left-hand side: M̄ q̈1 + C̄ q̇1 + Ḡ + F̄ + d̄ = τ.
+
+Each model also has a private `_reduced_fast(dq1, rates, S_base)`, the same F̄ for the simulated
+plant's inner loop, without q (none of these models needs it) or the (6, 5) array S: dq1 (5,) as an
+array and as floats `rates`, and S_base = ((r/2) cos θ, (r/2) sin θ, r/R), the entries of S(q) that
+are not 0 or 1 (eq. 4). `PaperFriction` computes Sᵀ F from them on floats, term by term in the
+order of the matrix product (so with the same roundings), and math.sin/cos (which raise on ±inf,
+where np.sin/cos give nan; the plant then falls back to `reduced`).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,6 +43,9 @@ class NoFriction:
     """F̄ = 0."""
 
     def reduced(self, q, dq1, S) -> np.ndarray:
+        return np.zeros(5)
+
+    def _reduced_fast(self, dq1, rates, S_base) -> np.ndarray:
         return np.zeros(5)
 
 
@@ -76,6 +87,26 @@ class PaperFriction:
         )
         return S.T @ F
 
+    def _reduced_fast(self, dq1, rates, S_base) -> np.ndarray:
+        m0, m1, m2, m3 = self.masses_kg
+        g = self.gravity_mps2
+        rate_left, rate_right, rate1, rate2, rate3 = rates
+        half_r_cos, _, r_over_R = S_base
+        theta_dot = -r_over_R * rate_left + r_over_R * rate_right  # row θ of S(q) times q̇1
+        F_x = m0 * g * math.cos(theta_dot)
+        F_theta = m1 * g * math.sin(rate1)
+        # Sᵀ F with F_y = F_θ2 = 0: the wheel columns (r/2)(cos θ F_x + sin θ F_y) ∓ (r/R) F_θ,
+        # then F_θ1, F_θ2, F_θ3.
+        return np.array(
+            [
+                half_r_cos * F_x - r_over_R * F_theta,
+                half_r_cos * F_x + r_over_R * F_theta,
+                m2 * math.sin(rate2),
+                0.0,
+                m3 * g * math.cos(rate3),
+            ]
+        )
+
 
 @dataclass(frozen=True)
 class CoulombViscousFriction:
@@ -102,6 +133,9 @@ class CoulombViscousFriction:
             )
 
     def reduced(self, q, dq1, S) -> np.ndarray:
+        return self.coulomb_Nm * np.tanh(dq1 / self.smoothing_radps) + self.viscous_Nms * dq1
+
+    def _reduced_fast(self, dq1, rates, S_base) -> np.ndarray:
         return self.coulomb_Nm * np.tanh(dq1 / self.smoothing_radps) + self.viscous_Nms * dq1
 
 

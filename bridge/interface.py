@@ -50,6 +50,21 @@ class RobotState:
         object.__setattr__(self, "q1", _frozen("q1", self.q1, (5,)))
         object.__setattr__(self, "dq1", _frozen("dq1", self.dq1, (5,)))
 
+    @classmethod
+    def _from_state_vector(cls, t_s: float, x: np.ndarray) -> RobotState:
+        """The sample (t_s, x[0:3], x[3:8], x[8:13]) of a float (13,) state vector x, as the
+        constructor makes it (copied, read-only) but without its checks and with one copy: for
+        the simulated plant's inner loop."""
+        x = x.copy()
+        x.flags.writeable = False  # and so are its views
+        state = object.__new__(cls)
+        set_ = object.__setattr__
+        set_(state, "t_s", float(t_s))
+        set_(state, "base_pose", x[0:3])
+        set_(state, "q1", x[3:8])
+        set_(state, "dq1", x[8:13])
+        return state
+
     @property
     def q(self) -> np.ndarray:
         """Generalised coordinates (x, y, θ, θ1, θ2, θ3), shape (6,)."""

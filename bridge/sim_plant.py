@@ -20,6 +20,8 @@ Not thread-safe: one control loop owns a plant.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from bridge.disturbance import DisturbanceModel, NoDisturbance
@@ -29,6 +31,7 @@ from robot_description import Q1_JOINT_NAMES, DuctRobot
 
 STATE_SIZE = 13
 MAX_SUBSTEPS = 64
+_Q_OF_X = np.array([0, 1, 2, 5, 6, 7])  # q = (x, y, θ, θ1, θ2, θ3) within the state
 
 
 class SimulatedPlant:
@@ -70,6 +73,9 @@ class SimulatedPlant:
         self._seed = seed
         self._rng = np.random.default_rng(seed)
         self._effort_Nm = self.robot.limits.effort_Nm
+        # Finite limits as floats for send_torque's fast check (empty: always the full check).
+        limits = [float(limit) for limit in self._effort_Nm]
+        self._effort_list = limits if all(map(math.isfinite, limits)) else []
         self._tau_cmd_Nm = np.zeros(5)
         self._t_s = 0.0
         self._x = np.zeros(STATE_SIZE)
@@ -94,13 +100,14 @@ class SimulatedPlant:
 
     def true_state(self) -> RobotState:
         """The exact state, without measurement noise."""
-        x = self._x
-        return RobotState(self._t_s, x[0:3], x[3:8], x[8:13])
+        return RobotState._from_state_vector(self._t_s, self._x)
 
     def read_state(self) -> RobotState:
         """The state as a sensor reports it (with `measurement_noise`, if any)."""
         x = self._x
         sigma_q, sigma_dq = self.measurement_noise
+        if not (sigma_q > 0 or sigma_dq > 0):
+            return RobotState._from_state_vector(self._t_s, x)
         q1, dq1 = x[3:8], x[8:13]
         if sigma_q > 0:
             q1 = q1 + self._rng.normal(0.0, sigma_q, 5)
@@ -121,6 +128,11 @@ class SimulatedPlant:
         tau = np.asarray(tau_cmd_Nm, dtype=float)
         if tau.shape != (5,):
             raise TorqueCommandError(f"tau_cmd_Nm must have shape (5,), got {tau.shape}")
+        # The common case in one pass over floats (false for nan, ±inf and beyond the limit);
+        # otherwise the per-joint checks below find the joint and say what is wrong.
+        if self._effort_list and all(map(float.__ge__, self._effort_list, map(abs, tau.tolist()))):
+            self._tau_cmd_Nm = tau.copy()
+            return
         for i, name in enumerate(Q1_JOINT_NAMES):
             if not np.isfinite(tau[i]):
                 raise TorqueCommandError(f"tau_cmd_Nm[{i}] ({name}) is not finite: {tau[i]}")
@@ -143,6 +155,46 @@ class SimulatedPlant:
     # ------------------------------------------------------------------------------ integrate
     def derivative(self, t_s: float, x: np.ndarray, tau_Nm: np.ndarray) -> np.ndarray:
         """ẋ (13,) of the state x (13,) at time t_s under actuator torque τ (5,)."""
+        x = np.asarray(x, dtype=float)
+        try:
+            return self._derivative_fast(x, tau_Nm, self.disturbance.at(t_s))
+        except ValueError:  # math.sin/cos of ±inf: the reference path gives nan as before
+            return self._derivative_reference(t_s, x, tau_Nm)
+
+    def _derivative_fast(self, x: np.ndarray, tau_Nm: np.ndarray, disturbance_Nm) -> np.ndarray:
+        """`derivative` with d̄(t) given, in fewer NumPy calls: the kinematics of eq. (4) and the
+        friction on floats (each sum term by term in the order the matrix products take, so
+        with their roundings), math.cos/sin for the scalars, and q and S(q) as arrays only for a
+        friction model without `_reduced_fast`. Raises ValueError where math.cos/sin meet ±inf.
+        """
+        robot = self.robot
+        state = x.tolist()
+        x_m, y_m, theta, _, _, arm1, arm2, arm3 = state[:8]
+        rates = state[8:13]
+        rate_left, rate_right = rates[0], rates[1]
+        cos_theta, sin_theta = math.cos(theta), math.sin(theta)
+        half_r, r_over_R = robot._half_r, robot._r_over_R
+        half_r_cos, half_r_sin = half_r * cos_theta, half_r * sin_theta
+        dq1 = x[8:13]
+        friction = self.friction
+        fast = getattr(friction, "_reduced_fast", None)
+        if fast is not None:
+            F = fast(dq1, rates, (half_r_cos, half_r_sin, r_over_R))
+        else:
+            F = friction.reduced(x[_Q_OF_X], dq1, robot.S_world(theta))
+        ddq1 = robot._forward_dynamics_planar(
+            x_m, y_m, cos_theta, sin_theta, arm1, arm2, arm3, dq1, tau_Nm - F - disturbance_Nm
+        )
+        # (ẋ, ẏ, θ̇) = the first three rows of S(q) q̇1 (eq. 4), then q̇1 and q̈1.
+        state[0] = half_r_cos * rate_left + half_r_cos * rate_right
+        state[1] = half_r_sin * rate_left + half_r_sin * rate_right
+        state[2] = -r_over_R * rate_left + r_over_R * rate_right
+        state[3:8] = rates
+        state[8:13] = ddq1.tolist()
+        return np.array(state)
+
+    def _derivative_reference(self, t_s: float, x: np.ndarray, tau_Nm: np.ndarray) -> np.ndarray:
+        """`derivative` written plainly with NumPy (also what a non-finite state takes)."""
         robot = self.robot
         q = x[(0, 1, 2, 5, 6, 7),]
         dq1 = x[8:13]
@@ -160,29 +212,62 @@ class SimulatedPlant:
         Returns the new state as `read_state` reports it. If the state would become non-finite,
         raises `PlantDivergedError` and keeps the last finite state.
         """
-        if not (np.isfinite(dt_s) and 0.0 < dt_s <= 0.1):
+        if not (math.isfinite(dt_s) and 0.0 < dt_s <= 0.1):
             raise ValueError(f"dt_s must be in (0, 0.1] s, got {dt_s}")
         h = dt_s / self.substeps
         t, x, tau = self._t_s, self._x, self._tau_cmd_Nm
-        f = self.derivative
         with np.errstate(all="ignore"):
             try:
-                for _ in range(self.substeps):
-                    k1 = f(t, x, tau)
-                    k2 = f(t + h / 2, x + h / 2 * k1, tau)
-                    k3 = f(t + h / 2, x + h / 2 * k2, tau)
-                    k4 = f(t + h, x + h * k3, tau)
-                    x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-                    t = t + h
+                try:
+                    x, t = self._rk4_fast(t, x, tau, h)
+                except ValueError:  # math.sin/cos of ±inf: redo the period the plain way
+                    t, x = self._t_s, self._x
+                    f = self._derivative_reference
+                    for _ in range(self.substeps):
+                        k1 = f(t, x, tau)
+                        k2 = f(t + h / 2, x + h / 2 * k1, tau)
+                        k3 = f(t + h / 2, x + h / 2 * k2, tau)
+                        k4 = f(t + h, x + h * k3, tau)
+                        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                        t = t + h
             except np.linalg.LinAlgError as error:
                 raise PlantDivergedError(f"singular mass matrix at t = {t:.6f} s") from error
-        if not np.all(np.isfinite(x)):
+            finite = math.isfinite(x @ x) or bool(np.all(np.isfinite(x)))  # x·x: one call
+        if not finite:
             raise PlantDivergedError(
                 f"state became non-finite between t = {self._t_s:.6f} s and {t:.6f} s; "
                 "kept the last finite state"
             )
         self._x, self._t_s = x, self._t_s + dt_s
         return self.read_state()
+
+    def _rk4_fast(self, t: float, x: np.ndarray, tau: np.ndarray, h: float):
+        """`substeps` classical RK4 steps from (t, x): the arithmetic of the plain loop in `step`
+        (x + h/2 k1, …, x + h/6 (k1 + 2 k2 + 2 k3 + k4), sums reordered only where IEEE addition
+        commutes), with d̄ evaluated once per distinct time (it is a function of t alone).
+        Returns (x, t). Raises PlantDivergedError if M̄ is singular, at the failed sub-step."""
+        f, at = self._derivative_fast, self.disturbance.at
+        half_h, sixth_h = h / 2, h / 6
+        d_start = at(t)
+        try:
+            for _ in range(self.substeps):
+                t_mid, t_end = t + half_h, t + h
+                d_mid, d_end = at(t_mid), at(t_end)
+                k1 = f(x, tau, d_start)
+                k2 = f(x + half_h * k1, tau, d_mid)
+                k3 = f(x + half_h * k2, tau, d_mid)
+                k4 = f(x + h * k3, tau, d_end)
+                k2 *= 2
+                k2 += k1
+                k3 *= 2
+                k2 += k3
+                k2 += k4
+                k2 *= sixth_h
+                x = x + k2
+                t, d_start = t_end, d_end
+        except np.linalg.LinAlgError as error:
+            raise PlantDivergedError(f"singular mass matrix at t = {t:.6f} s") from error
+        return x, t
 
     def energy_J(self) -> tuple[float, float]:
         """(kinetic, potential) energy of the true state [J]; potential is zero at the floor."""

@@ -36,10 +36,13 @@ same discretisation.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
 import numpy as np
+from scipy.linalg.lapack import dgesv as _dgesv
+from scipy.linalg.lapack import dsyevd as _dsyevd
 
 from controller.exceptions import InvalidGain
 from controller.gains import Gains
@@ -50,6 +53,7 @@ from robot_description import DuctRobot
 Discretisation = Literal["gain-limited", "explicit"]
 DISCRETISATIONS = ("gain-limited", "explicit")
 _ONES, _ZEROS = np.ones(5), np.zeros(5)
+_EYE = np.eye(5)
 STEP_GAIN_LIMIT = 1.9  # g: largest nominal per-period velocity gain h K_v/m ("gain-limited")
 
 
@@ -100,6 +104,12 @@ def tracking_errors(ref: ReferenceSample, q1, dq1, alpha: float):
     return e, de, de + alpha * e
 
 
+def _norm(x: np.ndarray) -> float:
+    """‖x‖ (Frobenius for a matrix) as `np.linalg.norm` computes it, √(x·x), in fewer calls."""
+    x = x.ravel(order="K")
+    return math.sqrt(x.dot(x))
+
+
 def robust_gain(x2: np.ndarray, K_d: np.ndarray, delta: float) -> np.ndarray:
     """K_d / (‖x2‖ + δ) (5,): d̂ = robust_gain ∘ x2 is eq. (16) with a boundary layer δ."""
     return K_d / (float(np.linalg.norm(x2)) + delta)
@@ -112,11 +122,16 @@ def adapt_weights(
 
     W_hat (k, 5), sigma (k,), x2 (5,). Stable for any μ‖x2‖h: the decay a = exp(−μ‖x2‖h) ∈ (0, 1].
     """
-    rate = mu * float(np.linalg.norm(x2))
+    return _adapt_weights(W_hat, sigma, x2, float(np.linalg.norm(x2)), K1, mu, dt_s)
+
+
+def _adapt_weights(W_hat, sigma, x2, norm_x2: float, K1: float, mu: float, dt_s: float):
+    """`adapt_weights` given ‖x2‖."""
+    rate = mu * norm_x2
     if rate * dt_s < 1e-12:
-        return W_hat + dt_s * K1 * np.outer(sigma, x2)
+        return W_hat + dt_s * K1 * (sigma[:, None] * x2)  # σ x2ᵀ, as np.outer forms it
     decay = np.exp(-rate * dt_s)
-    return decay * W_hat + ((1.0 - decay) / rate * K1) * np.outer(sigma, x2)
+    return decay * W_hat + ((1.0 - decay) / rate * K1) * (sigma[:, None] * x2)
 
 
 def gain_limited_scaling(
@@ -141,19 +156,36 @@ def gain_limited_scaling(
     joints whose explicit gain is within the limit (unless the last, uniform step is needed),
     and on all joints once h ≤ g_max / λ_max(M̄⁻¹K_v) (here from ≈ 2 kHz up).
     """
-    M_inv = np.linalg.inv(M_bar)
-    m = 1.0 / np.diag(M_inv)
+    # M̄⁻¹ and the eigenvalues by the LAPACK routines numpy.linalg.inv and eigvalsh call (dgesv
+    # on I, dsyevd on the lower triangle), without their wrappers' overhead: the same numbers.
+    _, _, M_inv, info = _dgesv(M_bar, _EYE)
+    if info != 0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    m = 1.0 / M_inv.diagonal()
 
     def largest_gain(scale):
         k = np.sqrt(scale * K_v)
-        return dt_s * float(np.linalg.eigvalsh(k[:, None] * M_inv * k[None, :])[-1])
+        G = k[:, None] * M_inv * k  # a temporary, in M_inv's (Fortran) order: no copy
+        eigenvalues, _, info = _dsyevd(G, compute_v=0, lower=1, overwrite_a=1)
+        if info != 0:
+            raise np.linalg.LinAlgError("Eigenvalues did not converge")
+        return dt_s * float(eigenvalues[-1])
 
     explicit_gain = dt_s * K_v / m
     scale = np.minimum(1.0, step_gain_limit / explicit_gain)
     fast = explicit_gain > 0.5 * step_gain_limit  # the joints that make the coupled mode
-    for _ in range(3):
-        scale[fast] *= min(1.0, step_gain_limit / largest_gain(scale))
-    scale *= min(1.0, step_gain_limit / largest_gain(scale))
+    gain = None  # largest_gain(scale), while scale is unchanged
+    if fast.any():
+        for _ in range(3):
+            if gain is None:
+                gain = largest_gain(scale)
+            factor = min(1.0, step_gain_limit / gain)
+            if factor != 1.0:
+                np.multiply(scale, factor, out=scale, where=fast)  # scale[fast] *= factor
+                gain = None
+    if gain is None:
+        gain = largest_gain(scale)
+    scale *= min(1.0, step_gain_limit / gain)
     D = m * (1.0 / scale - 1.0)
     horizon = 2.0 * D / (K_v + np.sqrt(K_v**2 + 2.0 * K_e * D))  # root of ½K_e τ² + K_v τ = D
     return scale, horizon, m
@@ -229,6 +261,7 @@ class AdaptiveRobustController:
         self.use_robust = use_robust
         self.discretisation = discretisation
         self.effort_limit_Nm = nominal.limits.effort_Nm
+        self._negative_limit_Nm = -self.effort_limit_Nm
         self.name = "arc" if (use_network or use_robust) else "baseline"
 
     @property
@@ -251,17 +284,21 @@ class AdaptiveRobustController:
 
         adapt=False freezes Ŵ and ∫x2 (used when the link to the robot is lost).
         """
-        q = measured.q
-        e, de, x2 = tracking_errors(ref, measured.q1, measured.dq1, gains.alpha)
-        M_bar, C_bar, G_bar = self.nominal.reduced_dynamics(q, measured.dq1)
+        q, dq1 = measured.q, measured.dq1
+        e, de, x2 = tracking_errors(ref, measured.q1, dq1, gains.alpha)
+        M_bar, C_bar, G_bar = self.nominal._reduced_dynamics_fast(q, dq1)
+        norm_x2 = _norm(x2)
 
         if self.use_network:
-            dq = np.concatenate([self.nominal.base_velocity(q[2], measured.dq1), measured.dq1[2:]])
-            sigma = self.network.features(
-                network_input(self.network.inputs, q, dq, ref.q1d, ref.dq1d)
+            inputs = self.network.inputs
+            dq = (
+                None  # the "reference" input does not read q, q̇
+                if inputs == "reference"
+                else np.concatenate([self.nominal.base_velocity(q[2], dq1), dq1[2:]])
             )
+            sigma = self.network.features(network_input(inputs, q, dq, ref.q1d, ref.dq1d))
             W_next = (
-                adapt_weights(state.W_hat, sigma, x2, gains.K1, gains.mu, self.dt_s)
+                _adapt_weights(state.W_hat, sigma, x2, norm_x2, gains.K1, gains.mu, self.dt_s)
                 if adapt
                 else state.W_hat
             )
@@ -270,7 +307,7 @@ class AdaptiveRobustController:
             f_hat = (W_next if self.discretisation == "gain-limited" else state.W_hat).T @ sigma
         else:
             f_hat, W_next = np.zeros(5), state.W_hat
-        robust = robust_gain(x2, gains.K_d, gains.delta) if self.use_robust else np.zeros(5)
+        robust = gains.K_d / (norm_x2 + gains.delta) if self.use_robust else np.zeros(5)
         if self.discretisation == "gain-limited":
             # Velocity gain of the sampled loop: Λ + d̂'s K_d/(‖x2‖+δ) + the network's, since
             # f̂ = Ŵ⁺ᵀσ holds h K1 ‖σ‖² x2 from this period's update.
@@ -287,7 +324,7 @@ class AdaptiveRobustController:
         )
         tau = M_bar @ ref.ddq1d + C_bar @ ref.dq1d + G_bar + tau_bar  # eq. (8), B̄ = I
         limit = self.effort_limit_Nm
-        tau_cmd = np.clip(tau, -limit, limit)
+        tau_cmd = np.minimum(np.maximum(tau, self._negative_limit_Nm), limit)  # np.clip's result
         saturated = np.abs(tau) > limit
 
         W_hat, integral = W_next, state.integral_x2
@@ -295,6 +332,6 @@ class AdaptiveRobustController:
             integral = integral + np.where(saturated, 0.0, self.dt_s * x2)
         new_state = ControllerState(W_hat, integral)
         output = ControlOutput(
-            tau_cmd, tau, saturated, e, de, x2, f_hat, d_hat, tau_bar, float(np.linalg.norm(W_hat))
+            tau_cmd, tau, saturated, e, de, x2, f_hat, d_hat, tau_bar, _norm(W_hat)
         )
         return new_state, output

@@ -81,8 +81,12 @@ class RBFNetwork:
     def features(self, u: np.ndarray) -> np.ndarray:
         """σ(u) (k,), eq. (11)–(13) with Gaussian hidden nodes; each σ_j ∈ (0, 1]."""
         scaled = (u - self.offset) * self._inv_scale
-        d2 = np.sum((self.centres - scaled) ** 2, axis=1)
-        return np.exp(-d2 * self._inv_width_sq)
+        difference = self.centres - scaled
+        difference *= difference  # (c − ũ)², in place
+        d2 = np.add.reduce(difference, axis=1)  # what np.sum(…, axis=1) calls
+        np.negative(d2, out=d2)
+        d2 *= self._inv_width_sq
+        return np.exp(d2, out=d2)
 
     @classmethod
     def along_reference(

@@ -6,6 +6,7 @@ and later sketched paths and teleoperation (issue #5) plug in through the same m
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -34,7 +35,11 @@ class PaperReference:
     period_s: float = 2.0 * np.pi
 
     def sample(self, t_s: float) -> ReferenceSample:
-        c1, s1, c2, s2 = np.cos(t_s), np.sin(t_s), np.cos(2 * t_s), np.sin(2 * t_s)
+        if isinstance(t_s, float) and math.isfinite(t_s):  # the loop's case: math on scalars
+            c1, s1 = math.cos(t_s), math.sin(t_s)
+            c2, s2 = math.cos(2 * t_s), math.sin(2 * t_s)
+        else:
+            c1, s1, c2, s2 = np.cos(t_s), np.sin(t_s), np.cos(2 * t_s), np.sin(2 * t_s)
         return ReferenceSample(
             np.array([2 * c1, 2 * s1, c2, s2, -c2]),
             np.array([-2 * s1, 2 * c1, -2 * s2, 2 * c2, 2 * s2]),

@@ -16,7 +16,10 @@ q̇1 to Pinocchio's velocity v is a *constant* matrix S_v (vₓ = (r/2)(θ̇L + 
 which equals eq. (5) written with the world-frame S(q) (the two differ by a rotation of the
 platform's velocity, which the projection absorbs). The wheel joints stay in the Pinocchio model
 (massless here) so that wheel torques enter as generalised forces on the wheel joints and
-B̄ = S_vᵀ B = I follows from virtual work instead of being assumed.
+B̄ = S_vᵀ B = I follows from virtual work instead of being assumed. The wheels are massless and
+axisymmetric, so no dynamic quantity depends on their angles: the dynamics are evaluated with the
+wheel angles at zero (a fixed part of the configuration the inner loops never rewrite); the
+kinematics (`frame_pose`) take the actual angles.
 
 Joints are always mapped by name: Pinocchio orders them depth-first (arm before wheels for this
 URDF), yourdfpy in file order.
@@ -138,12 +141,21 @@ class DuctRobot:
 
         self._q_pin = pin.neutral(self.model)
         self._lower = np.tril_indices(self.model.nv, -1)
+        # Private fast paths (the controller's and the plant's inner loops): Python ints for the
+        # configuration indices, a configuration buffer of their own with the wheel angles at zero
+        # (cos 1, sin 0, never rewritten), S_vᵀ as the same transposed view `S_v.T` gives.
+        self._q_dyn = pin.neutral(self.model)
+        self._q_dyn_index = (self._root_q, *(int(i) for i in self._arm_q_index))
+        self._S_vT = self.S_v.T
+        self._half_r = r / 2.0  # S(q)'s entries, as `S_world` and `_S_template` hold them
+        self._r_over_R = r / R
         self._S_template = np.zeros((6, 5))
         self._S_template[2, 0:2] = (-r / R, r / R)
         self._S_template[3:6, 2:5] = np.eye(3)
         self.payload_kg = 0.0
         self.mass_scale = 1.0
         self.set_inertial_uncertainty(payload_kg=payload_kg, mass_scale=mass_scale)
+        self._crba_symmetric = self._crba_returns_symmetric()
 
     @classmethod
     def load(cls, urdf_path: Path | str | None = None, **kwargs) -> DuctRobot:
@@ -178,6 +190,13 @@ class DuctRobot:
         return JointLimits(
             Q1_JOINT_NAMES, np.array(lower), np.array(upper), np.array(velocity), np.array(effort)
         )
+
+    def _crba_returns_symmetric(self) -> bool:
+        """Whether `pin.crba` returns M with both triangles (Pinocchio's Python binding copies the
+        upper triangle into the lower one; the C++ algorithm fills the upper one only)."""
+        q = self.pin_configuration(np.array([0.1, -0.2, 0.3, 0.4, -0.5, 0.6])).copy()
+        M = pin.crba(self.model, self.data, q)
+        return bool(np.array_equal(M[self._lower], M.T[self._lower]))
 
     # ------------------------------------------------------------------------------ uncertainty
     def set_inertial_uncertainty(self, *, payload_kg: float, mass_scale: float) -> None:
@@ -251,10 +270,58 @@ class DuctRobot:
         return 0.5 * (M_bar + M_bar.T)
 
     def _reduced_mass(self, q_pin: np.ndarray) -> np.ndarray:
-        """S_vᵀ M S_v from crba, symmetric up to rounding (crba fills the upper triangle only)."""
+        """S_vᵀ M S_v from crba, symmetric up to rounding (the C++ crba fills the upper triangle
+        only; Pinocchio's Python binding returns both, checked once in `__init__`)."""
         M = pin.crba(self.model, self.data, q_pin)
-        M[self._lower] = M.T[self._lower]
-        return self.S_v.T @ M @ self.S_v
+        if not self._crba_symmetric:
+            M[self._lower] = M.T[self._lower]
+        return self._S_vT @ M @ self.S_v
+
+    def _dynamics_configuration(self, x_m, y_m, cos_theta, sin_theta, arm1, arm2, arm3):
+        """The Pinocchio configuration for the dynamics (wheel angles zero, see the module
+        docstring), from floats. Returns the internal buffer. No checks (inner loops)."""
+        q_pin = self._q_dyn
+        i, a1, a2, a3 = self._q_dyn_index
+        q_pin[i] = x_m
+        q_pin[i + 1] = y_m
+        q_pin[i + 2] = cos_theta
+        q_pin[i + 3] = sin_theta
+        q_pin[a1] = arm1
+        q_pin[a2] = arm2
+        q_pin[a3] = arm3
+        return q_pin
+
+    def _reduced_dynamics_fast(self, q, dq1):
+        """`reduced_dynamics` for the controller's inner loop: the same checks, results and
+        errors, with the common case (float64 arrays of the right shapes, finite) checked in
+        a few Python operations."""
+        if (
+            type(q) is np.ndarray
+            and type(dq1) is np.ndarray
+            and q.shape == (6,)
+            and dq1.shape == (5,)
+            and q.dtype == np.float64
+            and dq1.dtype == np.float64
+        ):
+            q_list = q.tolist()
+            # A non-finite entry makes the sum non-finite (an overflow only takes the full path).
+            if math.isfinite(sum(q_list) + sum(dq1.tolist())):
+                return self._reduced_dynamics_unchecked(q, dq1, q_list)
+        return self.reduced_dynamics(q, dq1)
+
+    def _reduced_dynamics_unchecked(self, q, dq1, q_list=None):
+        """`reduced_dynamics` without the argument checks: q a float (6,) array (and optionally
+        its `tolist()`), dq1 a float (5,) array. The same arithmetic, so the same numbers."""
+        x_m, y_m, theta, arm1, arm2, arm3 = q.tolist() if q_list is None else q_list
+        q_pin = self._dynamics_configuration(
+            x_m, y_m, math.cos(theta), math.sin(theta), arm1, arm2, arm3
+        )
+        model, data, S_v, S_vT = self.model, self.data, self.S_v, self._S_vT
+        M_bar = self._reduced_mass(q_pin)
+        M_bar = 0.5 * (M_bar + M_bar.T)
+        C = pin.computeCoriolisMatrix(model, data, q_pin, S_v @ dq1)
+        G = pin.computeGeneralizedGravity(model, data, q_pin)
+        return M_bar, S_vT @ C @ S_v, S_vT @ G
 
     def bias(self, q, dq1) -> np.ndarray:
         """C̄(q, q̇) q̇1 + Ḡ(q) of eq. (5), shape (5,) [N·m], via RNEA with zero acceleration."""
@@ -267,16 +334,9 @@ class DuctRobot:
         C̄ = S_vᵀ C S_v with Pinocchio's Coriolis matrix, which makes dM̄/dt − 2C̄ skew-symmetric
         (Property 2). Units: kg·m², kg·m²/s, N·m (wheel rows: per rad of wheel angle).
         """
-        q = _check_vector("q", q, 6)
-        dq1 = _check_vector("dq1", dq1, 5)
-        q_pin = self.pin_configuration(q)
-        v = self.S_v @ dq1
-        M_bar = self._reduced_mass(q_pin)
-        M_bar = 0.5 * (M_bar + M_bar.T)
-        C = pin.computeCoriolisMatrix(self.model, self.data, q_pin, v)
-        G = pin.computeGeneralizedGravity(self.model, self.data, q_pin)
-        S_v = self.S_v
-        return M_bar, S_v.T @ C @ S_v, S_v.T @ G
+        return self._reduced_dynamics_unchecked(
+            _check_vector("q", q, 6), _check_vector("dq1", dq1, 5)
+        )
 
     def forward_dynamics(self, q, dq1, tau_Nm) -> np.ndarray:
         """q̈1 (5,) [rad/s²] solving M̄ q̈1 = τ − C̄ q̇1 − Ḡ (eq. 5 with B̄ = I).
@@ -285,10 +345,19 @@ class DuctRobot:
         disturbance. No argument checks: this is the plant's inner loop. Cholesky (LAPACK dposv)
         on M̄; raises numpy.linalg.LinAlgError if M̄ is not positive definite.
         """
-        q_pin = self.pin_configuration(q)
+        q = np.asarray(q, dtype=float)
+        return self._forward_dynamics_planar(
+            q[0], q[1], math.cos(q[2]), math.sin(q[2]), q[3], q[4], q[5], dq1, tau_Nm
+        )
+
+    def _forward_dynamics_planar(
+        self, x_m, y_m, cos_theta, sin_theta, arm1, arm2, arm3, dq1, tau_Nm
+    ) -> np.ndarray:
+        """`forward_dynamics` from the configuration as floats (the plant's inner loop)."""
+        q_pin = self._dynamics_configuration(x_m, y_m, cos_theta, sin_theta, arm1, arm2, arm3)
         M_bar = self._reduced_mass(q_pin)
         h = pin.nonLinearEffects(self.model, self.data, q_pin, self.S_v @ dq1)
-        _, ddq1, info = _dposv(M_bar, tau_Nm - self.S_v.T @ h, lower=0)
+        _, ddq1, info = _dposv(M_bar, tau_Nm - self._S_vT @ h, lower=0)
         if info != 0:
             raise np.linalg.LinAlgError(f"reduced mass matrix not positive definite (info {info})")
         return ddq1

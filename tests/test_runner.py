@@ -96,6 +96,10 @@ def test_runner_commands_estop_and_gains(scenario, runner_class):
         np.testing.assert_array_equal(s.tau_cmd_Nm, np.zeros(5))
         runner.reset()
         wait_for(lambda s: not s.estopped and s.sim_t_s == 0.0)
+        # The process runner refreshes its timing at 2 Hz: wait for a figure over > 100 periods.
+        deadline = time.monotonic() + 10.0
+        while runner.timing().periods <= 100 and time.monotonic() < deadline:
+            time.sleep(0.05)
         timing = runner.timing()
         assert timing.periods > 100 and timing.mean_rate_hz > 0
         assert len(runner.history()["t"]) > 0 or runner.snapshot().sim_t_s == 0.0
