@@ -397,7 +397,7 @@ class Console:
             f"sim {snapshot.sim_t_s:.2f} s · wall {timing.wall_t_s:.1f} s · loop "
             f"{timing.mean_rate_hz:.0f} Hz · p99 period error {timing.p99_period_error_ms:.2f} ms"
             f" · missed {timing.missed_periods} ({100 * timing.missed_fraction:.2f} %)",
-            "max |e| "
+            "|e| "
             + ", ".join(f"{SHORT_NAMES[j]} {abs(snapshot.e[j]):.1e}" for j in range(5))
             + f" · ‖Ŵ‖ {snapshot.weight_norm:.1f}",
         ]
