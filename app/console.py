@@ -416,16 +416,16 @@ class Console:
                 snapshot = self.runner.snapshot()
                 if now >= next_scene:
                     self._update_scene(snapshot)
-                    next_scene = now + 1.0 / SCENE_HZ
+                    next_scene = max(next_scene + 1.0 / SCENE_HZ, now)
                 if now >= next_trail:
                     self._update_trails(snapshot)
-                    next_trail = now + 1.0 / TRAIL_HZ
+                    next_trail = max(next_trail + 1.0 / TRAIL_HZ, now)
                 if now >= next_plot:
                     self._update_plots()
-                    next_plot = now + 1.0 / PLOT_HZ
+                    next_plot = max(next_plot + 1.0 / PLOT_HZ, now)
                 if now >= next_status:
                     self._update_status(snapshot)
-                    next_status = now + 1.0 / STATUS_HZ
+                    next_status = max(next_status + 1.0 / STATUS_HZ, now)
             except Exception as error:  # the display must never die silently
                 self.status.content = f"⚠ display error: {type(error).__name__}: {error}"
             time.sleep(0.005)
