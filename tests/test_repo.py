@@ -41,3 +41,4 @@ def test_readme_gives_the_test_command_that_ci_runs():
     assert "pytest" in command and "pip install" in command
     ci = (REPO / ".ci/run").read_text()
     assert "<!-- test-command -->" in ci  # .ci/run extracts and runs that very block
+    assert command in ci  # and its comment names it, for a reader
