@@ -18,7 +18,8 @@ from app.loop import ControlLoop
 from app.scenario import Scenario
 from bridge.interface import PlantDivergedError, RobotState
 from bridge.sim_plant import SimulatedPlant
-from controller.law import AdaptiveRobustController
+from controller.gains import Gains
+from controller.law import STEP_GAIN_LIMIT, AdaptiveRobustController
 from controller.rbf import PaperSigmoidNetwork, RBFNetwork
 from controller.stability import StabilityReport, check_gains, require_stable
 from robot_description import Q1_JOINT_NAMES, DuctRobot
@@ -90,23 +91,56 @@ def max_feature_energy(controller: AdaptiveRobustController, scenario: Scenario)
     return best
 
 
+class GainsChecker:
+    """The sampled-data stability check of a scenario's loop, for any gains and controller.
+
+    The network's largest learning gain per unit K1 (max ‖σ‖²) is computed once, from
+    `arc_controller`'s network if given, else from one built for the scenario.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        *,
+        nominal: DuctRobot | None = None,
+        arc_controller: AdaptiveRobustController | None = None,
+    ):
+        self.scenario = scenario
+        self._nominal = nominal if nominal is not None else DuctRobot.load()
+        self._arc_controller = arc_controller
+        self._feature_energy: float | None = None
+
+    def _learning_gain_per_K1(self) -> float:
+        if self._feature_energy is None:
+            arc = self._arc_controller or build_controller(
+                self.scenario.with_overrides(controller="arc"), self._nominal
+            )
+            self._feature_energy = max_feature_energy(arc, self.scenario)
+        return self._feature_energy
+
+    def check(self, gains: Gains, controller: str) -> StabilityReport:
+        s = self.scenario
+        arc = controller == "arc"
+        return check_gains(
+            gains,
+            s.rate_hz,
+            self._nominal,
+            s.reference,
+            s.reference_period_s or s.duration_s,
+            robust=arc,
+            learning_gain=gains.K1 * self._learning_gain_per_K1() if arc else 0.0,
+            discretisation=s.discretisation,
+            step_gain_limit=STEP_GAIN_LIMIT,
+        )
+
+
 def stability_of(
     scenario: Scenario, controller: AdaptiveRobustController, nominal: DuctRobot
 ) -> StabilityReport:
-    arc = scenario.controller == "arc"
-    span = scenario.reference_period_s or scenario.duration_s
-    learning = scenario.gains.K1 * max_feature_energy(controller, scenario) if arc else 0.0
-    return check_gains(
-        scenario.gains,
-        scenario.rate_hz,
-        nominal,
-        scenario.reference,
-        span,
-        robust=arc,
-        learning_gain=learning,
-        discretisation=controller.discretisation,
-        step_gain_limit=controller.step_gain_limit,
-    )
+    """The check for the scenario's own gains and controller (built as `controller`)."""
+    arc = controller if scenario.controller == "arc" else None
+    checker = GainsChecker(scenario, nominal=nominal, arc_controller=arc)
+    return checker.check(scenario.gains, scenario.controller)
 
 
 def initial_state(scenario: Scenario) -> RobotState:

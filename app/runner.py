@@ -33,14 +33,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.headless import build_controller, initial_state, max_feature_energy
+from app.headless import GainsChecker, build_controller, initial_state
 from app.loop import ControlLoop
 from app.scenario import Scenario
 from bridge.disturbance import NoDisturbance, PaperDisturbance
 from bridge.interface import PlantDivergedError, RobotState
 from bridge.sim_plant import SimulatedPlant
 from controller.gains import Gains
-from controller.stability import StabilityReport, check_gains, require_stable
+from controller.stability import StabilityReport, require_stable
 from robot_description import DuctRobot
 
 HISTORY_RATE_HZ = 100.0  # plot samples per second kept in the history
@@ -90,32 +90,6 @@ class Snapshot:
     recording: bool
     error: str
     estop_latency_s: float  # last e-stop: from the command being sent to zero torque held
-
-
-class GainsChecker:
-    """The sampled-data stability check for a scenario's loop, for any gains and controller."""
-
-    def __init__(self, scenario: Scenario):
-        self.scenario = scenario
-        self._nominal = DuctRobot.load()
-        arc = build_controller(scenario.with_overrides(controller="arc"), self._nominal)
-        self._feature_energy = max_feature_energy(arc, scenario)
-        self._discretisation, self._limit = arc.discretisation, arc.step_gain_limit
-
-    def check(self, gains: Gains, controller: str) -> StabilityReport:
-        span = self.scenario.reference_period_s or self.scenario.duration_s
-        arc = controller == "arc"
-        return check_gains(
-            gains,
-            self.scenario.rate_hz,
-            self._nominal,
-            self.scenario.reference,
-            span,
-            robust=arc,
-            learning_gain=gains.K1 * self._feature_energy if arc else 0.0,
-            discretisation=self._discretisation,
-            step_gain_limit=self._limit,
-        )
 
 
 class LoopCore:
