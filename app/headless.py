@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.loop import ControlLoop
+from app.loop import ControlLoop, tick_signals
 from app.scenario import Scenario
 from bridge.interface import PlantDivergedError, RobotState
 from bridge.sim_plant import SimulatedPlant
@@ -195,25 +195,13 @@ def simulate(scenario: Scenario, *, progress: bool = False, enforce_stability: b
                     payload_kg=change.payload_kg, mass_scale=change.mass_scale
                 )
             tick = loop.tick(t[k])
-            m, r, o = tick.measured, tick.ref, tick.output
-            q[k] = m.q
-            dq[k, :3] = nominal.base_velocity(m.base_pose[2], m.dq1)
-            dq[k, 3:] = m.dq1[2:]
-            for name, value in (
-                ("q1", m.q1),
-                ("dq1", m.dq1),
-                ("q1d", r.q1d),
-                ("dq1d", r.dq1d),
-                ("ddq1d", r.ddq1d),
-                ("e", o.e),
-                ("x2", o.x2),
-                ("tau", o.tau_cmd_Nm),
-                ("f_hat", o.f_hat_Nm),
-                ("d_hat", o.d_hat_Nm),
-            ):
-                sig[name][k] = value
-            weight_norm[k] = o.weight_norm
-            saturated[k] = o.saturated
+            signals = tick_signals(tick, nominal)
+            q[k], dq[k] = signals["q"], signals["dq"]
+            for name in SIGNALS5:
+                sig[name][k] = signals[name]
+            weight_norm[k] = signals["weight_norm"]
+            saturated[k] = signals["saturated"]
+            o = tick.output
             if not np.all(np.abs(o.e) <= scenario.divergence_bound_rad):
                 joint = int(np.argmax(np.abs(o.e)))
                 raise PlantDivergedError(
@@ -305,7 +293,6 @@ def write_log(run: Run, path: Path) -> int:
             record = {"t": float(run.t[k]), "q": run.q[k], "dq": run.dq[k]}
             for name in SIGNALS5:
                 record[name] = run.signals[name][k]
-            record["tau"] = run.signals["tau"][k]
             record["weight_norm"] = float(run.weight_norm[k])
             record["saturated"] = run.saturated[k].tolist()
             rec.write(record)

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from bridge.interface import RobotInterface, RobotState
 from controller.gains import Gains
 from controller.law import AdaptiveRobustController, ControllerState, ControlOutput
@@ -28,6 +30,29 @@ class Tick:
     measured: RobotState
     ref: ReferenceSample
     output: ControlOutput
+
+
+def tick_signals(tick: Tick, nominal) -> dict:
+    """Every signal of one tick by its log name (`app.recording.FIELDS`): what headless stores
+    and what the MCAP log carries. `nominal` (a DuctRobot) gives the platform's rates (eq. 4)."""
+    m, r, o = tick.measured, tick.ref, tick.output
+    return {
+        "t": tick.t_s,
+        "q": m.q,
+        "dq": np.concatenate([nominal.base_velocity(m.base_pose[2], m.dq1), m.dq1[2:]]),
+        "q1": m.q1,
+        "dq1": m.dq1,
+        "q1d": r.q1d,
+        "dq1d": r.dq1d,
+        "ddq1d": r.ddq1d,
+        "e": o.e,
+        "x2": o.x2,
+        "tau": o.tau_cmd_Nm,
+        "f_hat": o.f_hat_Nm,
+        "d_hat": o.d_hat_Nm,
+        "weight_norm": o.weight_norm,
+        "saturated": o.saturated,
+    }
 
 
 class ControlLoop:

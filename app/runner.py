@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.headless import GainsChecker, build_controller, initial_state
-from app.loop import ControlLoop
+from app.loop import ControlLoop, tick_signals
 from app.scenario import Scenario
 from bridge.disturbance import NoDisturbance, PaperDisturbance
 from bridge.interface import PlantDivergedError, RobotState
@@ -235,28 +235,9 @@ class LoopCore:
         qd[3:] = ref.q1d[2:]
 
     def _record(self, tick) -> None:
-        m, r, o = tick.measured, tick.ref, tick.output
-        self._recorder.write(
-            {
-                "t": tick.t_s,
-                "q": m.q,
-                "dq": np.concatenate(
-                    [self._nominal.base_velocity(m.base_pose[2], m.dq1), m.dq1[2:]]
-                ),
-                "q1": m.q1,
-                "dq1": m.dq1,
-                "q1d": r.q1d,
-                "dq1d": r.dq1d,
-                "ddq1d": r.ddq1d,
-                "e": o.e,
-                "x2": o.x2,
-                "tau": o.tau_cmd_Nm,
-                "f_hat": o.f_hat_Nm,
-                "d_hat": o.d_hat_Nm,
-                "weight_norm": o.weight_norm,
-                "saturated": o.saturated.tolist(),
-            }
-        )
+        record = tick_signals(tick, self._nominal)
+        record["saturated"] = record["saturated"].tolist()
+        self._recorder.write(record)
 
     def close(self) -> None:
         self.command("record", None)
