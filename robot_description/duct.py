@@ -478,6 +478,23 @@ class DuctScene:
         xy_m, heading_rad = path.poses(np.array([s - path.s_start_m]))
         return xy_m[0], float(heading_rad[0])
 
+    def station_of(self, point_world_m: npt.ArrayLike) -> float:
+        """Centre-line arc length [m] nearest a world point (its x, y; z ignored), in
+        [0, length_m], to within 1 mm.
+
+        Raises
+        ------
+        ValueError
+            If the point is not a finite 3-vector.
+        """
+        point_m = _finite_vector3(point_world_m, "point_world_m")
+        if not hasattr(self, "_station_table"):
+            s_m = np.linspace(0.0, self.length_m, max(2, int(self.length_m / 0.001) + 1))
+            xy_m = np.array([self.centerline_pose(float(s))[0] for s in s_m])
+            self._station_table = (s_m, xy_m)
+        s_m, xy_m = self._station_table
+        return float(s_m[int(np.argmin(np.sum((xy_m - point_m[:2]) ** 2, axis=1)))])
+
     def raycast(
         self,
         origin_world_m: npt.ArrayLike,
