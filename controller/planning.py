@@ -85,8 +85,10 @@ class ArmGeometry:
         }
         for name, axis in expected.items():
             if not np.allclose(joints[name].axis, axis):
-                raise ValueError(f"closed-form IK needs {name} axis {axis}, URDF has "
-                                 f"{joints[name].axis.tolist()}")
+                raise ValueError(
+                    f"closed-form IK needs {name} axis {axis}, URDF has "
+                    f"{joints[name].axis.tolist()}"
+                )
         lengths = []
         for name in ("arm_joint2", "arm_joint3", "brush_joint"):
             origin = joints[name].origin
@@ -121,8 +123,7 @@ class ArmGeometry:
         h = self.l2_m * math.cos(t2) + self.l3_m * math.cos(t2 + t3)
         return self.p_base_shoulder + np.array([rho * math.cos(t1), rho * math.sin(t1), h])
 
-    def inverse(self, p_base_target, *, elbow: str = "up", yaw_hint_rad: float = 0.0
-                ) -> np.ndarray:
+    def inverse(self, p_base_target, *, elbow: str = "up", yaw_hint_rad: float = 0.0) -> np.ndarray:
         """Arm angles (3,) [rad] that put the brush frame at p_base_target (3,) [m].
 
         Of the (up to) four solutions — yaw towards the target or away from it (reaching back
@@ -167,8 +168,10 @@ class ArmGeometry:
             for c in candidates:
                 for j, name in enumerate(("arm_joint1", "arm_joint2", "arm_joint3")):
                     if not lo[j] <= c[j] <= hi[j]:
-                        worst.append(f"{name} = {c[j]:+.2f} rad (limits "
-                                     f"{self.lower_rad[j]:+.2f}..{self.upper_rad[j]:+.2f})")
+                        worst.append(
+                            f"{name} = {c[j]:+.2f} rad (limits "
+                            f"{self.lower_rad[j]:+.2f}..{self.upper_rad[j]:+.2f})"
+                        )
             raise ArmUnreachable(f"with the elbow {elbow} needs {' or '.join(worst)}")
         return min(valid, key=lambda c: abs(c[0] - yaw_hint_rad))
 
@@ -246,19 +249,22 @@ def _points(name: str, value, dim: int) -> np.ndarray:
     try:
         array = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise PlanningError(name, f"must be a list of [{'x, y' if dim == 2 else 'x, y, z'}] "
-                                  f"points in metres") from None
+        raise PlanningError(
+            name, f"must be a list of [{'x, y' if dim == 2 else 'x, y, z'}] points in metres"
+        ) from None
     if array.size == 0:
         return np.zeros((0, dim))
     if array.ndim != 2 or array.shape[1] != dim:
-        raise PlanningError(name, f"must be a list of {dim}-number points, got shape "
-                                  f"{list(np.shape(array))}")
+        raise PlanningError(
+            name, f"must be a list of {dim}-number points, got shape {list(np.shape(array))}"
+        )
     if len(array) > MAX_WAYPOINTS:
         raise PlanningError(name, f"has {len(array)} points; at most {MAX_WAYPOINTS}")
     bad = np.flatnonzero(~np.all(np.isfinite(array), axis=1))
     if len(bad):
-        raise PlanningError(f"{name}[{bad[0]}]", f"must be finite, got {array[bad[0]].tolist()}",
-                            index=int(bad[0]))
+        raise PlanningError(
+            f"{name}[{bad[0]}]", f"must be finite, got {array[bad[0]].tolist()}", index=int(bad[0])
+        )
     array.setflags(write=False)
     return array
 
@@ -294,8 +300,9 @@ class Sketch:
     def __post_init__(self):
         object.__setattr__(self, "start_pose", _vector("start.pose", self.start_pose, 3))
         object.__setattr__(self, "start_q1", _vector("start.q1", self.start_q1, 5))
-        object.__setattr__(self, "platform_waypoints",
-                           _points("platform_waypoints", self.platform_waypoints, 2))
+        object.__setattr__(
+            self, "platform_waypoints", _points("platform_waypoints", self.platform_waypoints, 2)
+        )
         object.__setattr__(self, "brush_targets", _points("brush_targets", self.brush_targets, 3))
         if not isinstance(self.settings, PathSettings):
             raise PlanningError("settings", "must be a PathSettings")
@@ -303,8 +310,9 @@ class Sketch:
     def with_points(self, *, platform_waypoints=None, brush_targets=None) -> Sketch:
         return replace(
             self,
-            platform_waypoints=(self.platform_waypoints if platform_waypoints is None
-                                else platform_waypoints),
+            platform_waypoints=(
+                self.platform_waypoints if platform_waypoints is None else platform_waypoints
+            ),
             brush_targets=self.brush_targets if brush_targets is None else brush_targets,
         )
 
@@ -327,21 +335,32 @@ class Sketch:
         """Parse a path file's content; every error names the field (PlanningError)."""
         if not isinstance(data, dict):
             raise PlanningError("(file)", "must be a JSON object")
-        allowed = {"format", "version", "name", "start", "platform_waypoints",
-                   "brush_targets", "settings"}
+        allowed = {
+            "format",
+            "version",
+            "name",
+            "start",
+            "platform_waypoints",
+            "brush_targets",
+            "settings",
+        }
         unknown = sorted(set(data) - allowed)
         if unknown:
-            raise PlanningError(unknown[0], f"is not a path-file field (allowed: "
-                                            f"{', '.join(sorted(allowed))})")
+            raise PlanningError(
+                unknown[0], f"is not a path-file field (allowed: {', '.join(sorted(allowed))})"
+            )
         if data.get("format") != "ductbot-path":
             raise PlanningError("format", f"must be 'ductbot-path', got {data.get('format')!r}")
         version = data.get("version")
         if version != PATH_FILE_VERSION:
-            raise PlanningError("version", f"must be {PATH_FILE_VERSION} (this ductbot reads "
-                                           f"version {PATH_FILE_VERSION}), got {version!r}")
+            raise PlanningError(
+                "version",
+                f"must be {PATH_FILE_VERSION} (this ductbot reads "
+                f"version {PATH_FILE_VERSION}), got {version!r}",
+            )
         start = data.get("start")
         if not isinstance(start, dict) or set(start) - {"pose", "q1"} or "pose" not in start:
-            raise PlanningError("start", "must be {\"pose\": [x, y, θ], \"q1\": [5 angles]}")
+            raise PlanningError("start", 'must be {"pose": [x, y, θ], "q1": [5 angles]}')
         name = data.get("name", "path")
         if not isinstance(name, str) or not 0 < len(name) <= 100:
             raise PlanningError("name", f"must be a string of 1–100 characters, got {name!r}")
@@ -351,8 +370,9 @@ class Sketch:
         names = {f.name for f in fields(PathSettings)}
         for key in raw_settings:
             if key not in names:
-                raise PlanningError(f"settings.{key}", f"is not a setting (allowed: "
-                                                       f"{', '.join(sorted(names))})")
+                raise PlanningError(
+                    f"settings.{key}", f"is not a setting (allowed: {', '.join(sorted(names))})"
+                )
         return cls(
             start_pose=start["pose"],
             start_q1=start.get("q1", [0.0] * 5),
@@ -450,9 +470,11 @@ def plan_path(sketch: Sketch, robot, duct=None, *, arm: ArmGeometry | None = Non
         gap = float(np.linalg.norm(points[i] - points[i - 1]))
         if gap < MIN_WAYPOINT_SPACING_M:
             what = "the start" if i == 1 else f"platform_waypoints[{i - 2}]"
-            raise PlanningError(f"platform_waypoints[{i - 1}]",
-                                f"is {gap:.3f} m from {what}; waypoints must be ≥ "
-                                f"{MIN_WAYPOINT_SPACING_M} m apart", index=i - 1)
+            raise PlanningError(
+                f"platform_waypoints[{i - 1}]",
+                f"is {gap:.3f} m from {what}; waypoints must be ≥ {MIN_WAYPOINT_SPACING_M} m apart",
+                index=i - 1,
+            )
     heading0 = np.array([math.cos(theta0), math.sin(theta0)])
     if len(points) >= 2:
         chords = np.linalg.norm(np.diff(points, axis=0), axis=1)
@@ -463,10 +485,13 @@ def plan_path(sketch: Sketch, robot, duct=None, *, arm: ArmGeometry | None = Non
         xy, d1, d2 = spline(u), spline(u, 1), spline(u, 2)
         speed_u = np.linalg.norm(d1, axis=1)
         if np.any(speed_u < 1e-6):
-            raise PlanningError("platform_waypoints", "the spline through them has a cusp; "
-                                                      "space the waypoints more evenly")
-        s_dense = np.concatenate([[0.0], np.cumsum(
-            0.5 * (speed_u[1:] + speed_u[:-1]) * np.diff(u))])
+            raise PlanningError(
+                "platform_waypoints",
+                "the spline through them has a cusp; space the waypoints more evenly",
+            )
+        s_dense = np.concatenate(
+            [[0.0], np.cumsum(0.5 * (speed_u[1:] + speed_u[:-1]) * np.diff(u))]
+        )
         heading = np.unwrap(np.arctan2(d1[:, 1], d1[:, 0]))
         heading += theta0 - heading[0]
         curvature = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / speed_u**3
@@ -487,8 +512,11 @@ def plan_path(sketch: Sketch, robot, duct=None, *, arm: ArmGeometry | None = Non
 
     def pose_at_station(s):
         s = np.clip(s, 0.0, length)
-        return (np.interp(s, s_dense, xy[:, 0]), np.interp(s, s_dense, xy[:, 1]),
-                np.interp(s, s_dense, heading))
+        return (
+            np.interp(s, s_dense, xy[:, 0]),
+            np.interp(s, s_dense, xy[:, 1]),
+            np.interp(s, s_dense, heading),
+        )
 
     # --- brush targets: station (shoulder beside the target) and time
     targets = sketch.brush_targets
@@ -499,9 +527,9 @@ def plan_path(sketch: Sketch, robot, duct=None, *, arm: ArmGeometry | None = Non
     knot_times = np.zeros(m)
     if m and length > 0:
         shoulder_xy = xy + d_mount * np.column_stack([np.cos(heading), np.sin(heading)])
-        stations = np.array([
-            s_dense[int(np.argmin(np.linalg.norm(shoulder_xy - p[:2], axis=1)))] for p in targets
-        ])
+        stations = np.array(
+            [s_dense[int(np.argmin(np.linalg.norm(shoulder_xy - p[:2], axis=1)))] for p in targets]
+        )
         for k in range(1, m):
             if stations[k] < stations[k - 1] + MIN_STATION_ADVANCE_M:
                 raise PlanningError(
@@ -509,7 +537,9 @@ def plan_path(sketch: Sketch, robot, duct=None, *, arm: ArmGeometry | None = Non
                     f"is beside platform station {stations[k]:.3f} m, not ahead of "
                     f"brush_targets[{k - 1}] (at {stations[k - 1]:.3f} m): while the platform "
                     f"drives, brush targets must advance along its path by ≥ "
-                    f"{MIN_STATION_ADVANCE_M} m", index=k)
+                    f"{MIN_STATION_ADVANCE_M} m",
+                    index=k,
+                )
         t_grid = np.linspace(0.0, drive_s, max(2, int(drive_s * 1000)))
         s_grid = s_of_t(t_grid)
         knot_times = np.interp(stations, s_grid, t_grid)
@@ -518,15 +548,20 @@ def plan_path(sketch: Sketch, robot, duct=None, *, arm: ArmGeometry | None = Non
         approach = 1.875 * float(np.linalg.norm(p1_base - p_base_start)) / settings.brush_speed_mps
         lead_in = max(0.0, approach - knot_times[0])
     elif m:
-        gaps = np.linalg.norm(np.diff(np.vstack([p_base_start, [_to_base(p, x0, y0, theta0)
-                                                               for p in targets]]), axis=0),
-                              axis=1)
+        gaps = np.linalg.norm(
+            np.diff(
+                np.vstack([p_base_start, [_to_base(p, x0, y0, theta0) for p in targets]]), axis=0
+            ),
+            axis=1,
+        )
         knot_times = np.cumsum(np.maximum(gaps, 1e-3) * 1.875 / settings.brush_speed_mps)
     knot_times = knot_times + lead_in
     t_end_nominal = max(lead_in + drive_s, (knot_times[-1] if m else 0.0) + (0.5 if m else 0.0))
     if t_end_nominal <= 0:
-        raise PlanningError("platform_waypoints", "the sketch has no platform waypoint and no "
-                                                  "brush target: nothing to do")
+        raise PlanningError(
+            "platform_waypoints",
+            "the sketch has no platform waypoint and no brush target: nothing to do",
+        )
 
     def platform_at(t):
         return pose_at_station(s_of_t(np.asarray(t) - lead_in))
@@ -548,7 +583,7 @@ def plan_path(sketch: Sketch, robot, duct=None, *, arm: ArmGeometry | None = Non
         brush_spline = None
 
     # --- dense samples: platform pose, wheel angles, brush in the base frame, IK
-    n = max(3, int(math.ceil(t_end_nominal * DENSE_RATE_HZ)) + 1)
+    n = max(3, math.ceil(t_end_nominal * DENSE_RATE_HZ) + 1)
     t_nom = np.linspace(0.0, t_end_nominal, n)
     s_t = s_of_t(t_nom - lead_in)
     x_t, y_t, th_t = pose_at_station(s_t)
@@ -566,12 +601,18 @@ def plan_path(sketch: Sketch, robot, duct=None, *, arm: ArmGeometry | None = Non
                 angles = arm.inverse(p_base, elbow=settings.elbow, yaw_hint_rad=yaw)
             except ArmUnreachable as error:
                 k = int(np.searchsorted(knot_times, t_nom[i] - 1e-9))
-                where = (f"brush_targets[{k}]" if k < m and abs(knot_times[k] - t_nom[i]) < 0.05
-                         else f"brush_targets[{max(k - 1, 0)}]" if k >= m else
-                         f"the way to brush_targets[{k}]")
-                raise PlanningError(where, f"the brush position {np.round(p_base, 3).tolist()} "
-                                           f"(platform frame) {error}", index=min(k, m - 1)
-                                    ) from None
+                where = (
+                    f"brush_targets[{k}]"
+                    if k < m and abs(knot_times[k] - t_nom[i]) < 0.05
+                    else f"brush_targets[{max(k - 1, 0)}]"
+                    if k >= m
+                    else f"the way to brush_targets[{k}]"
+                )
+                raise PlanningError(
+                    where,
+                    f"the brush position {np.round(p_base, 3).tolist()} (platform frame) {error}",
+                    index=min(k, m - 1),
+                ) from None
             yaw = float(angles[0])
         q1[i, 2:] = angles
         brush_world[i] = _to_world(arm.forward(angles), x_t[i], y_t[i], th_t[i])
@@ -580,9 +621,11 @@ def plan_path(sketch: Sketch, robot, duct=None, *, arm: ArmGeometry | None = Non
         if outside:
             i = outside[0]
             k = min(int(np.searchsorted(knot_times, t_nom[i])), m - 1)
-            raise PlanningError(f"brush_targets[{k}]",
-                                f"the brush leaves the duct at {np.round(brush_world[i], 3)} "
-                                f"on the way there", index=k)
+            raise PlanningError(
+                f"brush_targets[{k}]",
+                f"the brush leaves the duct at {np.round(brush_world[i], 3)} on the way there",
+                index=k,
+            )
 
     # --- q1d spline, then one uniform time scaling into the velocity and acceleration limits
     scale = brush_stretch
@@ -595,15 +638,20 @@ def plan_path(sketch: Sketch, robot, duct=None, *, arm: ArmGeometry | None = Non
         scale *= need * 1.001
     duration = float(t_nom[-1] * scale)
     if duration > MAX_DURATION_S:
-        raise PlanningError("settings", f"the path takes {duration:.0f} s within the limits; "
-                                        f"the longest allowed is {MAX_DURATION_S:.0f} s")
+        raise PlanningError(
+            "settings",
+            f"the path takes {duration:.0f} s within the limits; "
+            f"the longest allowed is {MAX_DURATION_S:.0f} s",
+        )
     lower, upper = robot.limits.lower_rad, robot.limits.upper_rad
     check_t = np.linspace(0.0, duration, max(1000, int(duration * 200)))
     q_check = spline(check_t)
     for j in range(2, 5):
         if np.any(q_check[:, j] < lower[j] - 1e-9) or np.any(q_check[:, j] > upper[j] + 1e-9):
-            raise PlanningError("brush_targets", f"the interpolated path leaves the limits of "
-                                                 f"{robot.limits.names[j]}")
+            raise PlanningError(
+                "brush_targets",
+                f"the interpolated path leaves the limits of {robot.limits.names[j]}",
+            )
     pp = _ppoly(spline)
     return PlannedPath(
         sketch=sketch,
@@ -627,8 +675,11 @@ def _check_start_arm(arm: ArmGeometry, q1_start: np.ndarray) -> None:
     for j, name in enumerate(("arm_joint1", "arm_joint2", "arm_joint3")):
         value = q1_start[2 + j]
         if not arm.lower_rad[j] - 1e-9 <= value <= arm.upper_rad[j] + 1e-9:
-            raise PlanningError("start.q1", f"{name} = {value:.3f} rad is outside its limits "
-                                            f"{arm.lower_rad[j]:.2f}..{arm.upper_rad[j]:.2f}")
+            raise PlanningError(
+                "start.q1",
+                f"{name} = {value:.3f} rad is outside its limits "
+                f"{arm.lower_rad[j]:.2f}..{arm.upper_rad[j]:.2f}",
+            )
 
 
 def _check_platform_in_duct(robot, duct, xy, heading, knot_index) -> None:
@@ -645,7 +696,9 @@ def _check_platform_in_duct(robot, duct, xy, heading, knot_index) -> None:
                 raise PlanningError(
                     name,
                     f"the platform's footprint leaves the duct at ({corner[0]:.3f}, "
-                    f"{corner[1]:.3f}) on the way there", index=max(k - 1, 0))
+                    f"{corner[1]:.3f}) on the way there",
+                    index=max(k - 1, 0),
+                )
 
 
 def _to_base(p_world, x, y, theta) -> np.ndarray:
@@ -656,8 +709,9 @@ def _to_base(p_world, x, y, theta) -> np.ndarray:
 
 def _to_world(p_base, x, y, theta) -> np.ndarray:
     c, s = math.cos(theta), math.sin(theta)
-    return np.array([x + c * p_base[0] - s * p_base[1], y + s * p_base[0] + c * p_base[1],
-                     p_base[2]])
+    return np.array(
+        [x + c * p_base[0] - s * p_base[1], y + s * p_base[0] + c * p_base[1], p_base[2]]
+    )
 
 
 class _MinimumJerkPolyline:
@@ -692,8 +746,10 @@ def _rest_to_rest_spline(t: np.ndarray, values: np.ndarray):
 def _ppoly(spline) -> PPoly:
     """The vector-valued BSpline as one PPoly (fast scalar evaluation; scipy converts only
     scalar-valued splines, so joint by joint)."""
-    parts = [PPoly.from_spline(BSpline(spline.t, spline.c[:, j], spline.k))
-             for j in range(spline.c.shape[1])]
+    parts = [
+        PPoly.from_spline(BSpline(spline.t, spline.c[:, j], spline.k))
+        for j in range(spline.c.shape[1])
+    ]
     return PPoly(np.stack([part.c for part in parts], axis=-1), parts[0].x)
 
 
@@ -705,9 +761,17 @@ def _peak_ratios(spline, duration_s, v_limit, a_limit):
 
 
 # ------------------------------------------------------------------------------ wall pass
-def wall_pass(duct, surface, corner_a, corner_b, *, pitch_m: float = 0.05,
-              standoff_m: float = 0.025, mount_offset_m: float = 0.10,
-              waypoint_spacing_m: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+def wall_pass(
+    duct,
+    surface,
+    corner_a,
+    corner_b,
+    *,
+    pitch_m: float = 0.05,
+    standoff_m: float = 0.025,
+    mount_offset_m: float = 0.10,
+    waypoint_spacing_m: float = 0.5,
+) -> tuple[np.ndarray, np.ndarray]:
     """A back-and-forth brush pattern filling the wall patch between two points on one wall.
 
     The patch spans the centre-line stations and heights of `corner_a` and `corner_b` (world
@@ -721,16 +785,20 @@ def wall_pass(duct, surface, corner_a, corner_b, *, pitch_m: float = 0.05,
     from robot_description.duct import Surface
 
     if surface not in (Surface.LEFT_WALL, Surface.RIGHT_WALL):
-        raise PlanningError("wall_pass.surface", f"must be the left or the right wall, got "
-                                                 f"{Surface(surface).name.lower()}")
+        raise PlanningError(
+            "wall_pass.surface",
+            f"must be the left or the right wall, got {Surface(surface).name.lower()}",
+        )
     if not (0.005 <= pitch_m <= 0.5):
         raise PlanningError("wall_pass.pitch_m", f"must be in [0.005, 0.5] m, got {pitch_m}")
     s_a, s_b = duct.station_of(corner_a), duct.station_of(corner_b)
     s0, s1 = sorted((s_a, s_b))
     z0, z1 = sorted((float(corner_a[2]), float(corner_b[2])))
     if s1 - s0 < 2 * pitch_m:
-        raise PlanningError("wall_pass", f"the patch is {s1 - s0:.3f} m long; it needs at least "
-                                         f"two strokes of {pitch_m} m")
+        raise PlanningError(
+            "wall_pass",
+            f"the patch is {s1 - s0:.3f} m long; it needs at least two strokes of {pitch_m} m",
+        )
     if z1 - z0 < 0.02:
         raise PlanningError("wall_pass", f"the patch is {z1 - z0:.3f} m high; at least 0.02 m")
     side = 1.0 if surface == Surface.LEFT_WALL else -1.0
@@ -744,6 +812,6 @@ def wall_pass(duct, surface, corner_a, corner_b, *, pitch_m: float = 0.05,
         targets.append([p[0], p[1], z0 if k % 2 == 0 else z1])
     first = max(0.0, s0 - mount_offset_m)
     last = max(first, s1 - mount_offset_m)
-    count = max(1, int(math.ceil((last - first) / waypoint_spacing_m)))
+    count = max(1, math.ceil((last - first) / waypoint_spacing_m))
     waypoints = [duct.centerline_pose(float(s))[0] for s in np.linspace(first, last, count + 1)]
     return np.array(waypoints), np.array(targets)
