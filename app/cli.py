@@ -46,6 +46,14 @@ def _add_headless(sub) -> None:
         "paper's figures. Exit 0 completed, 1 diverged, 2 bad input.",
     )
     p.add_argument("--scenario", default="paper", help="'paper' or a scenario .toml file")
+    p.add_argument(
+        "--path",
+        default=None,
+        metavar="FILE.json",
+        help="run a saved cleaning path (README 'Path files') instead of the scenario's "
+        "reference; the scenario still gives gains, friction, disturbance and rate",
+    )
+    p.add_argument("--layout", default=None, help="duct layout JSON the path is checked against")
     p.add_argument("--out", default=None, help="output directory (default runs/<scenario>)")
     p.add_argument(
         "--controller",

@@ -14,13 +14,15 @@ from pathlib import Path
 
 import numpy as np
 
-from app.loop import ControlLoop, tick_signals
+from app.loop import ControlLoop, advance_desired_pose, tick_signals
 from app.scenario import Scenario
 from bridge.interface import PlantDivergedError, RobotState
 from bridge.sim_plant import SimulatedPlant
 from controller.gains import Gains
 from controller.law import STEP_GAIN_LIMIT, AdaptiveRobustController
+from controller.planning import ArmGeometry
 from controller.rbf import PaperSigmoidNetwork, RBFNetwork
+from controller.reference import ReferenceSample
 from controller.stability import StabilityReport, check_gains, require_stable
 from robot_description import Q1_JOINT_NAMES, DuctRobot
 
@@ -43,6 +45,8 @@ class Run:
     divergence_reason: str = ""
     wall_s: float = 0.0
     extra: dict = field(default_factory=dict)
+    brush_desired: np.ndarray | None = None  # (n, 3) [m]: FK of the desired pose and arm
+    brush_actual: np.ndarray | None = None  # (n, 3) [m]
 
 
 def build_controller(scenario: Scenario, nominal: DuctRobot) -> AdaptiveRobustController:
@@ -221,7 +225,28 @@ def simulate(scenario: Scenario, *, progress: bool = False, enforce_stability: b
         run.wall_s = time.perf_counter() - started
         if bar is not None:
             bar.close()
+    run.brush_desired, run.brush_actual = brush_positions(run, nominal, scenario)
     return run
+
+
+def brush_positions(run: Run, nominal: DuctRobot, scenario: Scenario):
+    """(desired, actual) brush positions (n, 3) [m] in the world. Desired: the arm's reference
+    on the platform pose the reference's wheel rates integrate to (as the console computes it);
+    actual: the measured configuration. Kinematics from the URDF (`ArmGeometry`)."""
+    arm = ArmGeometry.from_robot(nominal)
+    n = len(run.t)
+    q_desired = initial_state(scenario).q.copy()
+    desired_pose = np.empty((n, 3))
+    dt = 1.0 / scenario.rate_hz
+    r, R = nominal.wheel_radius_m, nominal.wheel_separation_m
+    dq1d, q1d = run.signals["dq1d"], run.signals["q1d"]
+    for k in range(n):
+        desired_pose[k] = q_desired[:3]
+        advance_desired_pose(q_desired, ReferenceSample(q1d[k], dq1d[k], dq1d[k]), dt, r, R)
+    return (
+        arm.world_positions(desired_pose, q1d[:, 2:]),
+        arm.world_positions(run.q[:, :3], run.q[:, 3:]),
+    )
 
 
 def _progress(total: int, name: str, controller: str):
@@ -265,6 +290,7 @@ def metrics(run: Run) -> dict:
             np.max(np.abs(after), axis=0).tolist() if len(after) else [float("nan")] * 5
         ),
         "max_abs_torque": np.max(np.abs(run.signals["tau"]), axis=0).tolist(),
+        **_brush_metrics(run),
         "saturated_fraction": float(np.mean(np.any(run.saturated, axis=1))),
         "weight_norm_final": float(run.weight_norm[-1]),
         "weight_norm_max": float(np.max(run.weight_norm)),
@@ -275,6 +301,20 @@ def metrics(run: Run) -> dict:
         "discretisation": s.discretisation,
         "wall_s": run.wall_s,
         "real_time_factor": duration / run.wall_s if run.wall_s > 0 else float("nan"),
+    }
+
+
+def _brush_metrics(run: Run) -> dict:
+    """Brush-tip Cartesian error ‖p_desired − p_actual‖ [m] after the transient."""
+    if run.brush_desired is None or not len(run.t):
+        return {"brush_rms_error_m": float("nan"), "brush_max_error_m": float("nan")}
+    error = np.linalg.norm(run.brush_desired - run.brush_actual, axis=1)
+    after = error[run.t >= run.scenario.transient_s]
+    if not len(after):
+        return {"brush_rms_error_m": float("nan"), "brush_max_error_m": float("nan")}
+    return {
+        "brush_rms_error_m": float(np.sqrt(np.mean(after**2))),
+        "brush_max_error_m": float(np.max(after)),
     }
 
 
@@ -379,11 +419,14 @@ def compare_table(results: dict[str, dict]) -> str:
 
 def main(args) -> int:
     """Entry point of `ductbot headless` (args from app.cli)."""
+    from app.paths import PathFileError
     from app.scenario import ScenarioError, load_scenario
     from controller.exceptions import ControllerError
 
     try:
         scenario = load_scenario(args.scenario)
+        if getattr(args, "path", None):
+            scenario = scenario.with_path(plan_path_file(args.path, getattr(args, "layout", None)))
         scenario = scenario.with_overrides(
             controller=args.controller,
             disturbance=args.disturbance,
@@ -400,7 +443,7 @@ def main(args) -> int:
             variants = {"run": scenario}
         for variant in variants.values():
             preflight(variant)
-    except (ScenarioError, ControllerError) as error:
+    except (ScenarioError, ControllerError, PathFileError) as error:
         print(f"ductbot headless: {error}", file=sys.stderr)
         return 2
 
@@ -422,10 +465,33 @@ def main(args) -> int:
         f"RMS error after {scenario.transient_s:g} s [rad]: "
         + ", ".join(f"{n} {v:.2e}" for n, v in zip(Q1_JOINT_NAMES, rms, strict=True))
     )
+    print(
+        f"brush tip error after {scenario.transient_s:g} s: RMS "
+        f"{1e3 * result['brush_rms_error_m']:.2f} mm, "
+        f"max {1e3 * result['brush_max_error_m']:.2f} mm"
+    )
     if run.diverged:
         print(f"DIVERGED: {run.divergence_reason}")
     print(f"wrote {out}/metrics.json, log.mcap and {len(result['figures'])} figures")
     return 1 if run.diverged else 0
+
+
+def plan_path_file(path_file: str, layout_file: str | None = None):
+    """Load a path file and plan it against the packaged robot and the duct layout (default
+    layout unless given). Raises PathFileError naming the file and the field."""
+    from app.paths import PathFileError, load_path_file
+    from controller.planning import PlanningError, plan_path
+    from robot_description.duct import DuctLayoutError, DuctScene, default_layout, load_layout
+
+    sketch = load_path_file(path_file)
+    try:
+        layout = load_layout(layout_file) if layout_file else default_layout()
+    except (DuctLayoutError, OSError) as error:
+        raise PathFileError(f"layout {layout_file}: {error}") from None
+    try:
+        return plan_path(sketch, DuctRobot.load(), DuctScene.build(layout))
+    except PlanningError as error:
+        raise PathFileError(f"path file {path_file}: {error}") from None
 
 
 ROBUSTNESS_RATES_HZ = (250.0, 500.0, 2000.0)

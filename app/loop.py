@@ -12,6 +12,7 @@ CPython, so a GUI thread may call it while the loop runs).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,6 +21,21 @@ from bridge.interface import RobotInterface, RobotState
 from controller.gains import Gains
 from controller.law import AdaptiveRobustController, ControllerState, ControlOutput
 from controller.reference import Reference, ReferenceSample
+
+
+def advance_desired_pose(q_desired: np.ndarray, ref: ReferenceSample, dt_s: float, r: float,
+                         R: float) -> None:
+    """Where the reference wants the robot: q_desired (6,) = (x, y, θ, θ1, θ2, θ3), advanced in
+    place by one period of the reference's wheel rates through the differential drive (eq. 4;
+    heading first, then position — the same order as the console shows it)."""
+    x, y, theta = q_desired[0], q_desired[1], q_desired[2]
+    rate_left, rate_right = float(ref.dq1d[0]), float(ref.dq1d[1])
+    theta += dt_s * r / R * (rate_right - rate_left)
+    forward = r / 2 * (rate_left + rate_right)
+    q_desired[0] = x + dt_s * forward * math.cos(theta)
+    q_desired[1] = y + dt_s * forward * math.sin(theta)
+    q_desired[2] = theta
+    q_desired[3:] = ref.q1d[2:]
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,6 @@ caller's process before they are sent: a refused set never reaches the loop.
 from __future__ import annotations
 
 import collections
-import math
 import multiprocessing as mp
 import threading
 import time
@@ -34,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.headless import GainsChecker, build_controller, initial_state
-from app.loop import ControlLoop, tick_signals
+from app.loop import ControlLoop, advance_desired_pose, tick_signals
 from app.scenario import Scenario
 from bridge.disturbance import NoDisturbance, PaperDisturbance
 from bridge.interface import PlantDivergedError, RobotState
@@ -223,16 +222,10 @@ class LoopCore:
             self.history_count += 1
 
     def _advance_desired_pose(self, ref) -> None:
-        r, R = self._nominal.wheel_radius_m, self._nominal.wheel_separation_m
-        qd, dt = self.q_desired, self.dt_s
-        x, y, theta = qd[:3].tolist()
-        rate_left, rate_right = ref.dq1d[:2].tolist()
-        theta += dt * r / R * (rate_right - rate_left)
-        forward = r / 2 * (rate_left + rate_right)
-        qd[0] = x + dt * forward * math.cos(theta)
-        qd[1] = y + dt * forward * math.sin(theta)
-        qd[2] = theta
-        qd[3:] = ref.q1d[2:]
+        nominal = self._nominal
+        advance_desired_pose(
+            self.q_desired, ref, self.dt_s, nominal.wheel_radius_m, nominal.wheel_separation_m
+        )
 
     def _record(self, tick) -> None:
         record = tick_signals(tick, self._nominal)

@@ -184,6 +184,24 @@ class Scenario:
         return dataclasses.replace(self, **changes)
 
 
+    def with_path(self, path, *, settle_s: float = 1.0) -> Scenario:
+        """Run a planned path (`controller.planning.PlannedPath`) instead of the scenario's
+        reference: from the path's start, at rest, for its duration plus `settle_s`; errors
+        counted after the first second."""
+        sketch = path.sketch
+        return dataclasses.replace(
+            self,
+            name=sketch.name,
+            reference=path,
+            reference_period_s=None,
+            duration_s=float(path.duration_s + settle_s),
+            transient_s=1.0,
+            initial_base_pose=sketch.start_pose.copy(),
+            initial_q1=sketch.start_q1.copy(),
+            initial_dq1=np.zeros(5),
+        )
+
+
 def _gains(table: _Table) -> Gains:
     value = table.raw("gains", "sim-tuned")
     path = table._name("gains")

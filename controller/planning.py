@@ -123,6 +123,19 @@ class ArmGeometry:
         h = self.l2_m * math.cos(t2) + self.l3_m * math.cos(t2 + t3)
         return self.p_base_shoulder + np.array([rho * math.cos(t1), rho * math.sin(t1), h])
 
+    def world_positions(self, base_pose, angles_rad) -> np.ndarray:
+        """p_world_brush (n, 3) [m] for platform poses (n, 3) (x, y, θ) and arm angles (n, 3)."""
+        pose = np.asarray(base_pose, dtype=float).reshape(-1, 3)
+        a = np.asarray(angles_rad, dtype=float).reshape(-1, 3)
+        rho = self.l2_m * np.sin(a[:, 1]) + self.l3_m * np.sin(a[:, 1] + a[:, 2])
+        h = self.l2_m * np.cos(a[:, 1]) + self.l3_m * np.cos(a[:, 1] + a[:, 2])
+        sh = self.p_base_shoulder
+        bx, by = sh[0] + rho * np.cos(a[:, 0]), sh[1] + rho * np.sin(a[:, 0])
+        c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+        return np.column_stack(
+            [pose[:, 0] + c * bx - s * by, pose[:, 1] + s * bx + c * by, sh[2] + h]
+        )
+
     def inverse(self, p_base_target, *, elbow: str = "up", yaw_hint_rad: float = 0.0) -> np.ndarray:
         """Arm angles (3,) [rad] that put the brush frame at p_base_target (3,) [m].
 

@@ -102,3 +102,59 @@ class SinusoidReference:
             np.sum(a * w * c, axis=0),
             -np.sum(a * w * w * s, axis=0),
         )
+
+
+@dataclass(frozen=True)
+class BlendedReference:
+    """Switch to `new` at `t_switch_s` without a jump: q1d(t) = new(τ) + b(τ), τ = t − t_switch,
+    where b is the quintic with b(0) = Δ, ḃ(0) = Δ̇, b̈(0) = Δ̈ (the old reference's sample at
+    the switch minus new(0)) and b = ḃ = b̈ = 0 from τ = blend_s on.
+
+    With q1d, q̇1d and q̈1d continuous at the switch, the errors e, x2 and the feed-forward
+    M̄q̈1d + C̄q̇1d of eq. (8) are too, so the commanded torque does not jump. Before the switch
+    the sample is new(0) + b(0) = the old reference's sample at the switch (held).
+    """
+
+    new: Reference
+    t_switch_s: float
+    start: ReferenceSample  # the old reference's sample at t_switch_s
+    blend_s: float = 1.0
+
+    def __post_init__(self):
+        if not (math.isfinite(self.blend_s) and 0.0 < self.blend_s <= 60.0):
+            raise InvalidReference(f"blend_s must be in (0, 60] s, got {self.blend_s!r}")
+        if not math.isfinite(self.t_switch_s):
+            raise InvalidReference(f"t_switch_s must be finite, got {self.t_switch_s!r}")
+        n0 = self.new.sample(0.0)
+        T = self.blend_s
+        a0 = np.asarray(self.start.q1d, dtype=float) - n0.q1d
+        a1 = (np.asarray(self.start.dq1d, dtype=float) - n0.dq1d) * T
+        a2 = (np.asarray(self.start.ddq1d, dtype=float) - n0.ddq1d) * T * T
+        # b(x) = (1 − x)³ (c0 + c1 x + c2 x²), x = τ/T
+        object.__setattr__(self, "_c", (a0, 3 * a0 + a1, 6 * a0 + 3 * a1 + a2 / 2))
+
+    def sample(self, t_s: float) -> ReferenceSample:
+        tau = max(0.0, t_s - self.t_switch_s)
+        s = self.new.sample(tau)
+        T = self.blend_s
+        if tau >= T:
+            return s
+        x = tau / T
+        c0, c1, c2 = self._c
+        u, du, ddu = (1 - x) ** 3, -3 * (1 - x) ** 2, 6 * (1 - x)
+        p, dp, ddp = c0 + c1 * x + c2 * x * x, c1 + 2 * c2 * x, 2 * c2
+        b = u * p
+        db = (du * p + u * dp) / T
+        ddb = (ddu * p + 2 * du * dp + u * ddp) / (T * T)
+        return ReferenceSample(s.q1d + b, s.dq1d + db, s.ddq1d + ddb)
+
+
+@dataclass(frozen=True)
+class HoldReference:
+    """q1d held at one configuration (5,), at rest: what the loop tracks when a path ends,
+    when teleoperation stops, or to keep the robot where it is."""
+
+    q1d: np.ndarray
+
+    def sample(self, t_s: float) -> ReferenceSample:
+        return ReferenceSample(np.array(self.q1d, dtype=float), np.zeros(5), np.zeros(5))
