@@ -24,6 +24,7 @@ from viser.extras import ViserUrdf
 
 from app.runner import make_runner
 from app.scenario import Scenario, ScenarioError, load_scenario
+from app.sketch_ui import SketchPanel, TeleopPanel
 from controller.exceptions import ControllerError
 from controller.gains import PRESETS, Gains
 from robot_description import Q1_JOINT_NAMES, DuctRobot
@@ -189,9 +190,10 @@ class Console:
             )
             self.reference = gui.add_dropdown(
                 "Reference",
-                ("paper",),
+                ("paper", "path", "teleop"),
                 initial_value="paper",
-                hint="sketched paths and teleop: next release",
+                hint="paper: the paper's trajectory from its start (resets); path: the sketched "
+                "path (Sketch path folder); teleop: hold-to-move (Teleop folder)",
             )
             self.disturbance = gui.add_checkbox(
                 "Disturbance d(t)", self.scenario.disturbance_kind != "none"
@@ -207,12 +209,17 @@ class Console:
             self.record = gui.add_checkbox("Record (MCAP)", False)
             self.follow = gui.add_checkbox("Follow robot", False)
         self.controller.on_update(lambda _: self._set_controller())
+        self._showing_reference = False
+        self.reference.on_update(lambda _: self._reference_selected())
         self.disturbance.on_update(lambda _: self.runner.set_disturbance(self.disturbance.value))
         self.payload.on_update(lambda _: self.runner.set_payload(self.payload.value))
         self.reset_weights.on_click(lambda _: self.runner.reset_weights())
         self.record.on_update(lambda _: self._set_recording())
 
         self.gain_message = None
+        self.sketch = SketchPanel(self.server, self)
+        self.teleop = TeleopPanel(self.server, self)
+
         with gui.add_folder("Gains"):
             self.preset = gui.add_dropdown("Preset", tuple(PRESETS), initial_value="sim-tuned")
             self.apply_preset = gui.add_button("Apply preset")
@@ -285,6 +292,16 @@ class Console:
             scales=scales,
             aspect=1.6,
         )
+        plots["brush"] = gui.add_uplot(
+            (empty, empty),
+            (
+                viser.uplot.Series(label="t (s)"),
+                viser.uplot.Series(label="‖p − p_d‖ (mm)", stroke="#e6781e", width=1.5),
+            ),
+            title="brush tip error (mm)",
+            scales=scales,
+            aspect=2.0,
+        )
         plots["w"] = gui.add_uplot(
             (empty, empty),
             (
@@ -309,6 +326,35 @@ class Console:
             self._message("")
         except ControllerError as error:
             self._message(f"**Controller not changed:** {error}")
+
+    def show_reference(self, kind: str) -> None:
+        """Show `kind` in the Reference dropdown without acting on it."""
+        self._showing_reference = True
+        try:
+            self.reference.value = kind
+        finally:
+            self._showing_reference = False
+
+    def select_reference(self, kind: str) -> None:
+        self.reference.value = kind  # on_update acts on it
+        self._reference_selected()
+
+    def _reference_selected(self) -> None:
+        if self._showing_reference:
+            return
+        kind = self.reference.value
+        current = self.runner.snapshot().reference_kind
+        if kind == current:
+            return
+        if kind == "paper":
+            self._reset()
+            self._message("paper trajectory: the robot was reset to its start")
+        elif kind == "teleop":
+            self.runner.teleop()
+            self._message("teleop: hold a button in the Teleop folder")
+        elif not self.sketch.run_path():
+            self.show_reference(current)
+            self._message("path: sketch one first (Sketch path folder)")
 
     def _set_recording(self) -> None:
         if self.record.value:
@@ -375,7 +421,8 @@ class Console:
             xy, xyd = h["xy"][keep], h["xy_desired"][keep]
             self.plots["xy"].data = (t, xy[:, 0], xyd[:, 0], xy[:, 1], xyd[:, 1])
             self.plots["w"].data = (t, h["weight_norm"][keep])
-            for key in ("xy", "w"):
+            self.plots["brush"].data = (t, 1e3 * h["brush_error"][keep])
+            for key in ("xy", "w", "brush"):
                 self.plots[key].scales = {
                     "x": {"time": False, "auto": False, "range": x_range},
                     "y": {"auto": True},
@@ -401,6 +448,14 @@ class Console:
             + ", ".join(f"{SHORT_NAMES[j]} {abs(snapshot.e[j]):.1e}" for j in range(5))
             + f" · ‖Ŵ‖ {snapshot.weight_norm:.1f}",
         ]
+        reference = snapshot.reference_kind
+        if reference == "path":
+            reference += f" {100 * snapshot.path_progress:.0f} %"
+        lines.append(
+            f"reference **{reference}** · brush tip error {1e3 * snapshot.brush_error_m:.1f} mm"
+            f" (RMS {1e3 * snapshot.brush_rms_error_m:.1f}, max "
+            f"{1e3 * snapshot.brush_max_error_m:.1f} mm since it started)"
+        )
         if snapshot.saturated.any():
             names = [Q1_JOINT_NAMES[j] for j in np.flatnonzero(snapshot.saturated)]
             lines.append(f"⚠ torque saturated: {', '.join(names)}")
@@ -414,6 +469,7 @@ class Console:
             now = time.monotonic()
             try:
                 snapshot = self.runner.snapshot()
+                self.teleop.watchdog()
                 if now >= next_scene:
                     self._update_scene(snapshot)
                     next_scene = max(next_scene + 1.0 / SCENE_HZ, now)

@@ -23,8 +23,9 @@ from controller.law import AdaptiveRobustController, ControllerState, ControlOut
 from controller.reference import Reference, ReferenceSample
 
 
-def advance_desired_pose(q_desired: np.ndarray, ref: ReferenceSample, dt_s: float, r: float,
-                         R: float) -> None:
+def advance_desired_pose(
+    q_desired: np.ndarray, ref: ReferenceSample, dt_s: float, r: float, R: float
+) -> None:
     """Where the reference wants the robot: q_desired (6,) = (x, y, θ, θ1, θ2, θ3), advanced in
     place by one period of the reference's wheel rates through the differential drive (eq. 4;
     heading first, then position — the same order as the console shows it)."""

@@ -25,6 +25,7 @@ caller's process before they are sent: a refused set never reaches the loop.
 from __future__ import annotations
 
 import collections
+import math
 import multiprocessing as mp
 import threading
 import time
@@ -39,7 +40,12 @@ from bridge.disturbance import NoDisturbance, PaperDisturbance
 from bridge.interface import PlantDivergedError, RobotState
 from bridge.sim_plant import SimulatedPlant
 from controller.gains import Gains
+from controller.law import AdaptiveRobustController, ControllerState
+from controller.planning import ArmGeometry
+from controller.rbf import NetworkStack, network_input
+from controller.reference import BlendedReference
 from controller.stability import StabilityReport, require_stable
+from controller.teleop import TeleopLimits, TeleopReference
 from robot_description import DuctRobot
 
 HISTORY_RATE_HZ = 100.0  # plot samples per second kept in the history
@@ -48,6 +54,8 @@ STATUS_PERIOD_S = 0.02  # ProcessRunner: status messages up the pipe at 50 Hz
 TIMING_PERIOD_S = 0.5  # ProcessRunner: timing statistics refreshed at 2 Hz
 CONTROLLERS = ("arc", "baseline")
 LOOP_RT_PRIORITY = 20  # SCHED_FIFO priority of the loop process, where the OS allows it
+PATH_BLEND_S = 1.0  # a new path is blended in over this time (no torque jump)
+MAX_NETWORK_PARTS = 3  # networks stacked at most (old paths' centres that are still active)
 SPIN_S = 0.3e-3  # ProcessRunner: spin the last 0.3 ms before each deadline (its own core)
 
 
@@ -89,6 +97,24 @@ class Snapshot:
     recording: bool
     error: str
     estop_latency_s: float  # last e-stop: from the command being sent to zero torque held
+    reference_kind: str = "paper"  # paper | path | teleop
+    path_progress: float = 0.0  # path: share of its duration done, [0, 1]
+    brush_error_m: float = 0.0  # ‖p_desired − p_actual‖ of the brush tip now
+    brush_rms_error_m: float = 0.0  # since the reference last changed (after its first second)
+    brush_max_error_m: float = 0.0
+    ref_dq1d: np.ndarray = None  # (5,) the reference's rates now (teleop: zero = stopped)
+
+
+def teleop_limits(robot: DuctRobot) -> TeleopLimits:
+    """Jog limits: half the URDF's wheel speed (0.5 m/s), 1 rad/s on the arm; 10 rad/s² and
+    100 rad/s³ everywhere; the URDF's position limits."""
+    return TeleopLimits(
+        velocity_radps=np.minimum(robot.limits.velocity_radps * 0.5, [10, 10, 1, 1, 1]),
+        accel_radps2=np.full(5, 10.0),
+        jerk_radps3=np.full(5, 100.0),
+        lower_rad=robot.limits.lower_rad,
+        upper_rad=robot.limits.upper_rad,
+    )
 
 
 class LoopCore:
@@ -102,6 +128,8 @@ class LoopCore:
             name: build_controller(scenario.with_overrides(controller=name), self._nominal)
             for name in CONTROLLERS
         }
+        self._base_controllers = dict(self._controllers)
+        self._arm = ArmGeometry.from_robot(self._nominal)
         self.gains = scenario.gains
         self.controller = scenario.controller
         self.disturbance_on = scenario.disturbance_kind != "none"
@@ -126,6 +154,7 @@ class LoopCore:
             seed=s.seed,
             initial_state=initial_state(s),
         )
+        self._controllers = dict(self._base_controllers)
         self.loop = ControlLoop(
             self.plant, self._controllers[self.controller], self.gains, s.reference
         )
@@ -136,6 +165,74 @@ class LoopCore:
         self.last = None
         self.q_desired = self.plant.true_state().q.copy()
         self.history.clear()
+        self._reference_changed("paper")
+
+    def _reference_changed(self, kind: str) -> None:
+        self.reference_kind = kind
+        self._reference_t0 = getattr(self, "sim_t_s", 0.0)
+        self._brush_sq_sum, self._brush_count, self._brush_max = 0.0, 0, 0.0
+
+    def _switch_to_path(self, path, network) -> None:
+        """Blend from the reference in force into `path` (planned from the robot's state now);
+        the network's centres along the path join the old ones with zero weights."""
+        now = self.sim_t_s
+        old = self.loop.reference.sample(now)
+        self._stack_network(network, old)
+        self.loop.reference = BlendedReference(path, now, old, blend_s=PATH_BLEND_S)
+        self.q_desired[:3] = path.sketch.start_pose
+        self._path = path
+        self._reference_changed("path")
+
+    def _stack_network(self, network, old) -> None:
+        arc = self._controllers["arc"]
+        if network is None or arc.network is None or network.inputs != arc.network.inputs:
+            return
+        parts = NetworkStack.parts_of(arc.network)
+        W = self.loop.state.W_hat if self.controller == "arc" else np.zeros((arc.n_hidden, 5))
+        u = network_input(
+            arc.network.inputs, self.plant.true_state().q, np.zeros(6), old.q1d, old.dq1d
+        )
+        kept, rows, start = [], [], 0
+        for part in parts:
+            stop = start + part.n_hidden
+            if np.max(part.features(u)) >= 1e-6:  # still active here: keep it and its weights
+                kept.append(part)
+                rows.append(W[start:stop])
+            start = stop
+        kept, rows = kept[-(MAX_NETWORK_PARTS - 1) :], rows[-(MAX_NETWORK_PARTS - 1) :]
+        stack = NetworkStack((*kept, network))
+        controller = AdaptiveRobustController(
+            stack,
+            self._nominal,
+            rate_hz=self.scenario.rate_hz,
+            use_network=True,
+            use_robust=True,
+            discretisation=self.scenario.discretisation,
+        )
+        self._controllers["arc"] = controller
+        if self.controller == "arc":
+            W_new = np.vstack([*rows, np.zeros((network.n_hidden, 5))])
+            state = self.loop.state
+            self.loop.controller = controller
+            self.loop.state = ControllerState(W_new, state.integral_x2)
+
+    def _switch_to_teleop(self) -> None:
+        """Teleoperation from the reference in force: same q1d, q̇1d, q̈1d now, so nothing
+        jumps; at rest until a jog arrives (and again 200 ms after the last one)."""
+        now = self.sim_t_s
+        old = self.loop.reference.sample(now)
+        nominal = self._nominal
+        teleop = TeleopReference(
+            old.q1d,
+            self._arm,
+            nominal.wheel_radius_m,
+            nominal.wheel_separation_m,
+            teleop_limits(nominal),
+        )
+        teleop.v, teleop.a = np.array(old.dq1d, dtype=float), np.array(old.ddq1d, dtype=float)
+        teleop.sample(now)
+        self.loop.reference = teleop
+        self._reference_changed("teleop")
 
     def _disturbance_model(self):
         if not self.disturbance_on:
@@ -178,6 +275,18 @@ class LoopCore:
             self.payload_kg = float(args[0])
         elif name == "reset_weights":
             self.loop.reset_weights()
+        elif name == "path":
+            self._switch_to_path(*args)
+        elif name == "teleop":
+            self._switch_to_teleop()
+        elif name == "jog":
+            reference = self.loop.reference
+            if isinstance(reference, TeleopReference):
+                reference.command(self.sim_t_s, *args)
+        elif name == "jog_stop":
+            reference = self.loop.reference
+            if isinstance(reference, TeleopReference):
+                reference.stop()
         elif name == "record":
             from app.recording import McapRecorder
 
@@ -209,6 +318,7 @@ class LoopCore:
         self.ticks += 1
         if self.ticks % self._history_every == 0:
             out = tick.output
+            brush_error = self._brush_error()
             self.history.append(
                 (
                     self.sim_t_s,
@@ -217,6 +327,7 @@ class LoopCore:
                     plant.true_state().base_pose[:2].copy(),
                     self.q_desired[:2].copy(),
                     out.weight_norm,
+                    brush_error,
                 )
             )
             self.history_count += 1
@@ -226,6 +337,17 @@ class LoopCore:
         advance_desired_pose(
             self.q_desired, ref, self.dt_s, nominal.wheel_radius_m, nominal.wheel_separation_m
         )
+
+    def _brush_error(self) -> float:
+        arm = self._arm
+        actual = arm.world_positions(self.plant.true_state().q[:3], self.plant.true_state().q[3:])
+        desired = arm.world_positions(self.q_desired[:3], self.q_desired[3:])
+        error = float(np.linalg.norm(actual - desired))
+        if self.sim_t_s - self._reference_t0 >= 1.0:
+            self._brush_sq_sum += error * error
+            self._brush_count += 1
+            self._brush_max = max(self._brush_max, error)
+        return error
 
     def _record(self, tick) -> None:
         record = tick_signals(tick, self._nominal)
@@ -255,6 +377,18 @@ class LoopCore:
             recording=self._recorder is not None,
             error=self.error,
             estop_latency_s=self.estop_latency_s,
+            reference_kind=self.reference_kind,
+            path_progress=(
+                min(1.0, (self.sim_t_s - self._reference_t0) / self._path.duration_s)
+                if self.reference_kind == "path"
+                else 0.0
+            ),
+            brush_error_m=self.history[-1][6] if self.history else 0.0,
+            brush_rms_error_m=(
+                math.sqrt(self._brush_sq_sum / self._brush_count) if self._brush_count else 0.0
+            ),
+            brush_max_error_m=self._brush_max,
+            ref_dq1d=(last.ref.dq1d.copy() if last else np.zeros(5)),
         )
 
 
@@ -327,8 +461,9 @@ def _history_arrays(rows) -> dict[str, np.ndarray]:
             "xy": np.zeros((0, 2)),
             "xy_desired": np.zeros((0, 2)),
             "weight_norm": np.zeros(0),
+            "brush_error": np.zeros(0),
         }
-    t, e, tau, xy, xyd, wn = zip(*rows, strict=True)
+    t, e, tau, xy, xyd, wn, brush = zip(*rows, strict=True)
     return {
         "t": np.array(t),
         "e": np.array(e),
@@ -336,6 +471,7 @@ def _history_arrays(rows) -> dict[str, np.ndarray]:
         "xy": np.array(xy),
         "xy_desired": np.array(xyd),
         "weight_norm": np.array(wn),
+        "brush_error": np.array(brush),
     }
 
 
@@ -383,6 +519,25 @@ class _RunnerApi:
 
     def reset_weights(self) -> None:
         self._send("reset_weights")
+
+    def run_path(self, path, network=None) -> None:
+        """Switch to a planned path (`controller.planning.PlannedPath`, planned from the robot's
+        state now), blended in over PATH_BLEND_S; `network` the RBF centres along it."""
+        self._send("path", path, network)
+
+    def teleop(self) -> None:
+        """Switch to teleoperation (at rest until `jog`)."""
+        self._send("teleop")
+
+    def jog(self, forward_mps: float, turn_radps: float, brush_mps) -> None:
+        """The latest hold-to-move command; the loop stops 200 ms after the last one."""
+        values = [float(forward_mps), float(turn_radps), *(float(b) for b in brush_mps)]
+        if len(values) != 5 or not np.all(np.isfinite(values)):
+            raise ValueError(f"jog must be finite (forward, turn, brush (3,)), got {values}")
+        self._send("jog", values[0], values[1], np.array(values[2:]))
+
+    def jog_stop(self) -> None:
+        self._send("jog_stop")
 
     def set_recording(self, path) -> None:
         """Write the headless MCAP log to `path` from now on; None stops."""

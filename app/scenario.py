@@ -183,7 +183,6 @@ class Scenario:
             changes["plant_substeps"] = plant_substeps
         return dataclasses.replace(self, **changes)
 
-
     def with_path(self, path, *, settle_s: float = 1.0) -> Scenario:
         """Run a planned path (`controller.planning.PlannedPath`) instead of the scenario's
         reference: from the path's start, at rest, for its duration plus `settle_s`; errors

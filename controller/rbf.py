@@ -157,4 +157,40 @@ class PaperSigmoidNetwork:
         return np.full(self.n_hidden, value)
 
 
-Network = RBFNetwork | PaperSigmoidNetwork
+Network = RBFNetwork | PaperSigmoidNetwork  # or a NetworkStack of them (below)
+
+
+@dataclass(frozen=True)
+class NetworkStack:
+    """Several networks' features side by side: σ = (σ_1(u), σ_2(u), …), k = Σ k_i.
+
+    How a running controller takes on a new reference without a torque jump: the centres laid
+    along the new path are appended with zero weights, the old weights keep their features, so
+    f̂ = Ŵᵀσ is continuous at the switch and the network learns on the new path from there.
+    """
+
+    parts: tuple
+
+    def __post_init__(self):
+        parts = tuple(self.parts)
+        if not parts:
+            raise InvalidGain("a NetworkStack needs at least one network")
+        inputs = {part.inputs for part in parts}
+        if len(inputs) != 1:
+            raise InvalidGain(f"stacked networks must share their inputs, got {sorted(inputs)}")
+        object.__setattr__(self, "parts", parts)
+
+    @property
+    def inputs(self) -> InputPattern:
+        return self.parts[0].inputs
+
+    @property
+    def n_hidden(self) -> int:
+        return sum(part.n_hidden for part in self.parts)
+
+    def features(self, u: np.ndarray) -> np.ndarray:
+        return np.concatenate([part.features(u) for part in self.parts])
+
+    @staticmethod
+    def parts_of(network) -> tuple:
+        return network.parts if isinstance(network, NetworkStack) else (network,)

@@ -1,0 +1,374 @@
+"""The console's Sketch and Teleop panels.
+
+Sketch: in Sketch mode a click on the duct floor adds a platform waypoint, a click on a wall or
+the ceiling a brush target (the scene's click ray intersected with the duct mesh by trimesh,
+`DuctScene.raycast`). Markers can be dragged along their own surface, undone, cleared; the
+planned platform and brush paths are previewed after every change; a "wall pass" fills a wall
+patch given by two clicked corners. Run path plans from the robot's state at that moment and
+hands the plan to the loop, which blends into it. Paths save to and load from JSON files.
+
+Teleop: hold-to-move buttons (viser `on_hold`, 20 Hz) for the platform and the brush; the loop
+stops the reference 200 ms after the last hold event (its deadman), and this panel sends an
+explicit stop 100 ms after the last event and when a browser disconnects.
+
+Callbacks run in viser's thread pool: the sketch's lists are guarded by one lock.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import viser
+
+from app.paths import PathFileError, load_path_file, save_path_file
+from controller.exceptions import ControllerError
+from controller.planning import (
+    ArmGeometry,
+    PlanningError,
+    Sketch,
+    plan_path,
+    wall_pass,
+)
+from controller.rbf import RBFNetwork
+from robot_description.duct import Surface
+
+WAYPOINT_COLOUR = (30, 110, 220)
+TARGET_COLOUR = (240, 130, 20)
+REFUSED_COLOUR = (220, 20, 20)
+BRUSH_STANDOFF_M = 0.025  # brush frame this far off the clicked surface (half the brush)
+RELEASE_S = 0.1  # no hold event for this long: the button was released
+
+
+class SketchPanel:
+    """Sketch mode, path preview, run, save and load (see the module docstring)."""
+
+    def __init__(self, server: viser.ViserServer, console) -> None:
+        self.server, self.console = server, console
+        self.duct, self.robot, self.runner = console.duct, console.robot, console.runner
+        self.arm = ArmGeometry.from_robot(self.robot)
+        self._lock = threading.RLock()
+        self.waypoints: list[np.ndarray] = []  # (2,) each
+        self.targets: list[np.ndarray] = []  # (3,) each
+        self._order: list[str] = []  # "waypoint" / "target", for undo
+        self._corners: list[tuple] = []  # wall pass: (point, surface)
+        self._handles: list = []
+        self.clicks = 0  # scene clicks handled (tests wait on it)
+        self.last_plan = None
+        self.last_error: PlanningError | None = None
+        gui = server.gui
+        with gui.add_folder("Sketch path"):
+            self.mode = gui.add_checkbox(
+                "Sketch mode",
+                False,
+                hint="click the floor: waypoint; a wall or the ceiling: brush target",
+            )
+            self.click_kind = gui.add_dropdown(
+                "Clicks add", ("waypoints / brush targets", "wall pass corners")
+            )
+            self.pitch = gui.add_slider(
+                "Wall pass pitch (m)", min=0.02, max=0.3, step=0.01, initial_value=0.1
+            )
+            self.speed = gui.add_slider(
+                "Platform speed (m/s)", min=0.02, max=0.5, step=0.01, initial_value=0.1
+            )
+            self.undo = gui.add_button("Undo last")
+            self.clear = gui.add_button("Clear all")
+            self.run = gui.add_button("Run path", icon=viser.Icon.ROUTE)
+            self.message = gui.add_markdown("")
+            self.file = gui.add_text("Path file", "runs/paths/path.json")
+            self.save = gui.add_button("Save path")
+            self.load = gui.add_button("Load path")
+        self.undo.on_click(lambda _: self._undo())
+        self.clear.on_click(lambda _: self._clear())
+        self.run.on_click(lambda _: self.run_path())
+        self.save.on_click(lambda _: self._save())
+        self.load.on_click(lambda _: self._load())
+        self.speed.on_update(lambda _: self._refresh())
+        server.scene.on_click()(self._clicked)
+
+    # --------------------------------------------------------------------------- editing
+    def _clicked(self, event) -> None:
+        try:
+            if not self.mode.value:
+                return
+            hit = self.duct.raycast(event.ray_origin, event.ray_direction)
+            if hit is None:
+                self._say("the click missed the duct")
+                return
+            with self._lock:
+                if self.click_kind.value == "wall pass corners":
+                    self._wall_pass_corner(hit)
+                elif hit.surface == Surface.FLOOR:
+                    self.waypoints.append(hit.point_world_m[:2].copy())
+                    self._order.append("waypoint")
+                else:
+                    self.targets.append(hit.point_world_m + BRUSH_STANDOFF_M * hit.normal_world)
+                    self._order.append("target")
+            self._refresh()
+        finally:
+            self.clicks += 1
+
+    def _wall_pass_corner(self, hit) -> None:
+        if hit.surface not in (Surface.LEFT_WALL, Surface.RIGHT_WALL):
+            self._say("wall pass: click two corners on the **left or right wall**")
+            return
+        self._corners.append((hit.point_world_m.copy(), hit.surface))
+        if len(self._corners) < 2:
+            self._say("wall pass: now click the opposite corner of the patch")
+            return
+        (a, surface_a), (b, surface_b) = self._corners
+        self._corners = []
+        if surface_a != surface_b:
+            self._say("wall pass: both corners must be on the same wall")
+            return
+        try:
+            waypoints, targets = wall_pass(
+                self.duct,
+                surface_a,
+                a,
+                b,
+                pitch_m=self.pitch.value,
+                standoff_m=BRUSH_STANDOFF_M,
+                mount_offset_m=float(self.arm.p_base_joint1[0]),
+            )
+        except PlanningError as error:
+            self._say(f"**wall pass refused:** {error}")
+            return
+        here = self.duct.station_of([*self.runner.snapshot().state.base_pose[:2], 0.0])
+        for point in waypoints:  # only waypoints ahead of the robot
+            if self.duct.station_of([*point, 0.0]) > here + 0.02:
+                self.waypoints.append(np.asarray(point, dtype=float))
+                self._order.append("waypoint")
+        for point in targets:
+            self.targets.append(np.asarray(point, dtype=float))
+            self._order.append("target")
+
+    def _undo(self) -> None:
+        with self._lock:
+            if self._order:
+                kind = self._order.pop()
+                (self.waypoints if kind == "waypoint" else self.targets).pop()
+        self._refresh()
+
+    def _clear(self) -> None:
+        with self._lock:
+            self.waypoints, self.targets, self._order, self._corners = [], [], [], []
+        self._refresh()
+
+    def _dragged(self, kind: str, index: int, event) -> None:
+        camera = np.asarray(event.client.camera.position, dtype=float)
+        direction = np.asarray(event.end_position, dtype=float) - camera
+        surfaces = [Surface.FLOOR] if kind == "waypoint" else None
+        hit = self.duct.raycast(camera, direction, surfaces=surfaces)
+        if hit is None or (kind == "target" and hit.surface == Surface.FLOOR):
+            return
+        with self._lock:
+            if kind == "waypoint" and index < len(self.waypoints):
+                self.waypoints[index] = hit.point_world_m[:2].copy()
+            elif kind == "target" and index < len(self.targets):
+                self.targets[index] = hit.point_world_m + BRUSH_STANDOFF_M * hit.normal_world
+        if event.phase == "end":
+            self._refresh()
+        else:
+            self._draw_markers()
+
+    # --------------------------------------------------------------------------- planning
+    def sketch(self) -> Sketch:
+        """The sketch from the robot's state now (where a run would start)."""
+        from controller.planning import PathSettings
+
+        state = self.runner.snapshot().state
+        with self._lock:
+            waypoints, targets = list(self.waypoints), list(self.targets)
+        return Sketch(
+            start_pose=state.base_pose,
+            start_q1=state.q1,
+            platform_waypoints=np.array(waypoints).reshape(-1, 2),
+            brush_targets=np.array(targets).reshape(-1, 3),
+            settings=PathSettings(platform_speed_mps=self.speed.value),
+            name="console",
+        )
+
+    def plan(self):
+        """Plan the sketch from the robot's state now; None (with a message naming the
+        waypoint, marked red) if refused."""
+        self.last_plan, self.last_error = None, None
+        if not self.waypoints and not self.targets:
+            return None
+        try:
+            self.last_plan = plan_path(self.sketch(), self.robot, self.duct, arm=self.arm)
+        except PlanningError as error:
+            self.last_error = error
+        return self.last_plan
+
+    def _refresh(self) -> None:
+        plan = self.plan()
+        self._draw_markers()
+        scene = self.server.scene
+        if plan is None:
+            for name in ("/sketch/platform_path", "/sketch/brush_path"):
+                scene.add_line_segments(name, np.zeros((0, 2, 3), np.float32), (0, 0, 0))
+            if self.last_error is not None:
+                self._say(f"**refused:** {self.last_error} — nothing committed")
+            else:
+                self._say("")
+            return
+        xy = plan.pose_dense[:, :2]
+        platform = np.column_stack([xy, np.full(len(xy), 0.004)])
+        for name, points, colour in (
+            ("/sketch/platform_path", platform, WAYPOINT_COLOUR),
+            ("/sketch/brush_path", plan.brush_world_dense, TARGET_COLOUR),
+        ):
+            segments = np.stack([points[:-1], points[1:]], axis=1).astype(np.float32)
+            scene.add_line_segments(name, segments, colour, thickness=0.003)
+        self._say(
+            f"plan: {len(self.waypoints)} waypoints, {len(self.targets)} brush targets, "
+            f"{plan.platform_length_m:.2f} m in {plan.duration_s:.1f} s"
+        )
+
+    def _draw_markers(self) -> None:
+        scene = self.server.scene
+        for handle in self._handles:
+            handle.remove()
+        self._handles = []
+        refused = self.last_error
+        with self._lock:
+            items = [("waypoint", i, np.array([*p, 0.01])) for i, p in enumerate(self.waypoints)]
+            items += [("target", i, p) for i, p in enumerate(self.targets)]
+        for kind, index, point in items:
+            field = "platform_waypoints" if kind == "waypoint" else "brush_targets"
+            bad = refused is not None and refused.field.startswith(f"{field}[{index}]")
+            colour = (
+                REFUSED_COLOUR
+                if bad
+                else (WAYPOINT_COLOUR if kind == "waypoint" else TARGET_COLOUR)
+            )
+            handle = scene.add_icosphere(
+                f"/sketch/{kind}/{index}", radius=0.015, color=colour, position=tuple(point)
+            )
+            handle.on_drag()(lambda event, k=kind, i=index: self._dragged(k, i, event))
+            self._handles.append(handle)
+
+    def _say(self, text: str) -> None:
+        self.message.content = text
+
+    # ------------------------------------------------------------------------------ run
+    def run_path(self) -> bool:
+        plan = self.plan()
+        if plan is None:
+            self._refresh()
+            return False
+        scenario = self.console.scenario
+        network = None
+        if scenario.network.inputs != "paper-sigmoid":
+            network = RBFNetwork.along_reference(
+                plan,
+                plan.duration_s,
+                n_hidden=scenario.network.n_hidden,
+                inputs=scenario.network.inputs,
+                width_factor=scenario.network.width_factor,
+                wheel_radius_m=self.robot.wheel_radius_m,
+                wheel_separation_m=self.robot.wheel_separation_m,
+            )
+        self.runner.run_path(plan, network)
+        self.runner.start()
+        self.console.show_reference("path")
+        self._say(f"running the path: {plan.duration_s:.1f} s")
+        return True
+
+    def _save(self) -> None:
+        try:
+            path = save_path_file(self.sketch(), Path(self.file.value))
+            self._say(f"saved `{path}`")
+        except (OSError, PlanningError) as error:
+            self._say(f"**not saved:** {error}")
+
+    def _load(self) -> None:
+        try:
+            sketch = load_path_file(self.file.value)
+        except PathFileError as error:
+            self._say(f"**not loaded:** {error}")
+            return
+        with self._lock:
+            self.waypoints = [np.array(p) for p in sketch.platform_waypoints]
+            self.targets = [np.array(p) for p in sketch.brush_targets]
+            self._order = ["waypoint"] * len(self.waypoints) + ["target"] * len(self.targets)
+        self.speed.value = sketch.settings.platform_speed_mps
+        self._refresh()
+
+
+JOG_PLATFORM = {  # (forward, turn) as shares of the speed sliders
+    "Forward": (1.0, 0.0),
+    "Back": (-1.0, 0.0),
+    "Turn left": (0.0, 1.0),
+    "Turn right": (0.0, -1.0),
+}
+JOG_BRUSH = {  # in the platform frame; in/out along the arm's horizontal direction
+    "Brush up": (0.0, 0.0, 1.0),
+    "Brush down": (0.0, 0.0, -1.0),
+    "Brush left": (0.0, 1.0, 0.0),
+    "Brush right": (0.0, -1.0, 0.0),
+    "Brush out": "out",
+    "Brush in": "in",
+}
+
+
+class TeleopPanel:
+    """Hold-to-move buttons for the platform and the brush (see the module docstring)."""
+
+    def __init__(self, server: viser.ViserServer, console) -> None:
+        self.console, self.runner = console, console.runner
+        self.last_hold = 0.0
+        self.holding = False
+        self.holds = 0
+        gui = server.gui
+        with gui.add_folder("Teleop", expand_by_default=False):
+            self.speed = gui.add_slider(
+                "Drive speed (m/s)", min=0.02, max=0.5, step=0.01, initial_value=0.1
+            )
+            self.turn = gui.add_slider(
+                "Turn rate (rad/s)", min=0.1, max=2.0, step=0.05, initial_value=0.5
+            )
+            self.brush_speed = gui.add_slider(
+                "Brush speed (m/s)", min=0.01, max=0.2, step=0.01, initial_value=0.05
+            )
+            self.buttons = {}
+            for name in (*JOG_PLATFORM, *JOG_BRUSH):
+                button = gui.add_button(name, hint="hold to move; release to stop")
+                button.on_hold(callback_hz=20.0)(lambda _, n=name: self._held(n))
+                self.buttons[name] = button
+        server.on_client_disconnect(lambda _: self.stop())
+
+    def _held(self, name: str) -> None:
+        if self.console.reference.value != "teleop":
+            self.console.select_reference("teleop")
+        forward = turn = 0.0
+        brush = np.zeros(3)
+        if name in JOG_PLATFORM:
+            f, t = JOG_PLATFORM[name]
+            forward, turn = f * self.speed.value, t * self.turn.value
+        else:
+            direction = JOG_BRUSH[name]
+            if isinstance(direction, str):
+                yaw = float(self.runner.snapshot().state.q1[2])
+                sign = 1.0 if direction == "out" else -1.0
+                direction = (sign * np.cos(yaw), sign * np.sin(yaw), 0.0)
+            brush = np.asarray(direction) * self.brush_speed.value
+        try:
+            self.runner.jog(forward, turn, brush)
+        except (ValueError, ControllerError):
+            return
+        self.last_hold, self.holding = time.monotonic(), True
+        self.holds += 1
+
+    def watchdog(self) -> None:
+        """Called by the console's display loop: a release is no hold event for RELEASE_S."""
+        if self.holding and time.monotonic() - self.last_hold > RELEASE_S:
+            self.stop()
+
+    def stop(self) -> None:
+        self.holding = False
+        self.runner.jog_stop()
