@@ -43,7 +43,7 @@ from controller.gains import Gains
 from controller.law import AdaptiveRobustController, ControllerState
 from controller.planning import ArmGeometry
 from controller.rbf import NetworkStack, network_input
-from controller.reference import BlendedReference
+from controller.reference import BlendedReference, ReferenceSample
 from controller.stability import StabilityReport, require_stable
 from controller.teleop import TeleopLimits, TeleopReference
 from robot_description import DuctRobot
@@ -172,11 +172,21 @@ class LoopCore:
         self._reference_t0 = getattr(self, "sim_t_s", 0.0)
         self._brush_sq_sum, self._brush_count, self._brush_max = 0.0, 0, 0.0
 
+    def _reference_now(self) -> ReferenceSample:
+        """Where a new reference starts from. Running: the reference in force (q1d, q̇1d, q̈1d
+        continuous, so the torque does not jump). Paused or reset: the robot's measured state
+        (the plant is frozen; blending from a reference that was moving would steer the
+        platform off the new path, which no later wheel-angle correction undoes)."""
+        if self.running:
+            return self.loop.reference.sample(self.sim_t_s)
+        state = self.plant.read_state()
+        return ReferenceSample(state.q1.copy(), state.dq1.copy(), np.zeros(5))
+
     def _switch_to_path(self, path, network) -> None:
         """Blend from the reference in force into `path` (planned from the robot's state now);
         the network's centres along the path join the old ones with zero weights."""
         now = self.sim_t_s
-        old = self.loop.reference.sample(now)
+        old = self._reference_now()
         self._stack_network(network, old)
         self.loop.reference = BlendedReference(path, now, old, blend_s=PATH_BLEND_S)
         self.q_desired[:3] = path.sketch.start_pose
@@ -220,7 +230,7 @@ class LoopCore:
         """Teleoperation from the reference in force: same q1d, q̇1d, q̈1d now, so nothing
         jumps; at rest until a jog arrives (and again 200 ms after the last one)."""
         now = self.sim_t_s
-        old = self.loop.reference.sample(now)
+        old = self._reference_now()
         nominal = self._nominal
         teleop = TeleopReference(
             old.q1d,

@@ -94,7 +94,7 @@ class SketchPanel:
         try:
             if not self.mode.value:
                 return
-            hit = self.duct.raycast(event.ray_origin, event.ray_direction)
+            hit = self.duct.raycast(event.ray_origin, event.ray_direction, front_facing_only=True)
             if hit is None:
                 self._say("the click missed the duct")
                 return
@@ -162,7 +162,7 @@ class SketchPanel:
         camera = np.asarray(event.client.camera.position, dtype=float)
         direction = np.asarray(event.end_position, dtype=float) - camera
         surfaces = [Surface.FLOOR] if kind == "waypoint" else None
-        hit = self.duct.raycast(camera, direction, surfaces=surfaces)
+        hit = self.duct.raycast(camera, direction, surfaces=surfaces, front_facing_only=True)
         if hit is None or (kind == "target" and hit.surface == Surface.FLOOR):
             return
         with self._lock:

@@ -501,8 +501,11 @@ class DuctScene:
         direction_world: npt.ArrayLike,
         *,
         surfaces: Iterable[Surface] | None = None,
+        front_facing_only: bool = False,
     ) -> DuctHit | None:
-        """First hit of a ray with the inner surfaces (either side of a face).
+        """First hit of a ray with the inner surfaces (either side of a face, or with
+        ``front_facing_only`` only faces seen from inside the duct: what a viewer outside a
+        see-through duct points at).
 
         Parameters
         ----------
@@ -538,6 +541,8 @@ class DuctScene:
             return None
         distance_m = (np.asarray(locations_m) - origin_m) @ direction
         usable = distance_m > RAY_MIN_DISTANCE_M
+        if front_facing_only:
+            usable &= self.inner_mesh.face_normals[index_face] @ direction < 0.0
         if surfaces is not None:
             wanted = [int(Surface(surface)) for surface in surfaces]
             usable &= np.isin(self.surface_of_face[index_face], wanted)

@@ -188,3 +188,116 @@ def test_plots_advance_and_their_x_scale_covers_the_data_on_every_load(console, 
                 assert b["min"] <= b["first"] + 1e-6 and b["max"] >= b["last"] - 0.2, (load, b)
         finally:
             page.close()
+
+
+def _screen_point(client, canvas_box, p_world):
+    """Pixel (x, y) of a world point in the client's view: the camera pose as the client
+    reports it (viser: OpenCV convention, +z forward, +y down) and its vertical fov."""
+    camera = client.camera
+    w, x, y, z = camera.wxyz
+    R = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    p_cam = R.T @ (np.asarray(p_world, dtype=float) - np.asarray(camera.position))
+    focal_px = canvas_box["height"] / 2 / np.tan(camera.fov / 2)
+    return (
+        canvas_box["x"] + canvas_box["width"] / 2 + focal_px * p_cam[0] / p_cam[2],
+        canvas_box["y"] + canvas_box["height"] / 2 + focal_px * p_cam[1] / p_cam[2],
+    )
+
+
+def _fresh(app):
+    app.runner.pause()
+    app.select_reference("paper")  # resets the robot to the paper trajectory's start
+    app.sketch._clear()
+    wait_until(lambda: app.runner.snapshot().sim_t_s == 0.0, what="reset")
+
+
+def test_three_clicks_on_the_floor_become_waypoints_and_the_robot_drives_through_them(
+    console, browser
+):
+    app, url = console
+    _fresh(app)
+    page = open_console(browser, url)
+    try:
+        page.wait_for_function(
+            "() => window.__viserMutable?.nodeRefFromName?.['/duct'] != null", timeout=30_000
+        )
+        client = wait_until(lambda: list(app.server.get_clients().values())[-1], what="client")
+        client.camera.position = (0.55, -0.9, 1.4)  # above and beside the first straight
+        client.camera.look_at = (0.55, 0.0, 0.0)
+        client.camera.up_direction = (0.0, 0.0, 1.0)
+        time.sleep(1.5)  # the client applies the pose and reports it back
+        page.get_by_label("Sketch mode").check()  # its folder is open by default
+        wait_until(lambda: app.sketch.mode.value, what="sketch mode on")
+        canvas = page.locator("canvas").first.bounding_box()
+        wanted = [(0.35, 0.06), (0.6, -0.05), (0.85, 0.04)]
+        for k, (x, y) in enumerate(wanted):
+            before = app.sketch.clicks
+            page.mouse.click(*_screen_point(client, canvas, (x, y, 0.0)))
+            wait_until(lambda b=before: app.sketch.clicks > b, timeout=30, what=f"click {k}")
+        placed = np.array(app.sketch.waypoints)
+        assert placed.shape == (3, 2), app.sketch.message.content
+        np.testing.assert_allclose(placed, wanted, atol=0.01)
+        page.wait_for_function(
+            "() => window.__viserMutable?.nodeRefFromName?.['/sketch/waypoint/2'] != null",
+            timeout=30_000,
+        )
+
+        page.get_by_role("button", name="Run path", exact=True).click()
+        wait_until(lambda: app.runner.snapshot().reference_kind == "path", what="path running")
+        nearest = np.full(3, np.inf)
+
+        def done():
+            s = app.runner.snapshot()
+            d = np.linalg.norm(placed - s.state.base_pose[:2], axis=1)
+            nearest[:] = np.minimum(nearest, d)
+            return s.path_progress >= 1.0 and s
+
+        end = wait_until(done, timeout=60, what="the path to finish")
+        time.sleep(0.5)
+        assert np.all(nearest < 0.02), nearest  # it drove through every waypoint
+        assert end.brush_max_error_m < 0.015
+    finally:
+        page.close()
+
+
+def test_teleop_moves_while_held_and_stops_on_release(console, browser):
+    app, url = console
+    _fresh(app)
+    app.select_reference("teleop")  # from rest: nothing moves until a button is held
+    app.runner.start()
+    page = open_console(browser, url)
+    try:
+        page.get_by_text("Teleop", exact=True).click()
+        button = page.get_by_role("button", name="Forward", exact=True)
+        button.hover()
+        page.mouse.down()
+        moving = wait_until(
+            lambda: (
+                (s := app.runner.snapshot()).reference_kind == "teleop"
+                and s.ref_dq1d[0] > 0.5
+                and s
+            ),
+            timeout=30,
+            what="the jogged reference to move",
+        )
+        assert moving.ref_dq1d[0] == pytest.approx(moving.ref_dq1d[1])  # straight ahead
+        time.sleep(0.5)
+        released = time.monotonic()
+        page.mouse.up()  # returns once the (busy, software-rendered) page took the event
+        wait_until(
+            lambda: not np.any(app.runner.snapshot().ref_dq1d), timeout=10, what="stop on release"
+        )
+        stopped_after_s = time.monotonic() - released
+        at_rest = app.runner.snapshot().state.base_pose.copy()
+        time.sleep(0.5)
+        assert not np.any(app.runner.snapshot().ref_dq1d)  # and it stays stopped
+        print(f"teleop: reference at rest {stopped_after_s:.2f} s after the release")
+        assert np.linalg.norm(app.runner.snapshot().state.base_pose[:2] - at_rest[:2]) < 0.01
+    finally:
+        page.close()
