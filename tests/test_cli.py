@@ -136,3 +136,46 @@ def test_readme_headless_compare(tmp_path):
         assert report["robustness"][key]["diverged"] is False
     two, four = arc_on, report["robustness"]["arc-on-4substeps"]["rms_error_after_transient"]
     assert all(abs(f / t - 1) <= 0.1 for f, t in zip(four, two, strict=True))
+
+
+@pytest.mark.slow
+def test_readme_headless_demo_path_meets_the_brush_error_goal(tmp_path):
+    """README: ductbot headless --path app/scenarios/demo-wall-pass.json — brush-tip error
+    after the first second RMS ≤ 5 mm, max ≤ 15 mm (issue #5's numbers)."""
+    out = tmp_path / "demo"
+    result = run(
+        "headless",
+        "--path",
+        "app/scenarios/demo-wall-pass.json",
+        "--out",
+        str(out),
+        "--quiet",
+        "--no-overlay",
+        timeout=600,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["scenario"] == "demo-wall-pass" and metrics["diverged"] is False
+    assert metrics["brush_rms_error_m"] <= 5e-3
+    assert metrics["brush_max_error_m"] <= 15e-3
+    assert metrics["duration_s"] > 20  # the whole path ran: 2.1 m at 0.1 m/s
+    assert "brush tip error" in result.stdout
+
+
+def test_headless_refuses_a_bad_path_file_naming_the_field(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text(
+        json.dumps(
+            {
+                "format": "ductbot-path",
+                "version": 1,
+                "start": {"pose": [0, 0, 0]},
+                "settings": {"platform_speed_mps": 3},
+            }
+        )
+    )
+    out = tmp_path / "out"
+    result = run("headless", "--path", str(bad), "--out", str(out), "--quiet")
+    assert result.returncode == 2
+    assert "settings.platform_speed_mps" in result.stderr and "(0, 1]" in result.stderr
+    assert not out.exists()
