@@ -256,9 +256,20 @@ SETTINGS_RANGES = {
 }
 
 
+def _refuse_non_numbers(name: str, value) -> None:
+    """JSON numbers only: a string or a boolean where a number belongs is refused (NumPy would
+    convert "0.1" and True silently)."""
+    if isinstance(value, list | tuple):
+        for i, item in enumerate(value):
+            _refuse_non_numbers(f"{name}[{i}]", item)
+    elif isinstance(value, bool | str) or value is None:
+        raise PlanningError(name, f"must be a number, got {value!r}")
+
+
 def _points(name: str, value, dim: int) -> np.ndarray:
     if value is None:
         value = []
+    _refuse_non_numbers(name, value)
     try:
         array = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
@@ -283,6 +294,7 @@ def _points(name: str, value, dim: int) -> np.ndarray:
 
 
 def _vector(name: str, value, size: int) -> np.ndarray:
+    _refuse_non_numbers(name, value)
     try:
         array = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
@@ -365,7 +377,7 @@ class Sketch:
         if data.get("format") != "ductbot-path":
             raise PlanningError("format", f"must be 'ductbot-path', got {data.get('format')!r}")
         version = data.get("version")
-        if version != PATH_FILE_VERSION:
+        if type(version) is not int or version != PATH_FILE_VERSION:
             raise PlanningError(
                 "version",
                 f"must be {PATH_FILE_VERSION} (this ductbot reads "
@@ -584,7 +596,17 @@ def plan_path(sketch: Sketch, robot, duct=None, *, arm: ArmGeometry | None = Non
     t_knots = [0.0]
     for k in range(m):
         xk, yk, thk = platform_at(knot_times[k])
-        p_base_knots.append(_to_base(targets[k], float(xk), float(yk), float(thk)))
+        p_base = _to_base(targets[k], float(xk), float(yk), float(thk))
+        try:  # each target itself first: the error names it, with its own distance
+            arm.inverse(p_base, elbow=settings.elbow)
+        except ArmUnreachable as error:
+            raise PlanningError(
+                f"brush_targets[{k}]",
+                f"{np.round(p_base, 3).tolist()} (platform frame, when the platform is at "
+                f"({xk:.3f}, {yk:.3f})) {error}",
+                index=k,
+            ) from None
+        p_base_knots.append(p_base)
         t_knots.append(float(knot_times[k]))
     if m:
         speeds = np.linalg.norm(np.diff(p_base_knots, axis=0), axis=1) / np.diff(t_knots)
