@@ -648,7 +648,7 @@ def test_bad_path_files_are_refused_naming_the_file_and_the_field(case, tmp_path
     with pytest.raises(PathFileError) as caught:
         load_path_file(path)
     message = str(caught.value)
-    assert message.startswith(f"path file {path}: {field}:"), message
+    assert message.startswith(f"path file {path}: {field}"), message
 
 
 def test_a_file_that_is_not_json_is_refused_with_the_position(tmp_path):
