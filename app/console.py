@@ -110,6 +110,11 @@ class Console:
         self.server.initial_camera.position = (-0.75, -0.85, 0.85)
         self.server.initial_camera.look_at = (0.35, 0.0, 0.15)
         self.server.initial_camera.up = (0.0, 0.0, 1.0)
+        # No shadow maps and no environment map: in software WebGL (SwiftShader) they made a
+        # frame of this scene take 0.2–1 s, and the client applies GUI updates (the plots)
+        # only with frames; measured: ≈ 0.6 → 4.5 frames/s. The hemisphere light does the rest.
+        scene.configure_default_lights(enabled=True, cast_shadow=False)
+        scene.configure_environment_map(None)
         scene.add_light_hemisphere("/light", intensity=1.2)
         walls = self.duct.wall_mesh()
         scene.add_mesh_simple(
@@ -182,7 +187,7 @@ class Console:
         self.start_button.on_click(lambda _: self.runner.start())
         self.pause_button.on_click(lambda _: self.runner.pause())
         self.estop_button.on_click(lambda _: self.runner.estop())
-        self.reset_button.on_click(lambda _: self._reset())
+        self.reset_button.on_click(lambda _: self.reset())
 
         with gui.add_folder("Controller"):
             self.controller = gui.add_dropdown(
@@ -315,8 +320,11 @@ class Console:
         return plots
 
     # ----------------------------------------------------------------------------- actions
-    def _reset(self) -> None:
+    def reset(self) -> None:
+        """The Reset button: the robot back to the scenario's start on the paper reference,
+        paused, e-stop cleared, weights zeroed, trails cleared."""
         self.runner.reset()
+        self.show_reference("paper")
         for trail in self._trails.values():
             trail.clear()
 
@@ -347,7 +355,7 @@ class Console:
         if kind == current:
             return
         if kind == "paper":
-            self._reset()
+            self.reset()
             self._message("paper trajectory: the robot was reset to its start")
         elif kind == "teleop":
             self.runner.teleop()
@@ -409,24 +417,14 @@ class Console:
         keep = np.flatnonzero(h["t"] >= h["t"][-1] - self.window_s.value)
         keep = keep[:: max(1, len(keep) // PLOT_POINTS)]
         t = h["t"][keep]
-        x_range = (float(t[0]), float(t[-1]))
         with self.server.atomic():
             for key in ("e", "tau"):
                 plot = self.plots[key]
                 plot.data = (t, *(h[key][keep, j] for j in range(5)))
-                plot.scales = {
-                    "x": {"time": False, "auto": False, "range": x_range},
-                    "y": {"auto": True},
-                }
             xy, xyd = h["xy"][keep], h["xy_desired"][keep]
             self.plots["xy"].data = (t, xy[:, 0], xyd[:, 0], xy[:, 1], xyd[:, 1])
             self.plots["w"].data = (t, h["weight_norm"][keep])
             self.plots["brush"].data = (t, 1e3 * h["brush_error"][keep])
-            for key in ("xy", "w", "brush"):
-                self.plots[key].scales = {
-                    "x": {"time": False, "auto": False, "range": x_range},
-                    "y": {"auto": True},
-                }
 
     def _update_status(self, snapshot) -> None:
         timing = self.runner.timing()

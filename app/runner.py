@@ -51,7 +51,6 @@ from robot_description import DuctRobot
 HISTORY_RATE_HZ = 100.0  # plot samples per second kept in the history
 PERIOD_WINDOW = 20_000  # periods kept for the timing statistics
 STATUS_PERIOD_S = 0.02  # ProcessRunner: status messages up the pipe at 50 Hz
-TIMING_PERIOD_S = 0.5  # ProcessRunner: timing statistics refreshed at 2 Hz
 CONTROLLERS = ("arc", "baseline")
 LOOP_RT_PRIORITY = 20  # SCHED_FIFO priority of the loop process, where the OS allows it
 PATH_BLEND_S = 1.0  # a new path is blended in over this time (no torque jump)
@@ -416,6 +415,8 @@ class _Clock:
         self.deadline = time.perf_counter()
         self.errors = collections.deque(maxlen=PERIOD_WINDOW)
         self.wakes = collections.deque(maxlen=PERIOD_WINDOW)
+        self.new_errors: list[float] = []  # since `take_new()`: what a process runner ships
+        self.new_wakes: list[float] = []
         self.missed = 0
         self.periods = 0
         self.started = time.perf_counter()
@@ -444,7 +445,21 @@ class _Clock:
             late -= skipped * period
         self.errors.append(late)
         self.wakes.append(now)
+        self.new_errors.append(late)
+        self.new_wakes.append(now)
         self.periods += 1
+
+    def take_new(self) -> tuple[list[float], list[float]]:
+        """The period errors and wake times recorded since the last call."""
+        errors, wakes = self.new_errors, self.new_wakes
+        self.new_errors, self.new_wakes = [], []
+        return errors, wakes
+
+    def add(self, errors, wakes, missed: int, periods: int) -> None:
+        """Take another clock's records (the loop process's, in the console's process)."""
+        self.errors.extend(errors)
+        self.wakes.extend(wakes)
+        self.missed, self.periods = missed, periods
 
     def timing(self, ticks: int, sim_t_s: float) -> Timing:
         errors, wakes = np.array(self.errors), np.array(self.wakes)
@@ -624,8 +639,7 @@ def _process_main(scenario: Scenario, history_s: float, commands, status) -> Non
     # Real-time scheduling wakes the loop on time; without it, spin the last stretch.
     clock = _Clock(core.dt_s, spin_s=0.0 if priority.startswith("SCHED_FIFO") else SPIN_S)
     gc.freeze()  # the loop's objects are long-lived; keep the collector's pauses short
-    next_status = next_timing = 0.0
-    timing = clock.timing(0, 0.0)
+    next_status = 0.0
     sent_history = 0
     closing = False
 
@@ -659,11 +673,11 @@ def _process_main(scenario: Scenario, history_s: float, commands, status) -> Non
                 new_rows = min(core.history_count - sent_history, len(core.history))
                 rows = list(core.history)[len(core.history) - new_rows :] if new_rows > 0 else []
                 sent_history = core.history_count
-                if now >= next_timing:  # percentiles over 20 000 periods: ≈ 1 ms, so at 2 Hz
-                    timing = clock.timing(core.ticks, core.sim_t_s)
-                    next_timing = now + TIMING_PERIOD_S
+                # raw period records: the statistics (percentiles over 20 000 periods, ≈ 1 ms
+                # of work) are computed in the console's process, not in the loop's
+                clock_records = (*clock.take_new(), clock.missed, clock.periods, clock.started)
                 try:
-                    status.send((core.snapshot(), rows, timing))
+                    status.send((core.snapshot(), rows, clock_records, core.ticks))
                 except (BrokenPipeError, OSError):
                     return
                 next_status = now + STATUS_PERIOD_S
@@ -691,7 +705,8 @@ class ProcessRunner(_RunnerApi):
         self._lock = threading.Lock()
         self._history = collections.deque(maxlen=int(history_s * HISTORY_RATE_HZ))
         self._snapshot: Snapshot | None = None
-        self._timing: Timing | None = None
+        self._clock = _Clock(1.0 / scenario.rate_hz)  # the loop process's records, gathered
+        self._ticks = 0
         self._updated = threading.Condition(self._lock)
         self._receiver = threading.Thread(
             target=self._receive, name="ductbot-loop-status", daemon=True
@@ -715,13 +730,16 @@ class ProcessRunner(_RunnerApi):
     def _receive(self) -> None:
         while True:
             try:
-                snapshot, rows, timing = self._status.recv()
+                snapshot, rows, clock_records, ticks = self._status.recv()
             except (EOFError, OSError):
                 return
+            errors, wakes, missed, periods, started = clock_records
             with self._updated:
                 if snapshot.sim_t_s < (self._snapshot.sim_t_s if self._snapshot else 0.0):
                     self._history.clear()  # a reset
-                self._snapshot, self._timing = snapshot, timing
+                self._snapshot, self._ticks = snapshot, ticks
+                self._clock.add(errors, wakes, missed, periods)
+                self._clock.started = started
                 self._history.extend(rows)
                 self._updated.notify_all()
 
@@ -743,7 +761,7 @@ class ProcessRunner(_RunnerApi):
 
     def timing(self) -> Timing:
         with self._lock:
-            return self._timing
+            return self._clock.timing(self._ticks, self._snapshot.sim_t_s)
 
     def close(self) -> None:
         try:

@@ -211,8 +211,7 @@ def _screen_point(client, canvas_box, p_world):
 
 
 def _fresh(app):
-    app.runner.pause()
-    app.select_reference("paper")  # resets the robot to the paper trajectory's start
+    app.reset()  # what the Reset button does: paused, at the start, paper reference
     app.sketch._clear()
     wait_until(lambda: app.runner.snapshot().sim_t_s == 0.0, what="reset")
 
