@@ -14,9 +14,40 @@ from __future__ import annotations
 import argparse
 import sys
 
-NOT_YET = {  # sub-command: (issue, what it brings)
-    "robot": ("#6", "the Zenoh bridge"),
-}
+NOT_YET: dict[str, tuple[str, str]] = {}  # sub-command: (issue, what it brings)
+
+
+def _add_link(p) -> None:
+    """The Zenoh options every side of the wire takes."""
+    g = p.add_argument_group("Zenoh link (README 'The Zenoh wire')")
+    g.add_argument(
+        "--profile",
+        choices=("ros2dds", "rmw_zenoh"),
+        default="ros2dds",
+        help="key and attachment layout (default ros2dds)",
+    )
+    g.add_argument("--namespace", default="", help="ROS namespace of the robot's topics")
+    g.add_argument("--domain", type=int, default=0, help="ROS domain id (rmw_zenoh keys)")
+    g.add_argument(
+        "--listen",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7448 (repeatable)",
+    )
+    g.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to connect to (repeatable)",
+    )
+    g.add_argument(
+        "--zenoh-config",
+        default=None,
+        metavar="FILE.json5",
+        help="a Zenoh configuration file, passed through (TLS, auth, ACL)",
+    )
 
 
 def _add_serve(sub) -> None:
@@ -80,6 +111,13 @@ def _add_headless(sub) -> None:
         help="skip the companion run with d(t) toggled that the figures overlay",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--robot",
+        choices=("sim", "zenoh"),
+        default="sim",
+        help="sim: the plant in-process (default); zenoh: any robot serving the wire",
+    )
+    _add_link(p)
 
 
 def _add_bench(sub) -> None:
@@ -103,10 +141,21 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     _add_serve(sub)
     _add_headless(sub)
-    sub.add_parser(
+    robot = sub.add_parser(
         "robot",
-        help=f"serve the robot side of the Zenoh wire (arrives with issue {NOT_YET['robot'][0]})",
+        help="serve the robot side of the Zenoh wire (--sim: the simulated plant)",
+        description="Serve the robot side of the Zenoh wire. --sim runs the simulated plant "
+        "as its own process. Listens on tcp/127.0.0.1:7448 unless told otherwise.",
     )
+    robot.add_argument("--sim", action="store_true", help="the simulated plant")
+    robot.add_argument("--scenario", default="paper", help="'paper' or a scenario .toml file")
+    robot.add_argument("--duration", type=float, default=None, help="stop after SECONDS")
+    robot.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="simulated robot: step one period per answered state instead of in real time",
+    )
+    _add_link(robot)
     _add_bench(sub)
     _add_describe(sub)
     return parser
@@ -137,6 +186,10 @@ def main(argv: list[str] | None = None) -> int:
             scenario_name=args.scenario,
             loop_mode=args.loop,
         )
+    if args.command == "robot":
+        from app.robot_node import main as robot_main
+
+        return robot_main(args)
     if args.command == "bench":
         from app.bench import run_bench
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from app.loop import ControlLoop, advance_desired_pose, tick_signals
 from app.scenario import Scenario
-from bridge.interface import PlantDivergedError, RobotState
+from bridge.interface import LinkLostError, PlantDivergedError, RobotState
 from bridge.sim_plant import SimulatedPlant
 from controller.gains import Gains
 from controller.law import STEP_GAIN_LIMIT, AdaptiveRobustController
@@ -156,10 +156,17 @@ def initial_state(scenario: Scenario) -> RobotState:
     return RobotState(0.0, base, q1, dq1)
 
 
-def simulate(scenario: Scenario, *, progress: bool = False, enforce_stability: bool = True) -> Run:
+def simulate(
+    scenario: Scenario,
+    *,
+    progress: bool = False,
+    enforce_stability: bool = True,
+    remote=None,
+) -> Run:
     """Run the scenario's closed loop. Raises UnstableGains before running if the stability
     check refuses the gains at the scenario's rate (enforce_stability=False runs anyway, to
-    study what the check prevents)."""
+    study what the check prevents). `remote`: a robot over the wire (`ZenohRobot`) instead of
+    the in-process plant — it runs in real time and paces the loop; a lost link ends the run."""
     nominal = DuctRobot.load()
     controller = build_controller(scenario, nominal)
     stability = stability_of(scenario, controller, nominal)
@@ -176,7 +183,7 @@ def simulate(scenario: Scenario, *, progress: bool = False, enforce_stability: b
         seed=scenario.seed,
         initial_state=initial_state(scenario),
     )
-    loop = ControlLoop(plant, controller, scenario.gains, scenario.reference)
+    loop = ControlLoop(remote or plant, controller, scenario.gains, scenario.reference)
     dt = 1.0 / scenario.rate_hz
     n = round(scenario.duration_s * scenario.rate_hz)
     t = np.arange(n) * dt
@@ -193,7 +200,7 @@ def simulate(scenario: Scenario, *, progress: bool = False, enforce_stability: b
     k = 0
     try:
         for k in range(n):
-            while changes and changes[0].time_s <= t[k]:
+            while changes and changes[0].time_s <= t[k] and remote is None:
                 change = changes.pop(0)
                 plant.robot.set_inertial_uncertainty(
                     payload_kg=change.payload_kg, mass_scale=change.mass_scale
@@ -212,12 +219,14 @@ def simulate(scenario: Scenario, *, progress: bool = False, enforce_stability: b
                     f"tracking error of {Q1_JOINT_NAMES[joint]} reached {o.e[joint]:.3g} rad at "
                     f"t = {t[k]:.3f} s (bound ±{scenario.divergence_bound_rad:g} rad)"
                 )
-            plant.step(dt)
+            if remote is None:
+                plant.step(dt)
             if bar is not None and k % 500 == 499:
                 bar.update(500)
-    except PlantDivergedError as error:
-        run.diverged, run.divergence_reason = True, str(error)
-        keep = slice(0, k + 1)
+    except (PlantDivergedError, LinkLostError) as error:
+        kind = "link lost: " if isinstance(error, LinkLostError) else ""
+        run.diverged, run.divergence_reason = True, kind + str(error)
+        keep = slice(0, k + 1 if np.isfinite(sig["e"][k, 0]) else k)  # rows the loop filled
         run.t, run.q, run.dq = t[keep], q[keep], dq[keep]
         run.signals = {name: value[keep] for name, value in sig.items()}
         run.weight_norm, run.saturated = weight_norm[keep], saturated[keep]
@@ -301,6 +310,7 @@ def metrics(run: Run) -> dict:
         "discretisation": s.discretisation,
         "wall_s": run.wall_s,
         "real_time_factor": duration / run.wall_s if run.wall_s > 0 else float("nan"),
+        **({"link": run.extra["link"]} if "link" in run.extra else {}),
     }
 
 
@@ -452,6 +462,8 @@ def main(args) -> int:
     if args.compare:
         return _compare(scenario, variants, out)
 
+    if getattr(args, "robot", "sim") == "zenoh":
+        return _run_remote(scenario, args, out, progress)
     run = simulate(scenario, progress=progress)
     companion = None if args.no_overlay else simulate(_toggled(scenario), progress=progress)
     result = write_outputs(run, out, companion=companion)
@@ -473,6 +485,54 @@ def main(args) -> int:
     if run.diverged:
         print(f"DIVERGED: {run.divergence_reason}")
     print(f"wrote {out}/metrics.json, log.mcap and {len(result['figures'])} figures")
+    return 1 if run.diverged else 0
+
+
+def _run_remote(scenario: Scenario, args, out: Path, progress: bool) -> int:
+    """`--robot zenoh`: the scenario's loop against a robot serving the wire."""
+    from bridge.wire import Wire, WireError
+    from bridge.zenoh_client import ZenohRobot
+    from bridge.zenoh_session import DEFAULT_ENDPOINT, ZenohConfigError, make_config, open_session
+
+    try:
+        wire = Wire(args.profile, args.namespace, args.domain)
+        config = make_config(
+            listen=args.listen or [],
+            connect=args.connect or ([] if args.listen else [DEFAULT_ENDPOINT]),
+            config_file=args.zenoh_config,
+        )
+        session = open_session(config)
+    except (WireError, ZenohConfigError) as error:
+        print(f"ductbot headless: {error}", file=sys.stderr)
+        return 2
+    with session:
+        robot = ZenohRobot(session, wire, DuctRobot.load())
+        try:
+            robot.wait_for_robot(timeout_s=10.0)
+        except LinkLostError as error:
+            print(f"ductbot headless: {error}", file=sys.stderr)
+            return 2
+        run = simulate(scenario, progress=progress, remote=robot)
+        run.extra["link"] = {
+            "robot": robot.robot_link,
+            "controller": {
+                "states_received": robot.states,
+                "malformed_states": robot.malformed,
+                "link_state": robot.link_state,
+                "lost_reason": robot.lost_reason,
+            },
+        }
+        robot.close()
+    result = write_outputs(run, out)
+    link = result.get("link", {}).get("robot", {})
+    print(
+        f"{scenario.name} over Zenoh ({wire.profile}): {result['duration_s']:g} s; RMS error after "
+        f"{scenario.transient_s:g} s [rad]: "
+        + ", ".join(f"{v:.2e}" for v in result["rms_error_after_transient"])
+        + f"; round trip p50 {link.get('rtt_ms_p50')} ms, p99 {link.get('rtt_ms_p99')} ms"
+    )
+    if run.diverged:
+        print(f"STOPPED: {run.divergence_reason}")
     return 1 if run.diverged else 0
 
 

@@ -36,6 +36,7 @@ import numpy as np
 from app.headless import GainsChecker, build_controller, initial_state
 from app.loop import ControlLoop, advance_desired_pose, tick_signals
 from app.scenario import Scenario
+from bridge.clock import FixedRateClock, Timing
 from bridge.disturbance import NoDisturbance, PaperDisturbance
 from bridge.interface import PlantDivergedError, RobotState
 from bridge.sim_plant import SimulatedPlant
@@ -49,31 +50,12 @@ from controller.teleop import TeleopLimits, TeleopReference
 from robot_description import DuctRobot
 
 HISTORY_RATE_HZ = 100.0  # plot samples per second kept in the history
-PERIOD_WINDOW = 20_000  # periods kept for the timing statistics
 STATUS_PERIOD_S = 0.02  # ProcessRunner: status messages up the pipe at 50 Hz
 CONTROLLERS = ("arc", "baseline")
 LOOP_RT_PRIORITY = 20  # SCHED_FIFO priority of the loop process, where the OS allows it
 PATH_BLEND_S = 1.0  # a new path is blended in over this time (no torque jump)
 MAX_NETWORK_PARTS = 3  # networks stacked at most (old paths' centres that are still active)
 SPIN_S = 0.3e-3  # ProcessRunner: spin the last 0.3 ms before each deadline (its own core)
-
-
-@dataclass(frozen=True)
-class Timing:
-    """Loop timing over the last `PERIOD_WINDOW` periods."""
-
-    mean_rate_hz: float
-    p50_period_error_ms: float
-    p99_period_error_ms: float
-    missed_periods: int
-    periods: int  # periods counted (running or not)
-    ticks: int  # control periods actually run
-    sim_t_s: float
-    wall_t_s: float
-
-    @property
-    def missed_fraction(self) -> float:
-        return self.missed_periods / max(1, self.periods + self.missed_periods)
 
 
 @dataclass(frozen=True)
@@ -401,82 +383,6 @@ class LoopCore:
         )
 
 
-class _Clock:
-    """Fixed-rate deadlines and their statistics.
-
-    `spin_s`: sleep until this long before the deadline, then spin (time.sleep overshoots by
-    0.1–0.6 ms on this kind of machine; spinning the last stretch holds the deadline at the cost of
-    that stretch of CPU). 0 = sleep only.
-    """
-
-    def __init__(self, period_s: float, spin_s: float = 0.0):
-        self.period_s = period_s
-        self.spin_s = spin_s
-        self.deadline = time.perf_counter()
-        self.errors = collections.deque(maxlen=PERIOD_WINDOW)
-        self.wakes = collections.deque(maxlen=PERIOD_WINDOW)
-        self.new_errors: list[float] = []  # since `take_new()`: what a process runner ships
-        self.new_wakes: list[float] = []
-        self.missed = 0
-        self.periods = 0
-        self.started = time.perf_counter()
-
-    def wait(self, idle=None) -> None:
-        """Wait for the next deadline. `idle(timeout_s)`, if given, is called instead of
-        sleeping and may return early (to handle a command at once); it is called again until
-        the deadline."""
-        period = self.period_s
-        self.deadline += period
-        now = time.perf_counter()
-        while now < self.deadline - self.spin_s:
-            remaining = self.deadline - self.spin_s - now
-            if idle is None:
-                time.sleep(remaining)
-            else:
-                idle(remaining)
-            now = time.perf_counter()
-        while now < self.deadline:
-            now = time.perf_counter()
-        late = now - self.deadline
-        if late > period:  # whole periods missed: skip them, do not catch up
-            skipped = int(late // period)
-            self.missed += skipped
-            self.deadline += skipped * period
-            late -= skipped * period
-        self.errors.append(late)
-        self.wakes.append(now)
-        self.new_errors.append(late)
-        self.new_wakes.append(now)
-        self.periods += 1
-
-    def take_new(self) -> tuple[list[float], list[float]]:
-        """The period errors and wake times recorded since the last call."""
-        errors, wakes = self.new_errors, self.new_wakes
-        self.new_errors, self.new_wakes = [], []
-        return errors, wakes
-
-    def add(self, errors, wakes, missed: int, periods: int) -> None:
-        """Take another clock's records (the loop process's, in the console's process)."""
-        self.errors.extend(errors)
-        self.wakes.extend(wakes)
-        self.missed, self.periods = missed, periods
-
-    def timing(self, ticks: int, sim_t_s: float) -> Timing:
-        errors, wakes = np.array(self.errors), np.array(self.wakes)
-        rate = (len(wakes) - 1) / (wakes[-1] - wakes[0]) if len(wakes) > 1 else 0.0
-        p50, p99 = np.percentile(errors, [50, 99]) * 1e3 if len(errors) else (0.0, 0.0)
-        return Timing(
-            float(rate),
-            float(p50),
-            float(p99),
-            self.missed,
-            self.periods,
-            ticks,
-            sim_t_s,
-            time.perf_counter() - self.started,
-        )
-
-
 def _history_arrays(rows) -> dict[str, np.ndarray]:
     if not rows:
         return {
@@ -576,7 +482,7 @@ class ThreadRunner(_RunnerApi):
         super().__init__(scenario)
         self._core = LoopCore(scenario, history_s=history_s)
         self._lock = threading.Lock()
-        self._clock = _Clock(self._core.dt_s)
+        self._clock = FixedRateClock(self._core.dt_s)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="ductbot-loop", daemon=True)
         self._thread.start()
@@ -637,7 +543,7 @@ def _process_main(scenario: Scenario, history_s: float, commands, status) -> Non
     priority = _raise_priority()
     core = LoopCore(scenario, history_s=history_s)
     # Real-time scheduling wakes the loop on time; without it, spin the last stretch.
-    clock = _Clock(core.dt_s, spin_s=0.0 if priority.startswith("SCHED_FIFO") else SPIN_S)
+    clock = FixedRateClock(core.dt_s, spin_s=0.0 if priority.startswith("SCHED_FIFO") else SPIN_S)
     gc.freeze()  # the loop's objects are long-lived; keep the collector's pauses short
     next_status = 0.0
     sent_history = 0
@@ -705,7 +611,7 @@ class ProcessRunner(_RunnerApi):
         self._lock = threading.Lock()
         self._history = collections.deque(maxlen=int(history_s * HISTORY_RATE_HZ))
         self._snapshot: Snapshot | None = None
-        self._clock = _Clock(1.0 / scenario.rate_hz)  # the loop process's records, gathered
+        self._clock = FixedRateClock(1.0 / scenario.rate_hz)  # the loop process's records, gathered
         self._ticks = 0
         self._updated = threading.Condition(self._lock)
         self._receiver = threading.Thread(

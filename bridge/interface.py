@@ -103,3 +103,7 @@ class RobotInterface(Protocol):
         URDF effort limits; a refused command changes nothing.
         """
         ...
+
+
+class LinkLostError(RuntimeError):
+    """A remote robot's state stopped arriving (or it left): commanding has stopped."""

@@ -38,10 +38,10 @@ def test_help_lists_the_sub_commands():
         assert re.search(rf"^\s+{command}\s", result.stdout, re.MULTILINE), command
 
 
-def test_commands_of_later_issues_say_so_and_exit_2():
-    result = run("robot", "--sim")
+def test_robot_without_sim_says_a_real_robot_serves_the_wire_itself_and_exits_2():
+    result = run("robot")
     assert result.returncode == 2
-    assert "not available yet" in result.stderr and "#6" in result.stderr
+    assert "only --sim is built in" in result.stderr
 
 
 def test_describe_prints_the_model_read_from_the_urdf():

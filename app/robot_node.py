@@ -1,0 +1,73 @@
+"""`ductbot robot --sim`: the simulated plant as its own process, serving the Zenoh wire.
+
+The same `SimulatedPlant` as in-process, built from the same scenario options (friction,
+disturbance, payload, initial state); `bridge.zenoh_robot.RobotNode` does the serving and the
+link safety. Runs until Ctrl-C / SIGTERM (or --duration).
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+
+
+def main(args) -> int:
+    from app.headless import initial_state
+    from app.scenario import ScenarioError, load_scenario
+    from bridge.sim_plant import SimulatedPlant
+    from bridge.wire import Wire, WireError
+    from bridge.zenoh_robot import RobotNode
+    from bridge.zenoh_session import DEFAULT_ENDPOINT, ZenohConfigError, make_config, open_session
+    from robot_description import Q1_JOINT_NAMES, DuctRobot
+
+    if not args.sim:
+        print(
+            "ductbot robot: only --sim is built in; a real robot serves the wire itself "
+            "(README 'The Zenoh wire')",
+            file=sys.stderr,
+        )
+        return 2
+    try:
+        scenario = load_scenario(args.scenario)
+        wire = Wire(args.profile, args.namespace, args.domain)
+        config = make_config(
+            listen=args.listen or ([] if args.connect else [DEFAULT_ENDPOINT]),
+            connect=args.connect or [],
+            config_file=args.zenoh_config,
+        )
+    except (ScenarioError, WireError, ZenohConfigError) as error:
+        print(f"ductbot robot: {error}", file=sys.stderr)
+        return 2
+    robot = DuctRobot.load(payload_kg=scenario.payload_kg, mass_scale=scenario.mass_scale)
+    plant = SimulatedPlant(
+        robot,
+        friction=scenario.friction_model(robot),
+        disturbance=scenario.disturbance,
+        substeps=scenario.plant_substeps,
+        measurement_noise=scenario.noise,
+        seed=scenario.seed,
+        initial_state=initial_state(scenario),
+    )
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        session = open_session(config)
+    except ZenohConfigError as error:
+        print(f"ductbot robot: {error}", file=sys.stderr)
+        return 2
+    with session:
+        node = RobotNode(plant, session, wire, joint_names=Q1_JOINT_NAMES, rate_hz=scenario.rate_hz)
+        print(
+            f"ductbot robot: simulated robot ({scenario.name}) serving {wire.profile} keys "
+            f"{wire.joint_states()} / {wire.commands()} at {scenario.rate_hz:g} Hz"
+            + (" (lockstep)" if args.lockstep else ""),
+            flush=True,
+        )
+        try:
+            node.run(stop, duration_s=args.duration)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            node.close()
+    return 0

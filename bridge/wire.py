@@ -1,0 +1,282 @@
+"""The Zenoh wire between ductbot's controller and a robot: key expressions, ROS 2 messages, link
+fields. Every key is built here, in one place.
+
+Profiles (README "The Zenoh wire"):
+- "ros2dds" (default): keys as zenoh-bridge-ros2dds exposes ROS 2 topics — the topic name without
+  its leading "/" under an optional namespace: `<ns>/joint_states`, `<ns>/odom`,
+  `<ns>/effort_controller/commands`; payload the CDR bytes with their 4-byte encapsulation header;
+  no attachment.
+- "rmw_zenoh": the same messages under rmw_zenoh's keys (Jazzy):
+  `<domain>/<topic>/<type with ::msg::dds_:: and a trailing _>/RIHS01_<sha256>`, with the 33-byte
+  attachment every rmw_zenoh subscriber requires (int64 sequence number, int64 source timestamp
+  [ns], LEB128 length 16 and a 16-byte GID).
+
+Messages (CDR by `rosbags`, never by hand): `sensor_msgs/msg/JointState` (names from the URDF, in
+q1 order; header.stamp = the robot's monotonic clock at sampling), `nav_msgs/msg/Odometry` (the
+platform pose and twist), `std_msgs/msg/Float64MultiArray` (the five torques, q1 order, N·m, as
+ros2_control's effort controllers take them).
+
+Link fields. A Float64MultiArray has no header, so a command carries its link fields in
+`layout.dim[0].label` — in the message, so they survive any bridge into ROS 2 (an effort
+controller ignores the layout): `ductbot/1 seq=<n> state_stamp_ns=<t> valid_ns=<v>`. `seq`
+increases by one per command; `state_stamp_ns` echoes the stamp of the joint state the command
+answers; the command is valid until that stamp + `valid_ns` on the robot's own clock, so no clock
+synchronisation is needed and the robot measures the round trip as now − state_stamp_ns.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+PROFILES = ("ros2dds", "rmw_zenoh")
+JOINT_STATE = "sensor_msgs/msg/JointState"
+ODOMETRY = "nav_msgs/msg/Odometry"
+FLOAT64_MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"
+LINK_LABEL = re.compile(r"^ductbot/1 seq=(\d+) state_stamp_ns=(\d+) valid_ns=(\d+)$")
+MAX_PAYLOAD_BYTES = 4096
+
+
+class WireError(ValueError):
+    """A payload that is not what the wire carries (the message says what was wrong)."""
+
+
+_typestore = None
+
+
+def typestore():
+    """rosbags' ROS 2 Jazzy type store (created once; the first serialisation is slow)."""
+    global _typestore
+    if _typestore is None:
+        from rosbags.typesys import Stores, get_typestore
+
+        _typestore = get_typestore(Stores.ROS2_JAZZY)
+    return _typestore
+
+
+@dataclass(frozen=True)
+class Wire:
+    """The keys of one robot on one profile."""
+
+    profile: str = "ros2dds"
+    namespace: str = ""  # e.g. "ductbot1": keys under it
+    domain_id: int = 0  # rmw_zenoh only
+
+    def __post_init__(self):
+        if self.profile not in PROFILES:
+            raise WireError(f"profile must be one of {list(PROFILES)}, got {self.profile!r}")
+        if not re.fullmatch(r"([A-Za-z0-9_]+(/[A-Za-z0-9_]+)*)?", self.namespace):
+            raise WireError(
+                f"namespace must be ROS name parts separated by '/', got {self.namespace!r}"
+            )
+        if not (isinstance(self.domain_id, int) and 0 <= self.domain_id <= 232):
+            raise WireError(f"domain_id must be an integer in [0, 232], got {self.domain_id!r}")
+
+    def topic(self, name: str) -> str:
+        """The ROS topic name (without the leading '/')."""
+        return f"{self.namespace}/{name}" if self.namespace else name
+
+    def key(self, name: str, msgtype: str, *, subscribe: bool = False) -> str:
+        topic = self.topic(name)
+        if self.profile == "ros2dds":
+            return topic
+        package, _, message = msgtype.split("/")
+        dds_type = f"{package}::msg::dds_::{message}_"
+        if subscribe:  # accept any type hash
+            return f"{self.domain_id}/{topic}/{dds_type}/**"
+        return f"{self.domain_id}/{topic}/{dds_type}/{typestore().hash_rihs01(msgtype)}"
+
+    def joint_states(self, **kw) -> str:
+        return self.key("joint_states", JOINT_STATE, **kw)
+
+    def odom(self, **kw) -> str:
+        return self.key("odom", ODOMETRY, **kw)
+
+    def commands(self, **kw) -> str:
+        return self.key("effort_controller/commands", FLOAT64_MULTI_ARRAY, **kw)
+
+    def liveliness(self, role: str) -> str:
+        """Liveliness token of a participant: robot, controller or console."""
+        return f"{self.topic('ductbot/alive')}/{role}"
+
+    def telemetry(self) -> str:
+        """The robot node's link figures (JSON) at 10 Hz."""
+        return self.topic("ductbot/link")
+
+
+# ------------------------------------------------------------------ rmw_zenoh attachment
+def rmw_attachment(sequence: int, source_timestamp_ns: int, gid: bytes) -> bytes:
+    """rmw_zenoh's attachment: zenoh-ext serialisation of (int64, int64, 16 bytes)."""
+    if len(gid) != 16:
+        raise WireError(f"gid must be 16 bytes, got {len(gid)}")
+    return struct.pack("<qq", sequence, source_timestamp_ns) + bytes([16]) + gid
+
+
+def parse_rmw_attachment(data: bytes) -> tuple[int, int, bytes]:
+    if len(data) != 33 or data[16] != 16:
+        raise WireError(f"rmw_zenoh attachment must be 33 bytes (8 + 8 + 1 + 16), got {len(data)}")
+    sequence, stamp = struct.unpack_from("<qq", data)
+    return sequence, stamp, bytes(data[17:])
+
+
+# ------------------------------------------------------------------------ messages
+def _time(stamp_ns: int):
+    Time = typestore().types["builtin_interfaces/msg/Time"]
+    return Time(sec=int(stamp_ns // 1_000_000_000), nanosec=int(stamp_ns % 1_000_000_000))
+
+
+def _header(stamp_ns: int, frame_id: str):
+    Header = typestore().types["std_msgs/msg/Header"]
+    return Header(stamp=_time(stamp_ns), frame_id=frame_id)
+
+
+def encode_joint_state(stamp_ns: int, names, position, velocity, effort) -> bytes:
+    JointState = typestore().types[JOINT_STATE]
+    msg = JointState(
+        header=_header(stamp_ns, ""),
+        name=list(names),
+        position=np.asarray(position, dtype=np.float64),
+        velocity=np.asarray(velocity, dtype=np.float64),
+        effort=np.asarray(effort, dtype=np.float64),
+    )
+    return bytes(typestore().serialize_cdr(msg, JOINT_STATE))
+
+
+def encode_odometry(stamp_ns: int, pose_xytheta, twist_v_omega) -> bytes:
+    """Odometry of the platform in frame "odom", child "base_footprint": pose (x, y, θ), twist
+    (v forward [m/s], ω [rad/s]) in the child frame."""
+    types = typestore().types
+    x, y, theta = (float(v) for v in pose_xytheta)
+    v, omega = (float(a) for a in twist_v_omega)
+    Point, Quaternion = types["geometry_msgs/msg/Point"], types["geometry_msgs/msg/Quaternion"]
+    Pose, PoseCov = types["geometry_msgs/msg/Pose"], types["geometry_msgs/msg/PoseWithCovariance"]
+    Vector3, Twist = types["geometry_msgs/msg/Vector3"], types["geometry_msgs/msg/Twist"]
+    TwistCov = types["geometry_msgs/msg/TwistWithCovariance"]
+    msg = types[ODOMETRY](
+        header=_header(stamp_ns, "odom"),
+        child_frame_id="base_footprint",
+        pose=PoseCov(
+            pose=Pose(
+                position=Point(x=x, y=y, z=0.0),
+                orientation=Quaternion(x=0.0, y=0.0, z=math.sin(theta / 2), w=math.cos(theta / 2)),
+            ),
+            covariance=np.zeros(36),
+        ),
+        twist=TwistCov(
+            twist=Twist(linear=Vector3(x=v, y=0.0, z=0.0), angular=Vector3(x=0.0, y=0.0, z=omega)),
+            covariance=np.zeros(36),
+        ),
+    )
+    return bytes(typestore().serialize_cdr(msg, ODOMETRY))
+
+
+def encode_command(tau_Nm, seq: int, state_stamp_ns: int, valid_ns: int) -> bytes:
+    types = typestore().types
+    Dim, Layout = types["std_msgs/msg/MultiArrayDimension"], types["std_msgs/msg/MultiArrayLayout"]
+    label = (
+        f"ductbot/1 seq={int(seq)} state_stamp_ns={int(state_stamp_ns)} valid_ns={int(valid_ns)}"
+    )
+    msg = types[FLOAT64_MULTI_ARRAY](
+        layout=Layout(dim=[Dim(label=label, size=5, stride=5)], data_offset=0),
+        data=np.asarray(tau_Nm, dtype=np.float64),
+    )
+    return bytes(typestore().serialize_cdr(msg, FLOAT64_MULTI_ARRAY))
+
+
+def _deserialize(data, msgtype: str):
+    raw = bytes(data)
+    if not 4 <= len(raw) <= MAX_PAYLOAD_BYTES:
+        raise WireError(f"{msgtype}: payload of {len(raw)} bytes (4..{MAX_PAYLOAD_BYTES})")
+    try:
+        return typestore().deserialize_cdr(raw, msgtype)
+    except Exception as error:  # rosbags raises several types on garbage
+        raise WireError(f"{msgtype}: not valid CDR ({type(error).__name__}: {error})") from None
+
+
+@dataclass(frozen=True)
+class JointStateSample:
+    stamp_ns: int
+    position: np.ndarray  # (5,) q1 order
+    velocity: np.ndarray  # (5,)
+    effort: np.ndarray  # (5,) the torque applied [N·m]
+
+
+def decode_joint_state(data, names) -> JointStateSample:
+    """A JointState, mapped to q1 order by joint name; every joint present, finite."""
+    msg = _deserialize(data, JOINT_STATE)
+    index = {name: i for i, name in enumerate(msg.name)}
+    missing = [n for n in names if n not in index]
+    if missing:
+        raise WireError(f"{JOINT_STATE}: missing joints {missing} (has {list(msg.name)})")
+    out = []
+    for field in ("position", "velocity", "effort"):
+        values = np.asarray(getattr(msg, field), dtype=float)
+        if len(values) != len(msg.name):
+            if field == "effort" and len(values) == 0:
+                out.append(np.zeros(len(names)))
+                continue
+            raise WireError(
+                f"{JOINT_STATE}: {field} has {len(values)} values for {len(msg.name)} names"
+            )
+        picked = np.array([values[index[n]] for n in names])
+        if not np.all(np.isfinite(picked)):
+            raise WireError(f"{JOINT_STATE}: {field} is not finite: {picked.tolist()}")
+        out.append(picked)
+    stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+    return JointStateSample(int(stamp), *out)
+
+
+@dataclass(frozen=True)
+class OdometrySample:
+    stamp_ns: int
+    pose: np.ndarray  # (3,) x, y, θ
+    twist: np.ndarray  # (2,) v, ω
+
+
+def decode_odometry(data) -> OdometrySample:
+    msg = _deserialize(data, ODOMETRY)
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    theta = 2.0 * math.atan2(q.z, q.w)
+    values = np.array([p.x, p.y, theta, msg.twist.twist.linear.x, msg.twist.twist.angular.z])
+    if not np.all(np.isfinite(values)):
+        raise WireError(f"{ODOMETRY}: not finite: {values.tolist()}")
+    stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+    return OdometrySample(int(stamp), values[:3], values[3:])
+
+
+@dataclass(frozen=True)
+class CommandSample:
+    tau_Nm: np.ndarray  # (5,)
+    seq: int
+    state_stamp_ns: int
+    valid_ns: int
+
+
+def decode_command(data, limits_Nm) -> CommandSample:
+    """A torque command: five finite values within ±limits_Nm (5,), and its link fields."""
+    msg = _deserialize(data, FLOAT64_MULTI_ARRAY)
+    tau = np.asarray(msg.data, dtype=float)
+    if tau.shape != (5,):
+        raise WireError(f"{FLOAT64_MULTI_ARRAY}: data must be 5 torques, got {len(tau)}")
+    if not np.all(np.isfinite(tau)):
+        raise WireError(f"{FLOAT64_MULTI_ARRAY}: data must be finite, got {tau.tolist()}")
+    over = np.abs(tau) > np.asarray(limits_Nm)
+    if np.any(over):
+        j = int(np.argmax(over))
+        raise WireError(
+            f"{FLOAT64_MULTI_ARRAY}: data[{j}] = {tau[j]:.3g} N·m beyond ±{limits_Nm[j]:g}"
+        )
+    if not msg.layout.dim:
+        raise WireError(f"{FLOAT64_MULTI_ARRAY}: no link fields in layout.dim[0].label")
+    match = LINK_LABEL.match(msg.layout.dim[0].label)
+    if match is None:
+        raise WireError(
+            f"{FLOAT64_MULTI_ARRAY}: layout.dim[0].label must be 'ductbot/1 seq=… "
+            f"state_stamp_ns=… valid_ns=…', got {msg.layout.dim[0].label[:80]!r}"
+        )
+    seq, stamp, valid = (int(g) for g in match.groups())
+    return CommandSample(tau, seq, stamp, valid)

@@ -1,0 +1,221 @@
+"""`ZenohRobot`: the controller's side of the Zenoh wire, a `RobotInterface` over `bridge.wire`.
+
+`read_state()` waits for the next joint state (the robot's publishing paces the loop) and
+returns it with the platform pose from the robot's odometry — or, if the robot serves none,
+from wheel odometry integrated here (eq. 4). `send_torque()` publishes a command that echoes the
+state it answers, with a sequence number and a validity.
+
+Link safety on this side: no new state within `state_timeout_s` (100 ms) → `LinkLostError`: the
+loop stops commanding, and the controller state (weights, integral) is not stepped, so adaptation
+and integral action are frozen. When states come back the link stays *disarmed* — `read_state`
+keeps raising until `rearm()` (the operator's decision). Malformed states are dropped and
+counted.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+
+import numpy as np
+
+from bridge.interface import LinkLostError, RobotState, TorqueCommandError
+from bridge.wire import (
+    Wire,
+    WireError,
+    decode_joint_state,
+    decode_odometry,
+    encode_command,
+    rmw_attachment,
+)
+
+STATE_TIMEOUT_S = 0.1
+COMMAND_VALID_NS = 50_000_000
+
+
+class ZenohRobot:
+    """A robot served on `wire` through `session`. `model` a DuctRobot (names, r, R, limits)."""
+
+    def __init__(
+        self,
+        session,
+        wire: Wire,
+        model,
+        *,
+        state_timeout_s: float = STATE_TIMEOUT_S,
+        valid_ns: int = COMMAND_VALID_NS,
+        role: str = "controller",
+    ):
+        import zenoh
+
+        self.session, self.wire, self.model = session, wire, model
+        self.names = tuple(model.limits.names)
+        self.state_timeout_s = float(state_timeout_s)
+        self.valid_ns = int(valid_ns)
+        self._cond = threading.Condition()
+        self._joint = None  # latest JointStateSample
+        self._joint_arrived = 0.0
+        self._odom = None
+        self._odom_arrived = 0.0
+        self._returned_stamp = 0
+        self._t0_stamp = None
+        self._pose = None  # wheel odometry, if the robot serves none
+        self._last_stamp_used = None
+        self.malformed = 0
+        self.states = 0
+        self.armed = True
+        self.link_state = "waiting"  # waiting | up | lost | disarmed
+        self.lost_reason = ""
+        self.lost_at = math.nan
+        self.robot_alive = False
+        self._robot_gone = False
+        self.robot_link: dict = {}
+        self._seq = 0
+        self._gid = bytes(16)
+        self.applied_torque_Nm = np.zeros(5)
+        self._pub = session.declare_publisher(
+            wire.commands(), congestion_control=zenoh.CongestionControl.DROP, express=True
+        )
+        self._subs = [
+            session.declare_subscriber(wire.joint_states(subscribe=True), self._on_joint),
+            session.declare_subscriber(wire.odom(subscribe=True), self._on_odom),
+            session.declare_subscriber(wire.telemetry(), self._on_link),
+            session.liveliness().declare_subscriber(
+                wire.liveliness("robot"), self._on_alive, history=True
+            ),
+        ]
+        self._token = session.liveliness().declare_token(wire.liveliness(role))
+
+    # ------------------------------------------------------------------------ callbacks
+    def _on_joint(self, sample) -> None:
+        try:
+            joint = decode_joint_state(sample.payload.to_bytes(), self.names)
+        except WireError:
+            self.malformed += 1
+            return
+        with self._cond:
+            self._joint, self._joint_arrived = joint, time.monotonic()
+            self.states += 1
+            self._cond.notify_all()
+
+    def _on_odom(self, sample) -> None:
+        try:
+            odom = decode_odometry(sample.payload.to_bytes())
+        except WireError:
+            self.malformed += 1
+            return
+        with self._cond:
+            self._odom, self._odom_arrived = odom, time.monotonic()
+
+    def _on_link(self, sample) -> None:
+        try:
+            self.robot_link = json.loads(sample.payload.to_string())
+        except (ValueError, UnicodeDecodeError):
+            self.malformed += 1
+
+    def _on_alive(self, sample) -> None:
+        import zenoh
+
+        self.robot_alive = sample.kind == zenoh.SampleKind.PUT
+        if not self.robot_alive:
+            with self._cond:
+                self._lose("the robot's liveliness token went away")
+                self._robot_gone = True
+                self._cond.notify_all()
+
+    def _lose(self, reason: str) -> None:
+        if self.link_state in ("up", "waiting"):
+            self.link_state, self.lost_reason = "lost", reason
+            self.lost_at = time.monotonic()
+            self.armed = False
+
+    # ------------------------------------------------------------------------ interface
+    def wait_for_robot(self, timeout_s: float = 10.0) -> None:
+        """Block until the first state arrives; LinkLostError if none within timeout_s."""
+        with self._cond:
+            if not self._cond.wait_for(lambda: self._joint is not None, timeout=timeout_s):
+                raise LinkLostError(
+                    f"no joint state on {self.wire.joint_states()} within {timeout_s:g} s"
+                )
+            self.link_state = "up"
+
+    def read_state(self) -> RobotState:
+        """The next state (newer than the last one returned); LinkLostError if none arrives
+        within the state timeout, or while the link is disarmed."""
+        with self._cond:
+            fresh = self._cond.wait_for(
+                lambda: (
+                    (self._joint is not None and self._joint.stamp_ns != self._returned_stamp)
+                    or self._robot_gone
+                ),
+                timeout=self.state_timeout_s,
+            )
+            if self._robot_gone:
+                self._robot_gone = False
+                raise LinkLostError(self.lost_reason)
+            if not fresh:
+                self._lose(f"no joint state for {self.state_timeout_s * 1e3:.0f} ms")
+                raise LinkLostError(self.lost_reason)
+            joint, odom = self._joint, self._odom
+            self._returned_stamp = joint.stamp_ns
+            if not self.armed:
+                self.link_state = "disarmed"
+                raise LinkLostError(
+                    f"states are back after: {self.lost_reason}; re-arm to command again"
+                )
+            odom_fresh = odom is not None and time.monotonic() - self._odom_arrived < 0.1
+            self.link_state = "up"
+        if self._t0_stamp is None:
+            self._t0_stamp = joint.stamp_ns
+        t_s = (joint.stamp_ns - self._t0_stamp) * 1e-9
+        if odom_fresh:
+            pose = odom.pose
+        else:
+            pose = self._integrate_wheels(joint)
+        return RobotState(t_s, pose, joint.position, joint.velocity)
+
+    def _integrate_wheels(self, joint) -> np.ndarray:
+        """Wheel odometry (eq. 4), heading first, from the wheel rates between two states."""
+        if self._pose is None:
+            self._pose = np.zeros(3)
+            self._last_stamp_used = joint.stamp_ns
+        dt = (joint.stamp_ns - self._last_stamp_used) * 1e-9
+        self._last_stamp_used = joint.stamp_ns
+        r, R = self.model.wheel_radius_m, self.model.wheel_separation_m
+        left, right = joint.velocity[0], joint.velocity[1]
+        self._pose[2] += dt * r / R * (right - left)
+        forward = r / 2 * (left + right)
+        self._pose[0] += dt * forward * math.cos(self._pose[2])
+        self._pose[1] += dt * forward * math.sin(self._pose[2])
+        return self._pose.copy()
+
+    def send_torque(self, tau_cmd_Nm) -> None:
+        tau = np.asarray(tau_cmd_Nm, dtype=float)
+        limits = self.model.limits.effort_Nm
+        if tau.shape != (5,) or not np.all(np.isfinite(tau)) or np.any(np.abs(tau) > limits):
+            raise TorqueCommandError(f"torque must be 5 finite values within ±{limits.tolist()}")
+        if self.link_state != "up":
+            return  # never command over a lost or disarmed link
+        self._seq += 1
+        attachment = None
+        if self.wire.profile == "rmw_zenoh":
+            attachment = rmw_attachment(self._seq, time.time_ns(), self._gid)
+        self._pub.put(
+            encode_command(tau, self._seq, self._returned_stamp, self.valid_ns),
+            attachment=attachment,
+        )
+        self.applied_torque_Nm = tau
+
+    def rearm(self) -> None:
+        """The operator's go-ahead after a lost link: command again from the next state."""
+        with self._cond:
+            self.armed = True
+            if self.link_state in ("disarmed", "lost"):
+                self.link_state = "waiting"
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+        self._token.undeclare()

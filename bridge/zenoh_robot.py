@@ -1,0 +1,217 @@
+"""`ductbot robot`: the robot side of the Zenoh wire (`bridge.wire`), serving a `RobotInterface`.
+
+Each period (fixed rate, default 1 kHz):
+    state = robot.read_state()                 → publish JointState (+ Odometry)
+    wait up to `answer_wait` of the period for the command answering this state
+    apply the newest valid command, or zero torque
+    robot.step(dt)                              (the simulated plant; a real robot runs itself)
+
+Safety at the boundary:
+- a command is valid only if its sequence number is newer than the last one applied (never an
+  out-of-order or repeated command) and it answers a state published at most `valid_ns` and at
+  most `command_timeout_s` (50 ms) ago on this node's clock — so a stale command is never applied;
+- no valid command within `command_timeout_s` → zero torque, until a valid one arrives;
+- malformed payloads (wrong size, wrong type, NaN, beyond the effort limits, garbage) are
+  dropped and counted, never raised;
+- a liveliness token `<ns>/ductbot/alive/robot`; the link's figures are published as JSON on
+  `<ns>/ductbot/link` at 10 Hz.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bridge.clock import FixedRateClock
+from bridge.interface import TorqueCommandError
+from bridge.wire import (
+    Wire,
+    WireError,
+    decode_command,
+    encode_joint_state,
+    encode_odometry,
+    rmw_attachment,
+)
+
+COMMAND_TIMEOUT_S = 0.05
+
+
+@dataclass
+class LinkCounters:
+    """What the robot node has seen of the controller's commands."""
+
+    states_published: int = 0
+    commands_received: int = 0
+    commands_applied: int = 0
+    stale: int = 0
+    out_of_order: int = 0
+    malformed: int = 0
+    refused: int = 0  # well-formed but the plant refused it (e.g. a limit)
+    zero_torque_periods: int = 0
+    last_error: str = ""
+    rtt_s: collections.deque = field(default_factory=lambda: collections.deque(maxlen=2000))
+
+    def to_dict(self) -> dict:
+        rtt = np.array(self.rtt_s) * 1e3
+        out = {k: v for k, v in self.__dict__.items() if k != "rtt_s"}
+        out["rtt_ms_p50"] = float(np.percentile(rtt, 50)) if len(rtt) else None
+        out["rtt_ms_p99"] = float(np.percentile(rtt, 99)) if len(rtt) else None
+        return out
+
+
+class RobotNode:
+    """Serve `robot` (with `read_state`, `send_torque`, `step`, `robot.limits`) on `wire`."""
+
+    def __init__(
+        self,
+        robot,
+        session,
+        wire: Wire,
+        *,
+        joint_names,
+        rate_hz: float = 1000.0,
+        command_timeout_s: float = COMMAND_TIMEOUT_S,
+        answer_wait: float = 0.6,
+        publish_odometry: bool = True,
+        hold_until_commanded: bool = True,
+        lockstep: bool = False,
+    ):
+        import zenoh
+
+        self.robot, self.session, self.wire = robot, session, wire
+        self.names = tuple(joint_names)
+        self.dt_s = 1.0 / rate_hz
+        self.command_timeout_ns = int(command_timeout_s * 1e9)
+        self.answer_wait_s = answer_wait * self.dt_s
+        self.publish_odometry = publish_odometry
+        # A simulated robot stands still (brakes on) until its first valid command, so a
+        # controller that connects later starts from the scenario's initial state.
+        self.engaged = not hold_until_commanded
+        # Lockstep (a simulated robot only): wait for the answer to each state — up to the
+        # command time-out, then zero torque as always — before stepping one period. The loop
+        # then sees no transport delay, as in-process; the sim runs at the controller's pace.
+        self.lockstep = lockstep
+        self.limits_Nm = np.asarray(robot.robot.limits.effort_Nm, dtype=float)
+        self.counters = LinkCounters()
+        self._lock = threading.Lock()
+        self._answered = threading.Condition(self._lock)
+        self._command = None  # (tau, received_ns, state_stamp_ns, valid_until_ns)
+        self._last_seq = 0
+        self._last_stamp_ns = 0
+        self._gid = os.urandom(16)
+        reliable = dict(congestion_control=zenoh.CongestionControl.DROP, express=True)
+        self._pub_state = session.declare_publisher(wire.joint_states(), **reliable)
+        self._pub_odom = session.declare_publisher(wire.odom(), **reliable)
+        self._pub_link = session.declare_publisher(wire.telemetry())
+        self._sub = session.declare_subscriber(wire.commands(subscribe=True), self._on_command)
+        self._token = session.liveliness().declare_token(wire.liveliness("robot"))
+        self._seq = 0
+
+    # ------------------------------------------------------------------------ commands
+    def _on_command(self, sample) -> None:
+        now = time.monotonic_ns()
+        try:
+            command = decode_command(sample.payload.to_bytes(), self.limits_Nm)
+        except WireError as error:
+            with self._lock:
+                self.counters.malformed += 1
+                self.counters.last_error = str(error)[:200]
+            return
+        with self._lock:
+            c = self.counters
+            c.commands_received += 1
+            if command.seq <= self._last_seq:
+                c.out_of_order += 1
+                return
+            age_ns = now - command.state_stamp_ns
+            valid_until = command.state_stamp_ns + min(command.valid_ns, self.command_timeout_ns)
+            if command.state_stamp_ns > self._last_stamp_ns or age_ns < 0 or now > valid_until:
+                c.stale += 1  # answers a state this node never published, or too old
+                return
+            self._last_seq = command.seq
+            self._command = (command.tau_Nm, now, command.state_stamp_ns, valid_until)
+            c.rtt_s.append(age_ns * 1e-9)
+            self._answered.notify_all()
+
+    def _torque_now(self, now_ns: int) -> np.ndarray | None:
+        command = self._command
+        if command is None:
+            return None
+        tau, received_ns, _, valid_until = command
+        if now_ns > valid_until or now_ns - received_ns > self.command_timeout_ns:
+            return None
+        return tau
+
+    # ---------------------------------------------------------------------------- loop
+    def _publish_state(self) -> int:
+        state = self.robot.read_state()
+        stamp = time.monotonic_ns()
+        applied = self.robot.applied_torque_Nm
+        self._seq += 1
+        attachment = None
+        if self.wire.profile == "rmw_zenoh":
+            attachment = rmw_attachment(self._seq, time.time_ns(), self._gid)
+        payload = encode_joint_state(stamp, self.names, state.q1, state.dq1, applied)
+        with self._lock:
+            self._last_stamp_ns = stamp
+        self._pub_state.put(payload, attachment=attachment)
+        if self.publish_odometry:
+            r, R = self.robot.robot.wheel_radius_m, self.robot.robot.wheel_separation_m
+            v = r / 2 * (state.dq1[0] + state.dq1[1])
+            omega = r / R * (state.dq1[1] - state.dq1[0])
+            self._pub_odom.put(
+                encode_odometry(stamp, state.base_pose, (v, omega)), attachment=attachment
+            )
+        self.counters.states_published += 1
+        return stamp
+
+    def run(self, stop: threading.Event, duration_s: float | None = None) -> None:
+        clock = FixedRateClock(self.dt_s)
+        started = time.monotonic()
+        next_link = 0.0
+        while not stop.is_set():
+            if duration_s is not None and time.monotonic() - started >= duration_s:
+                break
+            stamp = self._publish_state()
+            wait_s = self.command_timeout_ns * 1e-9 if self.lockstep else self.answer_wait_s
+            wait_until = time.monotonic_ns() + int(wait_s * 1e9)
+            with self._answered:  # wait briefly for the command answering this state
+                while not (self._command is not None and self._command[2] == stamp):
+                    remaining = (wait_until - time.monotonic_ns()) * 1e-9
+                    if remaining <= 0:
+                        break
+                    self._answered.wait(remaining)
+                tau = self._torque_now(time.monotonic_ns())
+            if tau is None:
+                self.counters.zero_torque_periods += 1
+                tau = np.zeros(5)
+            else:
+                self.counters.commands_applied += 1
+                self.engaged = True
+            try:
+                self.robot.send_torque(tau)
+            except TorqueCommandError as error:  # checked already; never keep a bad one
+                self.counters.refused += 1
+                self.counters.last_error = str(error)[:200]
+                self.robot.send_torque(np.zeros(5))
+            if self.engaged:
+                self.robot.step(self.dt_s)
+            now = time.monotonic()
+            if now >= next_link:
+                with self._lock:
+                    figures = self.counters.to_dict()
+                self._pub_link.put(json.dumps(figures))
+                next_link = now + 0.1
+            if not self.lockstep:
+                clock.wait()
+        self.robot.send_torque(np.zeros(5))
+
+    def close(self) -> None:
+        self._token.undeclare()
+        self._sub.undeclare()

@@ -1,0 +1,59 @@
+"""Opening Zenoh sessions for ductbot: peer to peer, on loopback unless told otherwise.
+
+`--listen` / `--connect` endpoints and `--zenoh-config FILE.json5` (passed to Zenoh as is, so
+TLS, authentication and access control configured the Zenoh way apply) become one
+`zenoh.Config`. Without a file: peer mode, multicast and gossip scouting off (only the given
+endpoints), lease 1 s.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7448"  # 7447 is rmw_zenoh's router
+DEFAULT_LEASE_MS = 1000
+
+
+class ZenohConfigError(ValueError):
+    """A Zenoh configuration that cannot be used (names the option)."""
+
+
+def make_config(
+    *,
+    listen: list[str] | None = None,
+    connect: list[str] | None = None,
+    config_file: str | None = None,
+    lease_ms: int = DEFAULT_LEASE_MS,
+):
+    import zenoh
+
+    try:
+        if config_file:
+            text = Path(config_file).read_text(encoding="utf-8")
+            config = zenoh.Config.from_json5(text)
+        else:
+            config = zenoh.Config()
+            config.insert_json5("mode", json.dumps("peer"))
+            config.insert_json5("scouting/multicast/enabled", "false")
+            config.insert_json5("scouting/gossip/enabled", "false")
+            config.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
+            config.insert_json5("transport/link/tx/keep_alive", "4")
+        if listen is not None:
+            config.insert_json5("listen/endpoints", json.dumps(list(listen)))
+        if connect is not None:
+            config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    except OSError as error:
+        raise ZenohConfigError(f"--zenoh-config {config_file}: {error.strerror}") from None
+    except Exception as error:  # zenoh raises ZError for bad JSON5 or keys
+        raise ZenohConfigError(f"Zenoh configuration refused: {error}") from None
+    return config
+
+
+def open_session(config):
+    import zenoh
+
+    try:
+        return zenoh.open(config)
+    except Exception as error:
+        raise ZenohConfigError(f"cannot open a Zenoh session: {error}") from None

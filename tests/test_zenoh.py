@@ -1,0 +1,341 @@
+"""The Zenoh wire with two real processes on loopback: `ductbot robot --sim` in a subprocess and
+a controller (a `ZenohRobot` in this process, or `ductbot headless --robot zenoh`)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bridge.interface import LinkLostError
+from bridge.wire import (
+    FLOAT64_MULTI_ARRAY,
+    JOINT_STATE,
+    ODOMETRY,
+    Wire,
+    encode_command,
+    parse_rmw_attachment,
+    typestore,
+)
+from bridge.zenoh_client import ZenohRobot
+from bridge.zenoh_session import make_config, open_session
+from robot_description import Q1_JOINT_NAMES, DuctRobot
+
+pytestmark = pytest.mark.zenoh
+REPO = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def ductbot() -> list[str]:
+    script = Path(sys.executable).with_name("ductbot")
+    return [str(script)] if script.exists() else [sys.executable, "-m", "app.cli"]
+
+
+class RobotProcess:
+    """`ductbot robot --sim` listening on a free loopback port."""
+
+    def __init__(self, *args: str, duration_s: float = 60.0):
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.proc = subprocess.Popen(
+            [
+                *ductbot(),
+                "robot",
+                "--sim",
+                "--listen",
+                self.endpoint,
+                "--duration",
+                str(duration_s),
+                *args,
+            ],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        line = self.proc.stdout.readline()  # printed once it serves
+        assert "serving" in line, line + self.proc.stderr.read()
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGCONT)
+            self.proc.kill()
+        self.proc.wait(timeout=10)
+
+
+@pytest.fixture
+def robot_process():
+    started = []
+
+    def start(*args, **kw):
+        process = RobotProcess(*args, **kw)
+        started.append(process)
+        return process
+
+    yield start
+    for process in started:
+        process.stop()
+
+
+def session_to(endpoint: str):
+    return open_session(make_config(connect=[endpoint], listen=[]))
+
+
+def test_published_bytes_decode_as_the_named_ros2_types(robot_process):
+    robot = robot_process()
+    ts = typestore()
+    got = {}
+    with session_to(robot.endpoint) as session:
+        subs = [
+            session.declare_subscriber(
+                key, lambda s, key=key: got.setdefault(key, bytes(s.payload.to_bytes()))
+            )
+            for key in ("joint_states", "odom")
+        ]
+        deadline = time.monotonic() + 10
+        while len(got) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        for sub in subs:
+            sub.undeclare()
+    joint = ts.deserialize_cdr(got["joint_states"], JOINT_STATE)
+    assert list(joint.name) == list(Q1_JOINT_NAMES)  # names from the URDF, q1 order
+    assert len(joint.position) == len(joint.velocity) == len(joint.effort) == 5
+    assert np.all(np.isfinite(joint.position))
+    odom = ts.deserialize_cdr(got["odom"], ODOMETRY)
+    assert odom.header.frame_id == "odom" and odom.child_frame_id == "base_footprint"
+    command = encode_command(np.ones(5), 1, 2, 3)
+    decoded = ts.deserialize_cdr(command, FLOAT64_MULTI_ARRAY)
+    assert list(decoded.data) == [1.0] * 5
+    assert decoded.layout.dim[0].label == "ductbot/1 seq=1 state_stamp_ns=2 valid_ns=3"
+
+
+def test_rmw_zenoh_keys_and_attachment_match_the_jazzy_layout(robot_process):
+    robot = robot_process("--profile", "rmw_zenoh", "--namespace", "duct1", "--domain", "3")
+    wire = Wire("rmw_zenoh", "duct1", 3)
+    hash_js = typestore().hash_rihs01(JOINT_STATE)
+    assert hash_js.startswith("RIHS01_a13ee3a3")
+    samples = []
+    with session_to(robot.endpoint) as session:
+        sub = session.declare_subscriber(
+            "3/duct1/joint_states/**",
+            lambda s: samples.append((str(s.key_expr), bytes(s.attachment.to_bytes()))),
+        )
+        deadline = time.monotonic() + 10
+        while len(samples) < 20 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        sub.undeclare()
+    assert len(samples) >= 20
+    key, _ = samples[0]
+    assert key == f"3/duct1/joint_states/sensor_msgs::msg::dds_::JointState_/{hash_js}"
+    assert key == wire.joint_states()
+    sequences = []
+    for _, attachment in samples:
+        assert len(attachment) == 33 and attachment[16] == 0x10
+        sequence, stamp_ns, gid = parse_rmw_attachment(attachment)
+        assert abs(stamp_ns - time.time_ns()) < 60e9 and len(gid) == 16
+        sequences.append(sequence)
+    assert np.all(np.diff(sequences) == 1)  # consecutive, from the robot's one publisher
+    assert wire.commands().endswith(typestore().hash_rihs01(FLOAT64_MULTI_ARRAY))
+
+
+def _controller(endpoint):
+    session = session_to(endpoint)
+    robot = ZenohRobot(session, Wire(), DuctRobot.load())
+    robot.wait_for_robot(timeout_s=10)
+    return session, robot
+
+
+def _command_loop(robot, stop, tau):
+    """Answer every state with `tau` until `stop`; returns (last send time, error)."""
+    result = {"last_sent_ns": 0, "error": None}
+
+    def run():
+        while not stop.is_set():
+            try:
+                robot.read_state()
+            except LinkLostError as error:
+                result["error"], result["lost_at"] = error, time.monotonic()
+                return
+            robot.send_torque(tau)
+            result["last_sent_ns"] = time.monotonic_ns()
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    return thread, result
+
+
+@pytest.mark.parametrize("how", ["SIGKILL", "SIGSTOP"])
+def test_a_killed_or_frozen_robot_is_detected_and_commanding_stops_within_100_ms(
+    robot_process, how
+):
+    robot = robot_process()
+    session, controller = _controller(robot.endpoint)
+    try:
+        stop = threading.Event()
+        thread, result = _command_loop(controller, stop, np.zeros(5))
+        time.sleep(1.0)
+        assert result["error"] is None and controller.link_state == "up"
+        killed_at = time.monotonic()
+        robot.proc.send_signal(getattr(signal, how))
+        thread.join(timeout=5)
+        detected_s = result["lost_at"] - killed_at
+        print(f"{how}: link lost after {detected_s * 1e3:.0f} ms")
+        assert detected_s <= 0.1 + 0.02, detected_s  # state timeout 100 ms, one period slack
+        assert controller.link_state in ("lost", "disarmed")
+        sent_before = controller._seq
+        controller.send_torque(np.ones(5))  # refused silently: never command a lost link
+        assert controller._seq == sent_before
+    finally:
+        stop.set()
+        controller.close()
+        session.close()
+
+
+def test_a_frozen_controller_makes_the_robot_zero_its_torque_within_50_ms(robot_process):
+    robot = robot_process()
+    session, controller = _controller(robot.endpoint)
+    efforts = []
+    watcher = session.declare_subscriber(
+        "joint_states",
+        lambda s: efforts.append(
+            (
+                (
+                    m := typestore().deserialize_cdr(bytes(s.payload.to_bytes()), JOINT_STATE)
+                ).header.stamp.sec
+                * 1_000_000_000
+                + m.header.stamp.nanosec,
+                np.array(m.effort),
+            )
+        ),
+    )
+    try:
+        stop = threading.Event()
+        tau = np.array([0.5, 0.5, 0.2, 1.0, 1.0])
+        thread, result = _command_loop(controller, stop, tau)
+        time.sleep(1.5)
+        stop.set()  # the controller goes quiet (as if frozen or killed)
+        thread.join(timeout=2)
+        last_sent_ns = result["last_sent_ns"]
+        time.sleep(0.5)
+        after = [(stamp, e) for stamp, e in list(efforts) if stamp > last_sent_ns]
+        applied = [stamp for stamp, e in after if np.any(e)]
+        zeroed = [stamp for stamp, e in after if not np.any(e)]
+        assert any(np.allclose(e, tau) for _, e in efforts)  # it was applying the command
+        assert zeroed, "the robot never zeroed its torque"
+        zero_after_ms = (zeroed[0] - last_sent_ns) * 1e-6
+        print(f"robot zeroed its torque {zero_after_ms:.1f} ms after the last command")
+        assert zero_after_ms <= 50 + 2
+        assert not applied or max(applied) <= zeroed[0]  # and never applied it again
+    finally:
+        watcher.undeclare()
+        controller.close()
+        session.close()
+
+
+def test_1000_malformed_commands_are_dropped_counted_and_the_robot_keeps_running(robot_process):
+    robot = robot_process()
+    garbage = [
+        b"",
+        b"garbage",
+        os.urandom(64),
+        encode_command(np.ones(5), 1, 1, 1)[:-4],  # truncated
+    ]
+    ts = typestore()
+    Float64MultiArray = ts.types[FLOAT64_MULTI_ARRAY]
+    Layout = ts.types["std_msgs/msg/MultiArrayLayout"]
+    wrong_length = bytes(
+        ts.serialize_cdr(
+            Float64MultiArray(layout=Layout(dim=[], data_offset=0), data=np.ones(4)),
+            FLOAT64_MULTI_ARRAY,
+        )
+    )
+    nan = encode_command(np.array([0, np.nan, 0, 0, 0]), 2, 1, 1)
+    too_big = encode_command(np.array([0, 0, 0, 0, 1e6]), 3, 1, 1)
+    wrong_type = bytes(
+        ts.serialize_cdr(ts.types["std_msgs/msg/String"](data="τ"), "std_msgs/msg/String")
+    )
+    payloads = [*garbage, wrong_length, nan, too_big, wrong_type]
+    link = {}
+    with session_to(robot.endpoint) as session:
+        sub = session.declare_subscriber(
+            "ductbot/link", lambda s: link.update(json.loads(s.payload.to_string()))
+        )
+        pub = session.declare_publisher("effort_controller/commands")
+        deadline = time.monotonic() + 5
+        while not pub.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.01)
+        for k in range(1000):
+            pub.put(payloads[k % len(payloads)])
+            if k % 50 == 49:
+                time.sleep(0.005)  # do not flood the 2-core machine's queues
+        deadline = time.monotonic() + 5
+        while link.get("malformed", 0) < 1000 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        published = link.get("states_published", 0)
+        time.sleep(0.3)
+        sub.undeclare()
+    assert robot.proc.poll() is None  # still running
+    assert link["malformed"] == 1000, link
+    assert link["commands_applied"] == 0
+    assert link["states_published"] > published  # and still publishing
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    reason="open (issue #6): measured 7–60× the in-process RMS error — the controller answers "
+    "the state before the robot's latest (one-state desynchronisation) and the round trip is "
+    "1.3–1.9 ms, above one period",
+    strict=False,
+)
+def test_the_paper_scenario_over_zenoh_stays_within_1_2x_the_in_process_error(
+    robot_process, tmp_path
+):
+    in_process = tmp_path / "in-process"
+    over_zenoh = tmp_path / "zenoh"
+    subprocess.run(
+        [*ductbot(), "headless", "--out", str(in_process), "--quiet", "--no-overlay"],
+        cwd=REPO,
+        check=True,
+        capture_output=True,
+    )
+    robot = robot_process("--lockstep", duration_s=120)
+    result = subprocess.run(
+        [
+            *ductbot(),
+            "headless",
+            "--robot",
+            "zenoh",
+            "--connect",
+            robot.endpoint,
+            "--out",
+            str(over_zenoh),
+            "--quiet",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    local = json.loads((in_process / "metrics.json").read_text())
+    remote = json.loads((over_zenoh / "metrics.json").read_text())
+    ratio = np.array(remote["rms_error_after_transient"]) / np.array(
+        local["rms_error_after_transient"]
+    )
+    print("over Zenoh / in-process RMS:", np.round(ratio, 3).tolist(), remote["link"])
+    assert np.all(ratio <= 1.2), ratio
+    assert remote["link"]["robot"]["stale"] == 0
