@@ -205,7 +205,8 @@ def simulate(
                 plant.robot.set_inertial_uncertainty(
                     payload_kg=change.payload_kg, mass_scale=change.mass_scale
                 )
-            tick = loop.tick(t[k])
+            tick = loop.tick(t[k] if remote is None else None)
+            t[k] = tick.t_s
             signals = tick_signals(tick, nominal)
             q[k], dq[k] = signals["q"], signals["dq"]
             for name in SIGNALS5:

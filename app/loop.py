@@ -99,8 +99,12 @@ class ControlLoop:
         """Ŵ = 0 and ∫x2 = 0: the network starts learning afresh."""
         self.state = self.controller.initial_state()
 
-    def tick(self, t_s: float) -> Tick:
+    def tick(self, t_s: float | None) -> Tick:
+        """One period at time t_s — or, with t_s None, at the measured state's own time (a
+        remote robot, whose clock paces the loop)."""
         measured = self.robot.read_state()
+        if t_s is None:
+            t_s = measured.t_s
         ref = self.reference.sample(t_s)
         self.state, output = self.controller.step(self.state, self._gains, measured, ref)
         self.robot.send_torque(output.tau_cmd_Nm)

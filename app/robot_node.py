@@ -57,7 +57,14 @@ def main(args) -> int:
         print(f"ductbot robot: {error}", file=sys.stderr)
         return 2
     with session:
-        node = RobotNode(plant, session, wire, joint_names=Q1_JOINT_NAMES, rate_hz=scenario.rate_hz)
+        node = RobotNode(
+            plant,
+            session,
+            wire,
+            joint_names=Q1_JOINT_NAMES,
+            rate_hz=scenario.rate_hz,
+            lockstep=args.lockstep,
+        )
         print(
             f"ductbot robot: simulated robot ({scenario.name}) serving {wire.profile} keys "
             f"{wire.joint_states()} / {wire.commands()} at {scenario.rate_hz:g} Hz"

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import math
-import threading
 import time
 
 import numpy as np
@@ -32,6 +31,7 @@ from bridge.wire import (
 )
 
 STATE_TIMEOUT_S = 0.1
+POLL_S = 20e-6  # poll the channel this often while waiting (Linux sleeps ≥ ~60 µs)
 COMMAND_VALID_NS = 50_000_000
 
 
@@ -54,7 +54,6 @@ class ZenohRobot:
         self.names = tuple(model.limits.names)
         self.state_timeout_s = float(state_timeout_s)
         self.valid_ns = int(valid_ns)
-        self._cond = threading.Condition()
         self._joint = None  # latest JointStateSample
         self._joint_arrived = 0.0
         self._odom = None
@@ -79,35 +78,36 @@ class ZenohRobot:
             wire.commands(), congestion_control=zenoh.CongestionControl.DROP, express=True
         )
         self._subs = [
-            session.declare_subscriber(wire.joint_states(subscribe=True), self._on_joint),
-            session.declare_subscriber(wire.odom(subscribe=True), self._on_odom),
+            session.declare_subscriber(
+                wire.joint_states(subscribe=True), zenoh.handlers.FifoChannel(4096)
+            ),
+            session.declare_subscriber(wire.odom(subscribe=True), zenoh.handlers.FifoChannel(4096)),
             session.declare_subscriber(wire.telemetry(), self._on_link),
             session.liveliness().declare_subscriber(
                 wire.liveliness("robot"), self._on_alive, history=True
             ),
         ]
+        self._joint_sub, self._odom_sub = self._subs[0], self._subs[1]
         self._token = session.liveliness().declare_token(wire.liveliness(role))
 
     # ------------------------------------------------------------------------ callbacks
-    def _on_joint(self, sample) -> None:
-        try:
-            joint = decode_joint_state(sample.payload.to_bytes(), self.names)
-        except WireError:
-            self.malformed += 1
-            return
-        with self._cond:
+    def _poll(self) -> None:
+        """Take what has arrived (Zenoh fills the channels without the GIL; no callback
+        thread on the way in): the newest joint state and odometry win."""
+        while (sample := self._joint_sub.try_recv()) is not None:
+            try:
+                joint = decode_joint_state(sample.payload.to_bytes(), self.names)
+            except WireError:
+                self.malformed += 1
+                continue
             self._joint, self._joint_arrived = joint, time.monotonic()
             self.states += 1
-            self._cond.notify_all()
-
-    def _on_odom(self, sample) -> None:
-        try:
-            odom = decode_odometry(sample.payload.to_bytes())
-        except WireError:
-            self.malformed += 1
-            return
-        with self._cond:
-            self._odom, self._odom_arrived = odom, time.monotonic()
+        while (sample := self._odom_sub.try_recv()) is not None:
+            try:
+                self._odom = decode_odometry(sample.payload.to_bytes())
+                self._odom_arrived = time.monotonic()
+            except WireError:
+                self.malformed += 1
 
     def _on_link(self, sample) -> None:
         try:
@@ -120,10 +120,8 @@ class ZenohRobot:
 
         self.robot_alive = sample.kind == zenoh.SampleKind.PUT
         if not self.robot_alive:
-            with self._cond:
-                self._lose("the robot's liveliness token went away")
-                self._robot_gone = True
-                self._cond.notify_all()
+            self._lose("the robot's liveliness token went away")
+            self._robot_gone = True
 
     def _lose(self, reason: str) -> None:
         if self.link_state in ("up", "waiting"):
@@ -134,39 +132,39 @@ class ZenohRobot:
     # ------------------------------------------------------------------------ interface
     def wait_for_robot(self, timeout_s: float = 10.0) -> None:
         """Block until the first state arrives; LinkLostError if none within timeout_s."""
-        with self._cond:
-            if not self._cond.wait_for(lambda: self._joint is not None, timeout=timeout_s):
+        deadline = time.monotonic() + timeout_s
+        while self._joint is None:
+            self._poll()
+            if time.monotonic() > deadline:
                 raise LinkLostError(
                     f"no joint state on {self.wire.joint_states()} within {timeout_s:g} s"
                 )
-            self.link_state = "up"
+            time.sleep(0.001)
+        self.link_state = "up"
 
     def read_state(self) -> RobotState:
         """The next state (newer than the last one returned); LinkLostError if none arrives
         within the state timeout, or while the link is disarmed."""
-        with self._cond:
-            fresh = self._cond.wait_for(
-                lambda: (
-                    (self._joint is not None and self._joint.stamp_ns != self._returned_stamp)
-                    or self._robot_gone
-                ),
-                timeout=self.state_timeout_s,
-            )
+        deadline = time.monotonic() + self.state_timeout_s
+        while True:
+            self._poll()
             if self._robot_gone:
                 self._robot_gone = False
                 raise LinkLostError(self.lost_reason)
-            if not fresh:
+            if self._joint is not None and self._joint.stamp_ns != self._returned_stamp:
+                break
+            if time.monotonic() > deadline:
                 self._lose(f"no joint state for {self.state_timeout_s * 1e3:.0f} ms")
                 raise LinkLostError(self.lost_reason)
-            joint, odom = self._joint, self._odom
-            self._returned_stamp = joint.stamp_ns
-            if not self.armed:
-                self.link_state = "disarmed"
-                raise LinkLostError(
-                    f"states are back after: {self.lost_reason}; re-arm to command again"
-                )
-            odom_fresh = odom is not None and time.monotonic() - self._odom_arrived < 0.1
-            self.link_state = "up"
+            time.sleep(POLL_S)
+        joint, odom = self._joint, self._odom
+        self._returned_stamp = joint.stamp_ns
+        if not self.armed:
+            self.link_state = "disarmed"
+            raise LinkLostError(f"states are back after: {self.lost_reason}; re-arm to command")
+        # the robot publishes its odometry just before the joint state of the same stamp
+        odom_fresh = odom is not None and time.monotonic() - self._odom_arrived < 0.1
+        self.link_state = "up"
         if self._t0_stamp is None:
             self._t0_stamp = joint.stamp_ns
         t_s = (joint.stamp_ns - self._t0_stamp) * 1e-9
@@ -210,10 +208,9 @@ class ZenohRobot:
 
     def rearm(self) -> None:
         """The operator's go-ahead after a lost link: command again from the next state."""
-        with self._cond:
-            self.armed = True
-            if self.link_state in ("disarmed", "lost"):
-                self.link_state = "waiting"
+        self.armed = True
+        if self.link_state in ("disarmed", "lost"):
+            self.link_state = "waiting"
 
     def close(self) -> None:
         for sub in self._subs:

@@ -40,6 +40,7 @@ from bridge.wire import (
 )
 
 COMMAND_TIMEOUT_S = 0.05
+POLL_S = 20e-6  # poll the channel this often while waiting (Linux sleeps ≥ ~60 µs)
 
 
 @dataclass
@@ -100,20 +101,43 @@ class RobotNode:
         self.limits_Nm = np.asarray(robot.robot.limits.effort_Nm, dtype=float)
         self.counters = LinkCounters()
         self._lock = threading.Lock()
-        self._answered = threading.Condition(self._lock)
         self._command = None  # (tau, received_ns, state_stamp_ns, valid_until_ns)
         self._last_seq = 0
         self._last_stamp_ns = 0
+        # JointState stamps are the robot's own time of the state (a simulated robot: its sim
+        # time, from the node's start); commands are judged by when that state was published.
+        self._epoch_ns = time.monotonic_ns()
+        self._published: collections.OrderedDict[int, int] = collections.OrderedDict()
         self._gid = os.urandom(16)
         reliable = dict(congestion_control=zenoh.CongestionControl.DROP, express=True)
         self._pub_state = session.declare_publisher(wire.joint_states(), **reliable)
         self._pub_odom = session.declare_publisher(wire.odom(), **reliable)
         self._pub_link = session.declare_publisher(wire.telemetry())
-        self._sub = session.declare_subscriber(wire.commands(subscribe=True), self._on_command)
+        # Commands arrive in a FIFO channel that Zenoh fills without Python's GIL; the loop polls
+        # it (no callback thread, no hand-over between threads on the way in).
+        self._sub = session.declare_subscriber(
+            wire.commands(subscribe=True), zenoh.handlers.FifoChannel(4096)
+        )
         self._token = session.liveliness().declare_token(wire.liveliness("robot"))
         self._seq = 0
 
     # ------------------------------------------------------------------------ commands
+    def _idle(self, timeout_s: float) -> None:
+        """Until the next deadline: take commands as they arrive (a late answer is applied
+        next period if still valid; its round trip is timed when it arrives, not then)."""
+        end = time.perf_counter() + timeout_s
+        while True:
+            self._poll_commands()
+            remaining = end - time.perf_counter()
+            if remaining <= 0:
+                return
+            time.sleep(min(POLL_S, remaining))
+
+    def _poll_commands(self) -> None:
+        """Take every command that has arrived."""
+        while (sample := self._sub.try_recv()) is not None:
+            self._on_command(sample)
+
     def _on_command(self, sample) -> None:
         now = time.monotonic_ns()
         try:
@@ -129,15 +153,18 @@ class RobotNode:
             if command.seq <= self._last_seq:
                 c.out_of_order += 1
                 return
-            age_ns = now - command.state_stamp_ns
-            valid_until = command.state_stamp_ns + min(command.valid_ns, self.command_timeout_ns)
-            if command.state_stamp_ns > self._last_stamp_ns or age_ns < 0 or now > valid_until:
-                c.stale += 1  # answers a state this node never published, or too old
+            published_ns = self._published.get(command.state_stamp_ns)
+            if published_ns is None:
+                c.stale += 1  # answers a state this node never published, or long ago
+                return
+            age_ns = now - published_ns
+            valid_until = published_ns + min(command.valid_ns, self.command_timeout_ns)
+            if now > valid_until:
+                c.stale += 1
                 return
             self._last_seq = command.seq
             self._command = (command.tau_Nm, now, command.state_stamp_ns, valid_until)
             c.rtt_s.append(age_ns * 1e-9)
-            self._answered.notify_all()
 
     def _torque_now(self, now_ns: int) -> np.ndarray | None:
         command = self._command
@@ -151,7 +178,9 @@ class RobotNode:
     # ---------------------------------------------------------------------------- loop
     def _publish_state(self) -> int:
         state = self.robot.read_state()
-        stamp = time.monotonic_ns()
+        stamp = self._epoch_ns + round(state.t_s * 1e9)
+        if stamp <= self._last_stamp_ns:  # a robot standing still (brakes): time goes on
+            stamp = self._last_stamp_ns + 1
         applied = self.robot.applied_torque_Nm
         self._seq += 1
         attachment = None
@@ -160,14 +189,18 @@ class RobotNode:
         payload = encode_joint_state(stamp, self.names, state.q1, state.dq1, applied)
         with self._lock:
             self._last_stamp_ns = stamp
-        self._pub_state.put(payload, attachment=attachment)
-        if self.publish_odometry:
+            while len(self._published) > 200:
+                self._published.popitem(last=False)
+        if self.publish_odometry:  # first, so a controller has it with the joint state
             r, R = self.robot.robot.wheel_radius_m, self.robot.robot.wheel_separation_m
             v = r / 2 * (state.dq1[0] + state.dq1[1])
             omega = r / R * (state.dq1[1] - state.dq1[0])
             self._pub_odom.put(
                 encode_odometry(stamp, state.base_pose, (v, omega)), attachment=attachment
             )
+        self._pub_state.put(payload, attachment=attachment)
+        with self._lock:  # the round trip starts when the state has gone out
+            self._published[stamp] = time.monotonic_ns()
         self.counters.states_published += 1
         return stamp
 
@@ -181,13 +214,14 @@ class RobotNode:
             stamp = self._publish_state()
             wait_s = self.command_timeout_ns * 1e-9 if self.lockstep else self.answer_wait_s
             wait_until = time.monotonic_ns() + int(wait_s * 1e9)
-            with self._answered:  # wait briefly for the command answering this state
-                while not (self._command is not None and self._command[2] == stamp):
-                    remaining = (wait_until - time.monotonic_ns()) * 1e-9
-                    if remaining <= 0:
-                        break
-                    self._answered.wait(remaining)
-                tau = self._torque_now(time.monotonic_ns())
+            while True:  # wait briefly for the command answering this state
+                self._poll_commands()
+                if self._command is not None and self._command[2] == stamp:
+                    break
+                if time.monotonic_ns() >= wait_until:
+                    break
+                time.sleep(POLL_S)
+            tau = self._torque_now(time.monotonic_ns())
             if tau is None:
                 self.counters.zero_torque_periods += 1
                 tau = np.zeros(5)
@@ -209,7 +243,7 @@ class RobotNode:
                 self._pub_link.put(json.dumps(figures))
                 next_link = now + 0.1
             if not self.lockstep:
-                clock.wait()
+                clock.wait(idle=self._idle)  # keep taking commands: each timed on arrival
         self.robot.send_torque(np.zeros(5))
 
     def close(self) -> None:

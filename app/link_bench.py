@@ -1,0 +1,167 @@
+"""Link figures: ductbot's state → command round trip over Zenoh against a bare zenoh-python echo
+between two processes with the same configuration, measured in the same run.
+
+    python -m app.link_bench [--seconds 10]
+
+Bare echo: process B answers every ping on `bench/ping` with the same bytes on `bench/pong`;
+process A pings at 1 kHz and times each answer. ductbot: `ductbot robot --sim` in its own process
+and a `ZenohRobot` loop here answering each state with a command (no control law: the link
+only); the robot node measures each round trip from publishing the state to receiving the
+command that answers it, and reports it on its link topic.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _echo_server(endpoint: str, ready, stop) -> None:
+    import zenoh
+
+    from bridge.zenoh_session import make_config
+
+    with zenoh.open(make_config(listen=[endpoint], connect=[])) as session:
+        pub = session.declare_publisher("bench/pong", express=True)
+        session.declare_subscriber("bench/ping", lambda s: pub.put(s.payload.to_bytes()))
+        ready.set()
+        stop.wait()
+
+
+def bare_echo(seconds: float = 10.0, rate_hz: float = 1000.0) -> dict:
+    """Round trips [ms] of a bare zenoh-python echo between two processes."""
+    import zenoh
+
+    from bridge.zenoh_session import make_config
+
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    context = mp.get_context("spawn")
+    ready, stop = context.Event(), context.Event()
+    server = context.Process(target=_echo_server, args=(endpoint, ready, stop), daemon=True)
+    server.start()
+    ready.wait(30)
+    rtts = []
+    sent = {}
+    lock = threading.Lock()
+
+    def on_pong(sample):
+        now = time.perf_counter_ns()
+        seq = int.from_bytes(bytes(sample.payload.to_bytes())[:8], "little")
+        with lock:
+            start = sent.pop(seq, None)
+        if start is not None:
+            rtts.append((now - start) * 1e-6)
+
+    with zenoh.open(make_config(connect=[endpoint], listen=[])) as session:
+        session.declare_subscriber("bench/pong", on_pong)
+        pub = session.declare_publisher("bench/ping", express=True)
+        deadline = time.monotonic() + 10
+        while not pub.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.5)
+        period = 1.0 / rate_hz
+        next_t = time.perf_counter()
+        for seq in range(int(seconds * rate_hz)):
+            with lock:
+                sent[seq] = time.perf_counter_ns()
+            pub.put(seq.to_bytes(8, "little") + bytes(200))  # ≈ a JointState's size
+            next_t += period
+            while time.perf_counter() < next_t:
+                time.sleep(max(0.0, next_t - time.perf_counter() - 2e-4))
+        time.sleep(0.2)
+    stop.set()
+    server.join(5)
+    return _summary(rtts, int(seconds * rate_hz))
+
+
+def ductbot_round_trip(seconds: float = 10.0, profile: str = "ros2dds") -> dict:
+    """Round trips [ms] of state → command with `ductbot robot --sim` in its own process."""
+    from bridge.wire import Wire
+    from bridge.zenoh_client import ZenohRobot
+    from bridge.zenoh_session import make_config, open_session
+    from robot_description import DuctRobot
+
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    script = Path(sys.executable).with_name("ductbot")
+    command = [str(script)] if script.exists() else [sys.executable, "-m", "app.cli"]
+    robot = subprocess.Popen(
+        [
+            *command,
+            "robot",
+            "--sim",
+            "--listen",
+            endpoint,
+            "--profile",
+            profile,
+            "--duration",
+            str(seconds + 20),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        robot.stdout.readline()
+        with open_session(make_config(connect=[endpoint], listen=[])) as session:
+            link = ZenohRobot(session, Wire(profile), DuctRobot.load())
+            link.wait_for_robot(10)
+            answered = 0
+            started = time.monotonic()
+            while time.monotonic() - started < seconds:
+                link.read_state()
+                link.send_torque(np.zeros(5))
+                answered += 1
+            time.sleep(0.3)
+            figures = dict(link.robot_link)
+            link.close()
+    finally:
+        robot.terminate()
+        robot.wait(10)
+    return {
+        "median_ms": figures.get("rtt_ms_p50"),
+        "p99_ms": figures.get("rtt_ms_p99"),
+        "answered": answered,
+        "robot": figures,
+    }
+
+
+def _summary(rtts, sent: int) -> dict:
+    r = np.array(rtts)
+    return {
+        "median_ms": float(np.median(r)) if len(r) else None,
+        "p99_ms": float(np.percentile(r, 99)) if len(r) else None,
+        "answered": len(r),
+        "sent": sent,
+    }
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=10.0)
+    args = parser.parse_args(argv)
+    echo = bare_echo(args.seconds)
+    ours = ductbot_round_trip(args.seconds)
+    ratio = {
+        k: (ours[k] / echo[k]) if echo[k] and ours[k] else None for k in ("median_ms", "p99_ms")
+    }
+    print(json.dumps({"bare_echo": echo, "ductbot": ours, "ratio": ratio}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
