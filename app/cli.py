@@ -66,6 +66,13 @@ def _add_serve(sub) -> None:
         default="process",
         help="run the control loop in its own process (default) or a thread",
     )
+    p.add_argument(
+        "--robot",
+        choices=("sim", "zenoh"),
+        default="sim",
+        help="sim: the simulated plant in-process (default); zenoh: a robot serving the wire",
+    )
+    _add_link(p)
 
 
 def _add_headless(sub) -> None:
@@ -179,12 +186,25 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "serve":
         from app.console import serve
 
+        link = None
+        if args.robot == "zenoh":
+            from app.runner import LinkSpec
+
+            link = LinkSpec(
+                profile=args.profile,
+                namespace=args.namespace,
+                domain=args.domain,
+                connect=tuple(args.connect or ()),
+                listen=tuple(args.listen or ()),
+                config_file=args.zenoh_config,
+            )
         return serve(
             host=args.host,
             port=args.port,
             layout_path=args.layout,
             scenario_name=args.scenario,
             loop_mode=args.loop,
+            link=link,
         )
     if args.command == "robot":
         from app.robot_node import main as robot_main

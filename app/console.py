@@ -87,10 +87,12 @@ class Console:
         *,
         loop_mode: str = "process",
         record_dir: Path = Path("runs/recordings"),
+        link=None,
     ):
         self.server, self.scenario, self.duct = server, scenario, duct
         self.robot = DuctRobot.load()
-        self.runner = make_runner(scenario, loop_mode)
+        self.link = link  # app.runner.LinkSpec: the robot over Zenoh; None: simulated here
+        self.runner = make_runner(scenario, loop_mode, link=link)
         self.record_dir = record_dir
         self._gui_lock = threading.Lock()  # slider writes made by the console itself
         self._writing_sliders = False
@@ -188,6 +190,12 @@ class Console:
         self.pause_button.on_click(lambda _: self.runner.pause())
         self.estop_button.on_click(lambda _: self.runner.estop())
         self.reset_button.on_click(lambda _: self.reset())
+        if self.link is not None:
+            with gui.add_folder("Link"):
+                self.rearm_button = gui.add_button(
+                    "Re-arm link", hint="after a lost link: command the robot again"
+                )
+            self.rearm_button.on_click(lambda _: self.runner.rearm())
 
         with gui.add_folder("Controller"):
             self.controller = gui.add_dropdown(
@@ -454,6 +462,21 @@ class Console:
             f" (RMS {1e3 * snapshot.brush_rms_error_m:.1f}, max "
             f"{1e3 * snapshot.brush_max_error_m:.1f} mm since it started)"
         )
+        if snapshot.link is not None:
+            link, robot = snapshot.link, snapshot.link.get("robot", {})
+
+            def ms(value):
+                return f"{value:.2f}" if isinstance(value, int | float) else "–"
+
+            lines.append(
+                f"link **{link['link_state']}** (last state {ms(1e3 * link['last_state_age_s'])}"
+                f" ms ago) · round trip p50 {ms(robot.get('rtt_ms_p50'))} / "
+                f"p99 {ms(robot.get('rtt_ms_p99'))} ms · robot: stale {robot.get('stale', '–')}, "
+                f"out of order {robot.get('out_of_order', '–')}, malformed "
+                f"{robot.get('malformed', '–')}, zero-torque periods "
+                f"{robot.get('zero_torque_periods', '–')} · here: malformed states "
+                f"{link['malformed_states']}"
+            )
         if snapshot.saturated.any():
             names = [Q1_JOINT_NAMES[j] for j in np.flatnonzero(snapshot.saturated)]
             lines.append(f"⚠ torque saturated: {', '.join(names)}")
@@ -497,6 +520,7 @@ def serve(
     layout_path: str | None,
     scenario_name: str = "paper",
     loop_mode: str = "process",
+    link=None,
 ) -> int:
     try:
         layout = load_layout(layout_path) if layout_path else default_layout()
@@ -508,7 +532,7 @@ def serve(
 
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM cleans up like Ctrl-C
     server = viser.ViserServer(host=host, port=port, label="ductbot", verbose=False)
-    console = Console(server, scenario, DuctScene.build(layout), loop_mode=loop_mode)
+    console = Console(server, scenario, DuctScene.build(layout), loop_mode=loop_mode, link=link)
     print(f"ductbot console: http://{host}:{server.get_port()}  (Ctrl-C to stop)", flush=True)
     try:
         while True:

@@ -38,7 +38,7 @@ from app.loop import ControlLoop, advance_desired_pose, tick_signals
 from app.scenario import Scenario
 from bridge.clock import FixedRateClock, Timing
 from bridge.disturbance import NoDisturbance, PaperDisturbance
-from bridge.interface import PlantDivergedError, RobotState
+from bridge.interface import LinkLostError, PlantDivergedError, RobotState
 from bridge.sim_plant import SimulatedPlant
 from controller.gains import Gains
 from controller.law import AdaptiveRobustController, ControllerState
@@ -53,6 +53,7 @@ HISTORY_RATE_HZ = 100.0  # plot samples per second kept in the history
 STATUS_PERIOD_S = 0.02  # ProcessRunner: status messages up the pipe at 50 Hz
 CONTROLLERS = ("arc", "baseline")
 LOOP_RT_PRIORITY = 20  # SCHED_FIFO priority of the loop process, where the OS allows it
+REMOTE_BLEND_S = 2.0  # a remote robot's Reset blends from where it is into the reference
 PATH_BLEND_S = 1.0  # a new path is blended in over this time (no torque jump)
 MAX_NETWORK_PARTS = 3  # networks stacked at most (old paths' centres that are still active)
 SPIN_S = 0.3e-3  # ProcessRunner: spin the last 0.3 ms before each deadline (its own core)
@@ -84,6 +85,7 @@ class Snapshot:
     brush_rms_error_m: float = 0.0  # since the reference last changed (after its first second)
     brush_max_error_m: float = 0.0
     ref_dq1d: np.ndarray = None  # (5,) the reference's rates now (teleop: zero = stopped)
+    link: dict | None = None  # remote robot: link state, round trip, drops (None in-process)
 
 
 def teleop_limits(robot: DuctRobot) -> TeleopLimits:
@@ -98,11 +100,47 @@ def teleop_limits(robot: DuctRobot) -> TeleopLimits:
     )
 
 
-class LoopCore:
-    """One control period at a time, and the commands between periods. Not thread-safe."""
+@dataclass(frozen=True)
+class LinkSpec:
+    """Where the loop finds a robot over Zenoh (`ductbot serve --robot zenoh`); picklable, so
+    the loop process opens its own session."""
 
-    def __init__(self, scenario: Scenario, *, history_s: float = 10.0):
+    profile: str = "ros2dds"
+    namespace: str = ""
+    domain: int = 0
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    config_file: str | None = None
+
+    def open(self, nominal: DuctRobot):
+        from bridge.wire import Wire
+        from bridge.zenoh_client import ZenohRobot
+        from bridge.zenoh_session import DEFAULT_ENDPOINT, make_config, open_session
+
+        config = make_config(
+            listen=list(self.listen),
+            connect=list(self.connect) or ([] if self.listen else [DEFAULT_ENDPOINT]),
+            config_file=self.config_file,
+        )
+        session = open_session(config)
+        robot = ZenohRobot(session, Wire(self.profile, self.namespace, self.domain), nominal)
+        robot.wait_for_robot(timeout_s=30.0)
+        return session, robot
+
+
+class LoopCore:
+    """One control period at a time, and the commands between periods. Not thread-safe.
+
+    With a `link`, the robot is remote: its states pace the loop (no fixed-rate clock here),
+    Reset restarts the controller and the reference but not the robot, payload and d(t) are
+    the robot's business, and a lost link stops the loop until Re-arm."""
+
+    def __init__(
+        self, scenario: Scenario, *, history_s: float = 10.0, link: LinkSpec | None = None
+    ):
         self.scenario = scenario
+        self.link = link
+        self._remote = None
         self.dt_s = 1.0 / scenario.rate_hz
         self._nominal = DuctRobot.load()
         self._controllers = {
@@ -125,6 +163,12 @@ class LoopCore:
 
     def _reset_plant(self) -> None:
         s = self.scenario
+        if self.link is not None:
+            if self._remote is None:
+                self._session, self._remote = self.link.open(self._nominal)
+            self.plant = self._remote
+            self._finish_reset()
+            return
         robot = DuctRobot.load(payload_kg=self.payload_kg, mass_scale=s.mass_scale)
         self.plant = SimulatedPlant(
             robot,
@@ -135,9 +179,19 @@ class LoopCore:
             seed=s.seed,
             initial_state=initial_state(s),
         )
+        self._finish_reset()
+
+    def _finish_reset(self) -> None:
+        s = self.scenario
         self._controllers = dict(self._base_controllers)
+        reference = s.reference
+        if self._remote is not None:  # the robot is where it is: blend from there, t from 0
+            self._remote.restart_clock()
+            state = self._remote.true_state()
+            here = ReferenceSample(state.q1.copy(), np.zeros(5), np.zeros(5))
+            reference = BlendedReference(s.reference, 0.0, here, blend_s=REMOTE_BLEND_S)
         self.loop = ControlLoop(
-            self.plant, self._controllers[self.controller], self.gains, s.reference
+            self.plant, self._controllers[self.controller], self.gains, reference
         )
         self.running = False
         self.estopped = False
@@ -258,12 +312,18 @@ class LoopCore:
             self.loop = ControlLoop(
                 self.plant, self._controllers[self.controller], self.gains, self.scenario.reference
             )
+        elif name in ("disturbance", "payload") and self._remote is not None:
+            self.error = f"{name}: set on the robot's side (`ductbot robot --scenario …`)"
         elif name == "disturbance":
             self.disturbance_on = bool(args[0])
             self.plant.disturbance = self._disturbance_model()
         elif name == "payload":
             self.plant.set_payload(args[0])
             self.payload_kg = float(args[0])
+        elif name == "rearm":
+            if self._remote is not None:
+                self._remote.rearm()
+                self.error = ""
         elif name == "reset_weights":
             self.loop.reset_weights()
         elif name == "path":
@@ -291,21 +351,28 @@ class LoopCore:
     def tick(self) -> None:
         """One control period, if running."""
         if not self.running:
+            if self._remote is not None:
+                self._remote.idle()
             return
         plant = self.plant
+        remote = self._remote is not None
         try:
-            tick = self.loop.tick(self.sim_t_s)
+            tick = self.loop.tick(None if remote else self.sim_t_s)
             self.last = tick
             self._advance_desired_pose(tick.ref)
             if self._recorder is not None:
                 self._record(tick)
             plant.step(self.dt_s)
+        except LinkLostError as error:  # commanding has stopped; the robot zeroes its torque
+            self.running = False
+            self.error = f"link lost: {error} — press Re-arm when the robot is back"
+            return
         except Exception as error:  # diverged plant or a bug: never leave torque applied
             kind = "diverged" if isinstance(error, PlantDivergedError) else "loop stopped"
             self.error = f"{kind}: {type(error).__name__}: {error}"
             self.command("estop")
             return
-        self.sim_t_s += self.dt_s
+        self.sim_t_s = tick.t_s + self.dt_s if remote else self.sim_t_s + self.dt_s
         self.ticks += 1
         if self.ticks % self._history_every == 0:
             out = tick.output
@@ -380,6 +447,7 @@ class LoopCore:
             ),
             brush_max_error_m=self._brush_max,
             ref_dq1d=(last.ref.dq1d.copy() if last else np.zeros(5)),
+            link=self._remote.link_figures() if self._remote is not None else None,
         )
 
 
@@ -470,6 +538,10 @@ class _RunnerApi:
     def jog_stop(self) -> None:
         self._send("jog_stop")
 
+    def rearm(self) -> None:
+        """After a lost link: command the remote robot again from its next state."""
+        self._send("rearm")
+
     def set_recording(self, path) -> None:
         """Write the headless MCAP log to `path` from now on; None stops."""
         self._send("record", str(path) if path else None)
@@ -478,9 +550,11 @@ class _RunnerApi:
 class ThreadRunner(_RunnerApi):
     """`LoopCore` in a background thread of this process."""
 
-    def __init__(self, scenario: Scenario, *, history_s: float = 10.0):
+    def __init__(
+        self, scenario: Scenario, *, history_s: float = 10.0, link: LinkSpec | None = None
+    ):
         super().__init__(scenario)
-        self._core = LoopCore(scenario, history_s=history_s)
+        self._core = LoopCore(scenario, history_s=history_s, link=link)
         self._lock = threading.Lock()
         self._clock = FixedRateClock(self._core.dt_s)
         self._stop = threading.Event()
@@ -535,13 +609,13 @@ def _raise_priority() -> str:
         return "normal"
 
 
-def _process_main(scenario: Scenario, history_s: float, commands, status) -> None:
+def _process_main(scenario: Scenario, history_s: float, commands, status, link=None) -> None:
     """The child process: run the loop, poll commands each period, report at 50 Hz."""
     import gc
     import select
 
     priority = _raise_priority()
-    core = LoopCore(scenario, history_s=history_s)
+    core = LoopCore(scenario, history_s=history_s, link=link)
     # Real-time scheduling wakes the loop on time; without it, spin the last stretch.
     clock = FixedRateClock(core.dt_s, spin_s=0.0 if priority.startswith("SCHED_FIFO") else SPIN_S)
     gc.freeze()  # the loop's objects are long-lived; keep the collector's pauses short
@@ -587,7 +661,10 @@ def _process_main(scenario: Scenario, history_s: float, commands, status) -> Non
                 except (BrokenPipeError, OSError):
                     return
                 next_status = now + STATUS_PERIOD_S
-            clock.wait(idle=handle)
+            if core.link is None:
+                clock.wait(idle=handle)
+            elif not core.running:  # a remote robot's states pace the loop while it runs
+                handle(0.001)
     finally:
         core.command("estop")
         core.close()
@@ -596,7 +673,9 @@ def _process_main(scenario: Scenario, history_s: float, commands, status) -> Non
 class ProcessRunner(_RunnerApi):
     """`LoopCore` in a child process; commands and status over pipes."""
 
-    def __init__(self, scenario: Scenario, *, history_s: float = 10.0):
+    def __init__(
+        self, scenario: Scenario, *, history_s: float = 10.0, link: LinkSpec | None = None
+    ):
         super().__init__(scenario)
         context = mp.get_context("spawn")
         child_commands, self._commands = context.Pipe(duplex=False)  # (receive end, send end)
@@ -604,7 +683,7 @@ class ProcessRunner(_RunnerApi):
         self._process = context.Process(
             target=_process_main,
             name="ductbot-loop",
-            args=(scenario, history_s, child_commands, child_status),
+            args=(scenario, history_s, child_commands, child_status, link),
             daemon=True,
         )
         self._process.start()

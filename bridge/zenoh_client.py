@@ -74,6 +74,7 @@ class ZenohRobot:
         self._seq = 0
         self._gid = bytes(16)
         self.applied_torque_Nm = np.zeros(5)
+        self._last_state: RobotState | None = None
         self._pub = session.declare_publisher(
             wire.commands(), congestion_control=zenoh.CongestionControl.DROP, express=True
         )
@@ -172,7 +173,38 @@ class ZenohRobot:
             pose = odom.pose
         else:
             pose = self._integrate_wheels(joint)
-        return RobotState(t_s, pose, joint.position, joint.velocity)
+        self._last_state = RobotState(t_s, pose, joint.position, joint.velocity)
+        return self._last_state
+
+    def restart_clock(self) -> None:
+        """The next state's t_s is 0 (a Reset of the loop; the robot itself runs on)."""
+        self._t0_stamp = None
+
+    def true_state(self) -> RobotState:
+        """The last state read (what the console shows); the robot's, as it reported it."""
+        if self._last_state is None:
+            return RobotState(0.0, np.zeros(3), np.zeros(5), np.zeros(5))
+        return self._last_state
+
+    def step(self, dt_s: float) -> None:
+        """Nothing to do: a remote robot runs by itself (the loop is paced by its states)."""
+
+    def idle(self) -> None:
+        """While the loop is not running: keep draining the channels (so the figures say
+        whether states arrive), without changing the link state."""
+        self._poll()
+
+    def link_figures(self) -> dict:
+        age = time.monotonic() - self._joint_arrived if self._joint is not None else math.inf
+        return {
+            "link_state": self.link_state,
+            "last_state_age_s": age,
+            "lost_reason": self.lost_reason,
+            "states_received": self.states,
+            "malformed_states": self.malformed,
+            "robot_alive": self.robot_alive,
+            "robot": dict(self.robot_link),
+        }
 
     def _integrate_wheels(self, joint) -> np.ndarray:
         """Wheel odometry (eq. 4), heading first, from the wheel rates between two states."""

@@ -48,8 +48,8 @@ def ductbot() -> list[str]:
 class RobotProcess:
     """`ductbot robot --sim` listening on a free loopback port."""
 
-    def __init__(self, *args: str, duration_s: float = 60.0):
-        self.port = free_port()
+    def __init__(self, *args: str, duration_s: float = 60.0, port: int | None = None):
+        self.port = port or free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.proc = subprocess.Popen(
             [
@@ -336,3 +336,37 @@ def test_the_paper_scenario_over_zenoh_stays_within_1_2x_the_in_process_error(
     print("over Zenoh / in-process RMS:", np.round(ratio, 3).tolist(), remote["link"])
     assert np.all(ratio <= 1.2), ratio
     assert remote["link"]["robot"]["stale"] == 0
+
+
+def test_the_console_loop_drives_the_robot_over_zenoh_and_re_arms_after_a_lost_link(
+    robot_process,
+):
+    """`ductbot serve --robot zenoh`'s loop (the same ProcessRunner the console uses)."""
+    from app.runner import LinkSpec, make_runner
+    from app.scenario import load_scenario
+
+    robot = robot_process()
+    runner = make_runner(
+        load_scenario("paper"), "process", link=LinkSpec(connect=(robot.endpoint,))
+    )
+    try:
+        runner.start()
+        moving = runner.wait_for(lambda s: s.sim_t_s > 1.0, timeout=30)
+        assert moving.link["link_state"] == "up" and moving.running
+        assert np.max(np.abs(moving.e)) < 0.05  # tracking, from a blend out of where it stood
+        robot.proc.kill()
+        lost = runner.wait_for(lambda s: not s.running, timeout=5)
+        assert "link lost" in lost.error and lost.link["link_state"] in ("lost", "disarmed")
+        robot.proc.wait(5)
+        time.sleep(0.5)
+        robot_process(port=robot.port)  # the robot comes back on the same endpoint
+        runner.wait_for(lambda s: s.link["last_state_age_s"] < 0.1, timeout=20)
+        assert not runner.snapshot().running  # it does not restart by itself
+        runner.rearm()
+        runner.reset()  # controller and reference restart from where the robot is
+        runner.start()
+        again = runner.wait_for(lambda s: s.running and s.sim_t_s > 0.5, timeout=20)
+        assert again.link["link_state"] == "up" and again.error == ""
+        assert np.max(np.abs(again.e)) < 0.05
+    finally:
+        runner.close()
