@@ -1,7 +1,7 @@
 """Link figures: ductbot's state → command round trip over Zenoh against a bare zenoh-python echo
 between two processes with the same configuration, measured in the same run.
 
-    python -m app.link_bench [--seconds 10]
+    python -m app.link_bench [--seconds 4] [--rounds 3]
 
 Bare echo: process B answers every ping on `bench/ping` with the same bytes on `bench/pong`;
 process A pings at 1 kHz and times each answer. ductbot: `ductbot robot --sim` in its own process
@@ -150,16 +150,32 @@ def _summary(rtts, sent: int) -> dict:
     }
 
 
+def compare(seconds: float = 4.0, rounds: int = 3) -> dict:
+    """Alternate bare-echo and ductbot rounds (this machine's load drifts within seconds); the
+    figures are the medians over the rounds of each round's median and p99."""
+    echo_rounds, ours_rounds = [], []
+    for _ in range(rounds):
+        echo_rounds.append(bare_echo(seconds))
+        ours_rounds.append(ductbot_round_trip(seconds))
+    result = {"rounds": rounds, "seconds_per_round": seconds}
+    for name, runs in (("bare_echo", echo_rounds), ("ductbot", ours_rounds)):
+        result[name] = {
+            key: float(np.median([r[key] for r in runs if r[key] is not None]))
+            for key in ("median_ms", "p99_ms")
+        }
+        result[name]["per_round"] = [{k: r[k] for k in ("median_ms", "p99_ms")} for r in runs]
+    result["ratio"] = {
+        key: result["ductbot"][key] / result["bare_echo"][key] for key in ("median_ms", "p99_ms")
+    }
+    return result
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--seconds", type=float, default=4.0, help="per round")
+    parser.add_argument("--rounds", type=int, default=3)
     args = parser.parse_args(argv)
-    echo = bare_echo(args.seconds)
-    ours = ductbot_round_trip(args.seconds)
-    ratio = {
-        k: (ours[k] / echo[k]) if echo[k] and ours[k] else None for k in ("median_ms", "p99_ms")
-    }
-    print(json.dumps({"bare_echo": echo, "ductbot": ours, "ratio": ratio}, indent=1))
+    print(json.dumps(compare(args.seconds, args.rounds), indent=1))
     return 0
 
 
