@@ -93,6 +93,12 @@ class Console:
         self.robot = DuctRobot.load()
         self.link = link  # app.runner.LinkSpec: the robot over Zenoh; None: simulated here
         self.runner = make_runner(scenario, loop_mode, link=link)
+        self._zenoh = self._console_token = None
+        if link is not None:  # the console's own liveliness token (the loop declares its own)
+            self._zenoh = link.session(listen=False)
+            self._console_token = self._zenoh.liveliness().declare_token(
+                link.wire().liveliness("console")
+            )
         self.record_dir = record_dir
         self._gui_lock = threading.Lock()  # slider writes made by the console itself
         self._writing_sliders = False
@@ -511,6 +517,9 @@ class Console:
         self._stop.set()
         self._display.join(timeout=2.0)
         self.runner.close()
+        if self._zenoh is not None:
+            self._console_token.undeclare()
+            self._zenoh.close()
 
 
 def serve(

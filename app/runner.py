@@ -112,18 +112,28 @@ class LinkSpec:
     listen: tuple[str, ...] = ()
     config_file: str | None = None
 
-    def open(self, nominal: DuctRobot):
+    def wire(self):
         from bridge.wire import Wire
-        from bridge.zenoh_client import ZenohRobot
+
+        return Wire(self.profile, self.namespace, self.domain)
+
+    def session(self, *, listen: bool = True):
+        """A Zenoh session to the robot (listen=False: connect only, for a second session)."""
         from bridge.zenoh_session import DEFAULT_ENDPOINT, make_config, open_session
 
+        connect = list(self.connect) or ([] if self.listen else [DEFAULT_ENDPOINT])
         config = make_config(
-            listen=list(self.listen),
-            connect=list(self.connect) or ([] if self.listen else [DEFAULT_ENDPOINT]),
+            listen=list(self.listen) if listen else [],
+            connect=connect or [e for e in self.listen],
             config_file=self.config_file,
         )
-        session = open_session(config)
-        robot = ZenohRobot(session, Wire(self.profile, self.namespace, self.domain), nominal)
+        return open_session(config)
+
+    def open(self, nominal: DuctRobot):
+        from bridge.zenoh_client import ZenohRobot
+
+        session = self.session()
+        robot = ZenohRobot(session, self.wire(), nominal)
         robot.wait_for_robot(timeout_s=30.0)
         return session, robot
 

@@ -119,6 +119,10 @@ class RobotNode:
             wire.commands(subscribe=True), zenoh.handlers.FifoChannel(4096)
         )
         self._token = session.liveliness().declare_token(wire.liveliness("robot"))
+        self.peers_alive: set[str] = set()  # controller, console: their liveliness tokens
+        self._peers = session.liveliness().declare_subscriber(
+            wire.liveliness("*"), self._on_peer, history=True
+        )
         self._seq = 0
 
     # ------------------------------------------------------------------------ commands
@@ -132,6 +136,18 @@ class RobotNode:
             if remaining <= 0:
                 return
             time.sleep(min(POLL_S, remaining))
+
+    def _on_peer(self, sample) -> None:
+        import zenoh
+
+        role = str(sample.key_expr).rsplit("/", 1)[-1]
+        if role == "robot":
+            return
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.peers_alive.add(role)
+            else:
+                self.peers_alive.discard(role)
 
     def _poll_commands(self) -> None:
         """Take every command that has arrived."""
@@ -240,6 +256,7 @@ class RobotNode:
             if now >= next_link:
                 with self._lock:
                     figures = self.counters.to_dict()
+                    figures["peers_alive"] = sorted(self.peers_alive)
                 self._pub_link.put(json.dumps(figures))
                 next_link = now + 0.1
             if not self.lockstep:
@@ -247,5 +264,6 @@ class RobotNode:
         self.robot.send_torque(np.zeros(5))
 
     def close(self) -> None:
+        self._peers.undeclare()
         self._token.undeclare()
         self._sub.undeclare()

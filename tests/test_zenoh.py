@@ -370,3 +370,48 @@ def test_the_console_loop_drives_the_robot_over_zenoh_and_re_arms_after_a_lost_l
         assert np.max(np.abs(again.e)) < 0.05
     finally:
         runner.close()
+
+
+def test_robot_controller_and_console_declare_liveliness_tokens(robot_process):
+    import viser
+
+    from app.console import Console
+    from app.runner import LinkSpec
+    from app.scenario import load_scenario
+    from robot_description.duct import DuctScene, default_layout
+
+    robot = robot_process()
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    console = Console(
+        server,
+        load_scenario("paper"),
+        DuctScene.build(default_layout()),
+        link=LinkSpec(connect=(robot.endpoint,)),
+    )
+    closed = False
+    try:
+        # peers connect to the robot's endpoint (no routing between peers): the robot node sees
+        # every token and reports them; this session sees the robot's own token
+        link = {}
+        with session_to(robot.endpoint) as session:
+            sub = session.declare_subscriber(
+                "ductbot/link", lambda s: link.update(json.loads(s.payload.to_string()))
+            )
+            deadline = time.monotonic() + 15
+            while link.get("peers_alive") != ["console", "controller"]:
+                assert time.monotonic() < deadline, link.get("peers_alive")
+                time.sleep(0.1)
+            replies = session.liveliness().get("ductbot/alive/*")
+            seen = {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok}
+            assert "robot" in seen
+            console.close()  # its tokens go: the robot sees both leave
+            closed = True
+            deadline = time.monotonic() + 10
+            while link.get("peers_alive"):
+                assert time.monotonic() < deadline, link.get("peers_alive")
+                time.sleep(0.1)
+            sub.undeclare()
+    finally:
+        if not closed:
+            console.close()
+        server.stop()
