@@ -13,6 +13,7 @@ Figures so far (issue #2; issue #7 adds the closed loop, the live loop, the link
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import json
 import os
@@ -153,6 +154,148 @@ def measure(quick: bool) -> list[Figure]:
     return figures
 
 
+def _goal(figure: Figure, met: bool, goal: str) -> Figure:
+    figure.goal, figure.met = goal, bool(met)
+    return figure
+
+
+def measure_headless(quick: bool) -> list[Figure]:
+    """1. The paper scenario at 1 kHz on one core: real-time factor; one closed-loop step
+    (controller + plant) against a bare Pinocchio RK4 plant step timed in this process."""
+    from app.headless import simulate
+    from app.scenario import load_scenario
+
+    scenario = load_scenario("paper")
+    seconds = 5.0 if quick else 20.0
+    scenario = dataclasses.replace(scenario, duration_s=seconds)
+    bare_us = time_per_call_us(
+        bare_rk4_step(DuctRobot.load(), scenario.plant_substeps, 1e-3), 500 if quick else 2000
+    )
+    run = simulate(scenario)
+    step_us = run.wall_s / len(run.t) * 1e6
+    factor = seconds / run.wall_s
+    return [
+        _goal(
+            Figure(f"headless paper scenario, {seconds:g} s at 1 kHz", factor, "× real time"),
+            factor >= 50,
+            "≥ 50×",
+        ),
+        _goal(
+            Figure(
+                "closed-loop step (controller + plant)", step_us, "µs", bare_us, step_us / bare_us
+            ),
+            step_us / bare_us <= 2,
+            "≤ 2× bare RK4 step",
+        ),
+    ]
+
+
+def measure_live(quick: bool, soak_s: float) -> list[Figure]:
+    """2, 4, 5. The console's loop with two Chromium clients, plots in the browser, memory."""
+    from app.bench_live import idle_loop, live_loop
+
+    seconds = 8.0 if quick else 60.0
+    idle = idle_loop(min(seconds, 10.0))
+    live = live_loop(seconds, clients=2, soak_s=soak_s)
+    if "error" in live:
+        return [Figure(f"live loop: {live['error']}", float("nan"), "")]
+    p99_goal = max(0.3, 1.5 * idle["p99_ms"])
+    figures = [
+        Figure(
+            f"live loop p50 period error ({seconds:g} s, 2 Chromium)",
+            live["p50_ms"],
+            "ms",
+            idle["p50_ms"],
+            live["p50_ms"] / max(idle["p50_ms"], 1e-9),
+        ),
+        _goal(
+            Figure(
+                "live loop p99 period error",
+                live["p99_ms"],
+                "ms",
+                idle["p99_ms"],
+                live["p99_ms"] / max(idle["p99_ms"], 1e-9),
+            ),
+            live["p99_ms"] <= p99_goal,
+            f"≤ {p99_goal:.2f} ms",
+        ),
+        _goal(
+            Figure(
+                "live loop missed periods",
+                100 * live["missed_fraction"],
+                "%",
+                100 * idle["missed_fraction"],
+            ),
+            live["missed_fraction"] <= 0.001,
+            "≤ 0.1 %",
+        ),
+        _goal(
+            Figure("console GUI-side CPU share", 100 * live["gui_cpu_share"], "% of a core"),
+            live["gui_cpu_share"] <= 0.5,
+            "≤ 50 %",
+        ),
+        _goal(
+            Figure(
+                "plot updates applied in the browser (slowest plot)",
+                live["plot_updates_per_s"],
+                "Hz",
+                20.0,
+                live["plot_updates_per_s"] / 20.0,
+            ),
+            live["plot_updates_per_s"] >= 20,
+            "≥ 20 Hz",
+        ),
+    ]
+    if soak_s > 0:
+        growth = live["rss_after_mb"] - live["rss_before_mb"]
+        figures.append(
+            _goal(
+                Figure(
+                    f"console RSS growth over a {soak_s:g} s soak",
+                    growth,
+                    "MB",
+                    live["rss_before_mb"],
+                ),
+                growth <= 10 * soak_s / 600,
+                f"≤ {10 * soak_s / 600:.1f} MB",
+            )
+        )
+    return figures
+
+
+def measure_link(quick: bool) -> list[Figure]:
+    """3. State → command round trip over Zenoh with `ductbot robot --sim`, against a bare
+    zenoh-python echo between two processes with the same configuration (alternating rounds)."""
+    from app.link_bench import compare
+
+    result = compare(seconds=2.0 if quick else 5.0, rounds=2 if quick else 3)
+    ours, echo = result["ductbot"], result["bare_echo"]
+    return [
+        _goal(
+            Figure(
+                "link round trip, median",
+                ours["median_ms"],
+                "ms",
+                echo["median_ms"],
+                result["ratio"]["median_ms"],
+            ),
+            result["ratio"]["median_ms"] <= 1.5,
+            "≤ 1.5× bare echo",
+        ),
+        _goal(
+            Figure(
+                "link round trip, p99",
+                ours["p99_ms"],
+                "ms",
+                echo["p99_ms"],
+                result["ratio"]["p99_ms"],
+            ),
+            result["ratio"]["p99_ms"] <= 1.5,
+            "≤ 1.5× bare echo",
+        ),
+    ]
+
+
 def machine() -> dict[str, object]:
     return {
         "node": platform.node(),
@@ -187,9 +330,12 @@ def format_table(figures: list[Figure]) -> str:
     )
 
 
-def run_bench(*, quick: bool, json_path: str | None) -> int:
+def run_bench(*, quick: bool, json_path: str | None, soak_s: float = 0.0) -> int:
     started = time.perf_counter()
     figures = measure(quick)
+    figures += measure_headless(quick)
+    figures += measure_link(quick)
+    figures += measure_live(quick, soak_s)
     print(format_table(figures))
     print(f"\n({'quick' if quick else 'full'} bench, {time.perf_counter() - started:.1f} s)")
     if json_path:

@@ -131,6 +131,16 @@ def _add_bench(sub) -> None:
     p = sub.add_parser("bench", help="measure performance figures against bare baselines")
     p.add_argument("--quick", action="store_true", help="short run (under 2 minutes)")
     p.add_argument("--json", dest="json_path", default=None, help="also write the figures here")
+    p.add_argument(
+        "--soak",
+        type=float,
+        nargs="?",
+        const=600.0,
+        default=0.0,
+        metavar="SECONDS",
+        help="also run the console this long and report its RSS growth (default off; 600 s "
+        "when given without a value)",
+    )
 
 
 def _add_describe(sub) -> None:
@@ -213,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "bench":
         from app.bench import run_bench
 
-        return run_bench(quick=args.quick, json_path=args.json_path)
+        return run_bench(quick=args.quick, json_path=args.json_path, soak_s=args.soak)
     if args.command == "describe":
         from app.describe import describe
 

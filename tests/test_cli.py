@@ -10,6 +10,7 @@ import sys
 import urllib.request
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -69,10 +70,23 @@ def test_bench_quick_writes_the_figures(tmp_path):
     report = json.loads(out.read_text())
     assert set(report) == {"figures", "machine", "date"}
     names = [f["name"] for f in report["figures"]]
-    assert any(name.startswith("plant step") for name in names)
+    for family in (
+        "plant step",
+        "headless paper scenario",
+        "closed-loop step",
+        "link round trip, median",
+        "link round trip, p99",
+        "live loop p99 period error",
+        "live loop missed periods",
+        "console GUI-side CPU share",
+        "plot updates applied in the browser",
+    ):
+        assert any(name.startswith(family) for name in names), (family, names)
     for figure in report["figures"]:
         assert set(figure) == {"name", "value", "unit", "baseline", "ratio", "goal", "met"}
-        assert figure["value"] > 0
+        assert np.isfinite(figure["value"]) and figure["value"] >= 0, figure
+        if figure["goal"] is not None:
+            assert isinstance(figure["met"], bool)  # printed, never asserted
 
 
 def test_serve_binds_loopback_and_serves_the_console():

@@ -1,0 +1,155 @@
+"""`ductbot bench`'s live figures: the console's loop with headless Chromium clients connected,
+plot updates seen in the browser, the console's CPU share and memory, each against a baseline
+measured in the same run.
+
+- idle loop: a bare 1 kHz sleep loop (`FixedRateClock`, nothing else) — the machine's floor for
+  the period error;
+- live loop: the console (`ductbot serve`'s `Console`, loop in its own process) with N Chromium
+  pages open, loop running: p50 / p99 period error and missed periods over the window;
+- browser: in one page, an init script polls every 5 ms the uPlot charts that viser's client
+  exposes (`window.__viserTestpoints.uplots`) and counts changes of each chart's last x — plot
+  updates the page actually applied, read once at the start and once at the end of the window;
+- CPU: this process's (the console's GUI side) CPU time over the window / wall time;
+- memory: this process's RSS before and after a soak of running.
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+import shutil
+import time
+
+import numpy as np
+
+from bridge.clock import FixedRateClock
+
+LAUNCH_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+
+COUNTER_JS = r"""
+(() => {
+  const m = window.__ductbotPlotCounter = {changes: {}, last: {}};
+  setInterval(() => {
+    const uplots = window.__viserTestpoints?.uplots ?? {};
+    for (const [uuid, u] of Object.entries(uplots)) {
+      const x = u?.chart?.data?.[0];
+      const lastX = x && x.length ? x[x.length - 1] : null;
+      if (lastX !== null && lastX !== m.last[uuid]) {
+        m.changes[uuid] = (m.changes[uuid] ?? 0) + 1;
+        m.last[uuid] = lastX;
+      }
+    }
+  }, 5);
+})();
+"""
+READ_JS = "() => ({t: performance.now(), changes: {...window.__ductbotPlotCounter.changes}})"
+
+
+def chromium_path() -> str | None:
+    return shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+def idle_loop(seconds: float, rate_hz: float = 1000.0) -> dict:
+    """The bare sleep loop's period errors [ms] and missed periods."""
+    clock = FixedRateClock(1.0 / rate_hz)
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        clock.wait()
+    t = clock.timing(clock.periods, 0.0)
+    return {
+        "p50_ms": t.p50_period_error_ms,
+        "p99_ms": t.p99_period_error_ms,
+        "missed_fraction": t.missed_fraction,
+    }
+
+
+def _cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def rss_mb(pid: int | None = None) -> float:
+    with open(f"/proc/{pid or os.getpid()}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def live_loop(seconds: float, clients: int = 2, soak_s: float = 0.0) -> dict:
+    """The console with `clients` Chromium pages: loop timing, browser plot rate, CPU, RSS."""
+    import viser
+    from playwright.sync_api import sync_playwright
+
+    from app.console import Console
+    from app.scenario import load_scenario
+    from robot_description.duct import DuctScene, default_layout
+
+    chromium = chromium_path()
+    if chromium is None:
+        return {"error": "no Chromium on this machine (apt-get install -y chromium)"}
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    console = Console(server, load_scenario("paper"), DuctScene.build(default_layout()))
+    url = f"http://127.0.0.1:{server.get_port()}"
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=chromium, args=LAUNCH_ARGS)
+            pages = []
+            for k in range(clients):
+                page = browser.new_page(viewport={"width": 1000, "height": 720})
+                if k == 0:
+                    page.add_init_script(COUNTER_JS)
+                page.goto(url)
+                page.get_by_role("button", name="E-STOP", exact=True).wait_for(timeout=120_000)
+                pages.append(page)
+            console.runner.start()
+            time.sleep(4.0)  # the first seconds clear a backlog (browser-testing.md)
+            loop_pid = getattr(getattr(console.runner, "_process", None), "pid", None)
+
+            def console_rss():  # the GUI side and the loop's process
+                return rss_mb() + (rss_mb(loop_pid) if loop_pid else 0.0)
+
+            rss_before = console_rss()
+            if soak_s > 0:
+                time.sleep(soak_s)
+            rss_after = console_rss()
+            start_timing = console.runner.timing()
+            first = pages[0].evaluate(READ_JS)
+            cpu0, wall0 = _cpu_s(), time.monotonic()
+            time.sleep(seconds)
+            cpu1, wall1 = _cpu_s(), time.monotonic()
+            last = pages[0].evaluate(READ_JS)
+            timing = console.runner.timing()
+            browser.close()
+    finally:
+        console.close()
+        server.stop()
+    periods = timing.periods - start_timing.periods
+    missed = timing.missed_periods - start_timing.missed_periods
+    window_s = (last["t"] - first["t"]) / 1000.0
+    rates = [
+        (last["changes"].get(uuid, 0) - first["changes"].get(uuid, 0)) / window_s
+        for uuid in last["changes"]
+    ]
+    return {
+        "p50_ms": timing.p50_period_error_ms,
+        "p99_ms": timing.p99_period_error_ms,
+        "missed_fraction": missed / max(1, periods + missed),
+        "mean_rate_hz": timing.mean_rate_hz,
+        "gui_cpu_share": (cpu1 - cpu0) / (wall1 - wall0),
+        "plot_updates_per_s": float(np.min(rates)) if rates else 0.0,
+        "plot_updates_per_s_each": [round(r, 2) for r in rates],
+        "rss_before_mb": rss_before,
+        "rss_after_mb": rss_after,
+        "soak_s": soak_s,
+        "clients": clients,
+    }
