@@ -90,7 +90,7 @@ def live_loop(seconds: float, clients: int = 2, soak_s: float = 0.0) -> dict:
     import viser
     from playwright.sync_api import sync_playwright
 
-    from app.console import PIN_X_S, Console
+    from app.console import Console
     from app.scenario import load_scenario
     from robot_description.duct import DuctScene, default_layout
 
@@ -112,9 +112,7 @@ def live_loop(seconds: float, clients: int = 2, soak_s: float = 0.0) -> dict:
                 page.get_by_role("button", name="E-STOP", exact=True).wait_for(timeout=120_000)
                 pages.append(page)
             console.runner.start()
-            # the first seconds clear a backlog (browser-testing.md); past the console's
-            # blank-plot guard, which pins x scales for a while after each page connects
-            time.sleep(max(4.0, PIN_X_S + 1.0))
+            time.sleep(4.0)  # the first seconds clear a backlog (browser-testing.md)
             loop_pid = getattr(getattr(console.runner, "_process", None), "pid", None)
 
             def console_rss():  # the GUI side and the loop's process

@@ -35,7 +35,7 @@ JOINT_COLOURS = ("#d62728", "#1f77b4", "#2ca02c", "#ff7f0e", "#9467bd")
 SHORT_NAMES = ("θL", "θR", "θ1", "θ2", "θ3")
 SCENE_HZ, PLOT_HZ, STATUS_HZ, TRAIL_HZ = 30.0, 20.0, 4.0, 5.0
 TRAIL_POINTS = 300
-PIN_X_S = 6.0  # after a page connects: explicit x ranges with each plot update (_on_client)
+X_RANGE_HZ, X_LOOKAHEAD_S = 2.0, 0.6  # explicit x ranges re-sent at 2 Hz, 0.6 s ahead
 PLOT_POINTS = 300  # per series: every plot update re-sends whole series (browser-testing.md)
 
 
@@ -105,22 +105,13 @@ class Console:
         self._writing_sliders = False
         self._stop = threading.Event()
         self._trails = {k: [] for k in ("brush", "brush_desired", "base", "base_desired")}
-        self._pin_x_until = 0.0  # see _on_client: the blank-plot guard while a page loads
-        self._x_pinned = False
+        self._next_x_range = 0.0  # _update_plots: when the x ranges are re-sent
         self._build_scene()
         self._build_gui()
-        server.on_client_connect(self._on_client)
         self._display = threading.Thread(
             target=self._display_loop, name="ductbot-display", daemon=True
         )
         self._display.start()
-
-    def _on_client(self, _client) -> None:
-        """viser can leave a uPlot with a broken x scale (1 unit wide, not following the data)
-        when it is updated while a page loads. For PIN_X_S after a page connects, every plot
-        update also sends an explicit x range (which makes the client rebuild the chart, too
-        costly to do always), then the scales go back to automatic."""
-        self._pin_x_until = time.monotonic() + PIN_X_S
 
     # -------------------------------------------------------------------------------- scene
     def _build_scene(self) -> None:
@@ -297,7 +288,7 @@ class Console:
         gui = self.server.gui
         empty = np.zeros(1)
         plots = {}
-        scales = {"x": {"time": False, "auto": True}, "y": {"auto": True}}
+        scales = {"x": {"time": False, "auto": False, "range": (0.0, 1.0)}, "y": {"auto": True}}
         for key, title in (("e", "tracking error e (rad)"), ("tau", "torque τ (N·m)")):
             series = (
                 viser.uplot.Series(label="t (s)"),
@@ -443,8 +434,7 @@ class Console:
         keep = keep[:: max(1, len(keep) // PLOT_POINTS)]
         t = h["t"][keep]
         now = time.monotonic()
-        guard = now < self._pin_x_until  # a page is loading: pin every x scale (module doc)
-        release = not guard and self._x_pinned
+        rescale = now >= self._next_x_range  # explicit x ranges at X_RANGE_HZ (see below)
         with self.server.atomic():
             for key in ("e", "tau"):
                 plot = self.plots[key]
@@ -453,15 +443,20 @@ class Console:
             self.plots["xy"].data = (t, xy[:, 0], xyd[:, 0], xy[:, 1], xyd[:, 1])
             self.plots["w"].data = (t, h["weight_norm"][keep])
             self.plots["brush"].data = (t, 1e3 * h["brush_error"][keep])
-            if guard or release:
-                x = (
-                    {"time": False, "auto": False, "range": (float(t[0]), float(t[-1]))}
-                    if guard
-                    else {"time": False, "auto": True}
-                )
+            if rescale:
+                # Blank-plot guard: viser can leave a chart whose scale was automatic with a
+                # broken x scale when it streams during a page load. Every chart carries an
+                # explicit x range instead, re-sent at X_RANGE_HZ (each one rebuilds the chart
+                # in the client: too costly at the plots' 20 Hz) and reaching X_LOOKAHEAD_S
+                # past the newest sample, so the data stays inside it until the next one.
+                x = {
+                    "time": False,
+                    "auto": False,
+                    "range": (float(t[0]), float(t[-1]) + X_LOOKAHEAD_S),
+                }
                 for plot in self.plots.values():
                     plot.scales = {"x": x, "y": {"auto": True}}
-                self._x_pinned = guard
+                self._next_x_range = now + 1.0 / X_RANGE_HZ
 
     def _update_status(self, snapshot) -> None:
         timing = self.runner.timing()
