@@ -13,7 +13,9 @@ Pure functions of their inputs; nothing here holds a thread or a socket.
                along a quintic spline in time (C⁴, at rest at both ends), so on a straight duct a
                brush on a wall stays on the wall between targets
            ──► arm angles by closed-form 3-DOF inverse kinematics (`ArmGeometry.inverse`) with
-               one elbow for the whole path and the yaw branch nearest the previous sample
+               one elbow for the whole path and the yaw branch nearest the previous sample; the
+               approach from the start pose to the first target goes in joint space (minimum
+               jerk) when the arm cannot follow the straight line
            ──► q1d: a quintic interpolating spline in time through dense samples (at rest with
                zero acceleration at both ends, so q1d, q̇1d, q̈1d are continuous, also into the
                hold that follows), then one uniform time scaling so that every joint stays
@@ -613,6 +615,13 @@ def plan_path(sketch: Sketch, robot, duct=None, *, arm: ArmGeometry | None = Non
         # a minimum-jerk segment peaks at 15/8 of its mean speed
         brush_stretch = max(1.0, 1.875 * float(np.max(speeds)) / settings.brush_speed_mps)
         brush_spline = _MinimumJerkPolyline(np.array(t_knots), np.array(p_base_knots))
+        # The approach to the first target: a straight line in the platform frame if the arm
+        # can follow it, else in joint space (the brush is not cleaning yet, and a straight
+        # line from an arbitrary arm pose may fold the arm past its limits).
+        arm_first = arm.inverse(p_base_knots[1], elbow=settings.elbow, yaw_hint_rad=q1_start[2])
+        approach_in_joints = not _line_reachable(
+            arm, p_base_knots[0], p_base_knots[1], settings.elbow, float(q1_start[2])
+        )
     else:
         brush_stretch = 1.0
         brush_spline = None
@@ -630,6 +639,11 @@ def plan_path(sketch: Sketch, robot, duct=None, *, arm: ArmGeometry | None = Non
     for i in range(n):
         if brush_spline is None:
             angles = q1_start[2:]
+        elif approach_in_joints and t_nom[i] < t_knots[1]:
+            tau = t_nom[i] / t_knots[1]
+            angles = q1_start[2:] + (arm_first - q1_start[2:]) * (
+                tau**3 * (10 - 15 * tau + 6 * tau**2)
+            )
         else:
             p_base = brush_spline(t_nom[i])
             try:
@@ -747,6 +761,15 @@ def _to_world(p_base, x, y, theta) -> np.ndarray:
     return np.array(
         [x + c * p_base[0] - s * p_base[1], y + s * p_base[0] + c * p_base[1], p_base[2]]
     )
+
+
+def _line_reachable(arm: ArmGeometry, a, b, elbow: str, yaw: float, samples: int = 60) -> bool:
+    for tau in np.linspace(0.0, 1.0, samples):
+        try:
+            yaw = float(arm.inverse(a + (b - a) * tau, elbow=elbow, yaw_hint_rad=yaw)[0])
+        except ArmUnreachable:
+            return False
+    return True
 
 
 class _MinimumJerkPolyline:
