@@ -17,6 +17,17 @@ import sys
 NOT_YET: dict[str, tuple[str, str]] = {}  # sub-command: (issue, what it brings)
 
 
+def _add_robot_choice(p) -> None:
+    """serve and headless: which robot the loop drives, and the Zenoh options for it."""
+    p.add_argument(
+        "--robot",
+        choices=("sim", "zenoh"),
+        default="sim",
+        help="sim: the simulated plant in-process (default); zenoh: any robot serving the wire",
+    )
+    _add_link(p)
+
+
 def _add_link(p) -> None:
     """The Zenoh options every side of the wire takes."""
     g = p.add_argument_group("Zenoh link (README 'The Zenoh wire')")
@@ -66,13 +77,7 @@ def _add_serve(sub) -> None:
         default="process",
         help="run the control loop in its own process (default) or a thread",
     )
-    p.add_argument(
-        "--robot",
-        choices=("sim", "zenoh"),
-        default="sim",
-        help="sim: the simulated plant in-process (default); zenoh: a robot serving the wire",
-    )
-    _add_link(p)
+    _add_robot_choice(p)
 
 
 def _add_headless(sub) -> None:
@@ -118,13 +123,7 @@ def _add_headless(sub) -> None:
         help="skip the companion run with d(t) toggled that the figures overlay",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument(
-        "--robot",
-        choices=("sim", "zenoh"),
-        default="sim",
-        help="sim: the plant in-process (default); zenoh: any robot serving the wire",
-    )
-    _add_link(p)
+    _add_robot_choice(p)
 
 
 def _add_bench(sub) -> None:
@@ -198,16 +197,9 @@ def main(argv: list[str] | None = None) -> int:
 
         link = None
         if args.robot == "zenoh":
-            from app.runner import LinkSpec
+            from bridge.zenoh_client import LinkSpec
 
-            link = LinkSpec(
-                profile=args.profile,
-                namespace=args.namespace,
-                domain=args.domain,
-                connect=tuple(args.connect or ()),
-                listen=tuple(args.listen or ()),
-                config_file=args.zenoh_config,
-            )
+            link = LinkSpec.from_args(args)
         return serve(
             host=args.host,
             port=args.port,

@@ -313,26 +313,20 @@ class Console:
             scales=scales,
             aspect=1.6,
         )
-        plots["brush"] = gui.add_uplot(
-            (empty, empty),
-            (
-                viser.uplot.Series(label="t (s)"),
-                viser.uplot.Series(label="‖p − p_d‖ (mm)", stroke="#e6781e", width=1.5),
-            ),
-            title="brush tip error (mm)",
-            scales=scales,
-            aspect=2.0,
-        )
-        plots["w"] = gui.add_uplot(
-            (empty, empty),
-            (
-                viser.uplot.Series(label="t (s)"),
-                viser.uplot.Series(label="‖Ŵ‖", stroke="#9467bd", width=1.5),
-            ),
-            title="network weight norm ‖Ŵ‖",
-            scales=scales,
-            aspect=2.0,
-        )
+        for key, label, colour, title in (
+            ("brush", "‖p − p_d‖ (mm)", "#e6781e", "brush tip error (mm)"),
+            ("w", "‖Ŵ‖", "#9467bd", "network weight norm ‖Ŵ‖"),
+        ):
+            plots[key] = gui.add_uplot(
+                (empty, empty),
+                (
+                    viser.uplot.Series(label="t (s)"),
+                    viser.uplot.Series(label=label, stroke=colour, width=1.5),
+                ),
+                title=title,
+                scales=scales,
+                aspect=2.0,
+            )
         return plots
 
     # ----------------------------------------------------------------------------- actions

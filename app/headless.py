@@ -156,6 +156,25 @@ def initial_state(scenario: Scenario) -> RobotState:
     return RobotState(0.0, base, q1, dq1)
 
 
+def build_plant(scenario: Scenario, *, payload_kg: float | None = None, disturbance=None):
+    """The scenario's simulated plant — its friction, disturbance (or `disturbance`), payload
+    (or `payload_kg`), mass scale, sub-steps, noise and initial state. Headless runs, the
+    console's loop and `ductbot robot --sim` all build it here."""
+    robot = DuctRobot.load(
+        payload_kg=scenario.payload_kg if payload_kg is None else payload_kg,
+        mass_scale=scenario.mass_scale,
+    )
+    return SimulatedPlant(
+        robot,
+        friction=scenario.friction_model(robot),
+        disturbance=scenario.disturbance if disturbance is None else disturbance,
+        substeps=scenario.plant_substeps,
+        measurement_noise=scenario.noise,
+        seed=scenario.seed,
+        initial_state=initial_state(scenario),
+    )
+
+
 def simulate(
     scenario: Scenario,
     *,
@@ -173,16 +192,7 @@ def simulate(
     if enforce_stability:
         require_stable(stability)
 
-    plant_robot = DuctRobot.load(payload_kg=scenario.payload_kg, mass_scale=scenario.mass_scale)
-    plant = SimulatedPlant(
-        plant_robot,
-        friction=scenario.friction_model(plant_robot),
-        disturbance=scenario.disturbance,
-        substeps=scenario.plant_substeps,
-        measurement_noise=scenario.noise,
-        seed=scenario.seed,
-        initial_state=initial_state(scenario),
-    )
+    plant = build_plant(scenario)
     loop = ControlLoop(remote or plant, controller, scenario.gains, scenario.reference)
     dt = 1.0 / scenario.rate_hz
     n = round(scenario.duration_s * scenario.rate_hz)
@@ -491,43 +501,25 @@ def main(args) -> int:
 
 def _run_remote(scenario: Scenario, args, out: Path, progress: bool) -> int:
     """`--robot zenoh`: the scenario's loop against a robot serving the wire."""
-    from bridge.wire import Wire, WireError
-    from bridge.zenoh_client import ZenohRobot
-    from bridge.zenoh_session import DEFAULT_ENDPOINT, ZenohConfigError, make_config, open_session
+    from bridge.wire import WireError
+    from bridge.zenoh_client import LinkSpec
+    from bridge.zenoh_session import ZenohConfigError
 
+    spec = LinkSpec.from_args(args)
     try:
-        wire = Wire(args.profile, args.namespace, args.domain)
-        config = make_config(
-            listen=args.listen or [],
-            connect=args.connect or ([] if args.listen else [DEFAULT_ENDPOINT]),
-            config_file=args.zenoh_config,
-        )
-        session = open_session(config)
-    except (WireError, ZenohConfigError) as error:
+        session, robot = spec.open(DuctRobot.load(), timeout_s=10.0)
+    except (WireError, ZenohConfigError, LinkLostError) as error:
         print(f"ductbot headless: {error}", file=sys.stderr)
         return 2
     with session:
-        robot = ZenohRobot(session, wire, DuctRobot.load())
-        try:
-            robot.wait_for_robot(timeout_s=10.0)
-        except LinkLostError as error:
-            print(f"ductbot headless: {error}", file=sys.stderr)
-            return 2
         run = simulate(scenario, progress=progress, remote=robot)
-        run.extra["link"] = {
-            "robot": robot.robot_link,
-            "controller": {
-                "states_received": robot.states,
-                "malformed_states": robot.malformed,
-                "link_state": robot.link_state,
-                "lost_reason": robot.lost_reason,
-            },
-        }
+        figures = robot.link_figures()
+        run.extra["link"] = {"robot": figures.pop("robot"), "controller": figures}
         robot.close()
     result = write_outputs(run, out)
     link = result.get("link", {}).get("robot", {})
     print(
-        f"{scenario.name} over Zenoh ({wire.profile}): {result['duration_s']:g} s; RMS error after "
+        f"{scenario.name} over Zenoh ({spec.profile}): {result['duration_s']:g} s; RMS error after "
         f"{scenario.transient_s:g} s [rad]: "
         + ", ".join(f"{v:.2e}" for v in result["rms_error_after_transient"])
         + f"; round trip p50 {link.get('rtt_ms_p50')} ms, p99 {link.get('rtt_ms_p99')} ms"

@@ -13,13 +13,12 @@ import threading
 
 
 def main(args) -> int:
-    from app.headless import initial_state
+    from app.headless import build_plant
     from app.scenario import ScenarioError, load_scenario
-    from bridge.sim_plant import SimulatedPlant
     from bridge.wire import Wire, WireError
     from bridge.zenoh_robot import RobotNode
     from bridge.zenoh_session import DEFAULT_ENDPOINT, ZenohConfigError, make_config, open_session
-    from robot_description import Q1_JOINT_NAMES, DuctRobot
+    from robot_description import Q1_JOINT_NAMES
 
     if not args.sim:
         print(
@@ -39,16 +38,7 @@ def main(args) -> int:
     except (ScenarioError, WireError, ZenohConfigError) as error:
         print(f"ductbot robot: {error}", file=sys.stderr)
         return 2
-    robot = DuctRobot.load(payload_kg=scenario.payload_kg, mass_scale=scenario.mass_scale)
-    plant = SimulatedPlant(
-        robot,
-        friction=scenario.friction_model(robot),
-        disturbance=scenario.disturbance,
-        substeps=scenario.plant_substeps,
-        measurement_noise=scenario.noise,
-        seed=scenario.seed,
-        initial_state=initial_state(scenario),
-    )
+    plant = build_plant(scenario)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:

@@ -33,13 +33,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.headless import GainsChecker, build_controller, initial_state
+from app.headless import GainsChecker, build_controller, build_plant
 from app.loop import ControlLoop, advance_desired_pose, tick_signals
 from app.scenario import Scenario
 from bridge.clock import FixedRateClock, Timing
 from bridge.disturbance import NoDisturbance, PaperDisturbance
 from bridge.interface import LinkLostError, PlantDivergedError, RobotState
-from bridge.sim_plant import SimulatedPlant
+from bridge.zenoh_client import LinkSpec
 from controller.gains import Gains
 from controller.law import AdaptiveRobustController, ControllerState
 from controller.planning import ArmGeometry
@@ -100,44 +100,6 @@ def teleop_limits(robot: DuctRobot) -> TeleopLimits:
     )
 
 
-@dataclass(frozen=True)
-class LinkSpec:
-    """Where the loop finds a robot over Zenoh (`ductbot serve --robot zenoh`); picklable, so
-    the loop process opens its own session."""
-
-    profile: str = "ros2dds"
-    namespace: str = ""
-    domain: int = 0
-    connect: tuple[str, ...] = ()
-    listen: tuple[str, ...] = ()
-    config_file: str | None = None
-
-    def wire(self):
-        from bridge.wire import Wire
-
-        return Wire(self.profile, self.namespace, self.domain)
-
-    def session(self, *, listen: bool = True):
-        """A Zenoh session to the robot (listen=False: connect only, for a second session)."""
-        from bridge.zenoh_session import DEFAULT_ENDPOINT, make_config, open_session
-
-        connect = list(self.connect) or ([] if self.listen else [DEFAULT_ENDPOINT])
-        config = make_config(
-            listen=list(self.listen) if listen else [],
-            connect=connect or [e for e in self.listen],
-            config_file=self.config_file,
-        )
-        return open_session(config)
-
-    def open(self, nominal: DuctRobot):
-        from bridge.zenoh_client import ZenohRobot
-
-        session = self.session()
-        robot = ZenohRobot(session, self.wire(), nominal)
-        robot.wait_for_robot(timeout_s=30.0)
-        return session, robot
-
-
 class LoopCore:
     """One control period at a time, and the commands between periods. Not thread-safe.
 
@@ -173,26 +135,14 @@ class LoopCore:
 
     def _reset_plant(self) -> None:
         s = self.scenario
-        if self.link is not None:
+        if self.link is None:
+            self.plant = build_plant(
+                s, payload_kg=self.payload_kg, disturbance=self._disturbance_model()
+            )
+        else:
             if self._remote is None:
                 self._session, self._remote = self.link.open(self._nominal)
             self.plant = self._remote
-            self._finish_reset()
-            return
-        robot = DuctRobot.load(payload_kg=self.payload_kg, mass_scale=s.mass_scale)
-        self.plant = SimulatedPlant(
-            robot,
-            friction=s.friction_model(robot),
-            disturbance=self._disturbance_model(),
-            substeps=s.plant_substeps,
-            measurement_noise=s.noise,
-            seed=s.seed,
-            initial_state=initial_state(s),
-        )
-        self._finish_reset()
-
-    def _finish_reset(self) -> None:
-        s = self.scenario
         self._controllers = dict(self._base_controllers)
         reference = s.reference
         if self._remote is not None:  # the robot is where it is: blend from there, t from 0

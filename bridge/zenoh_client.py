@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -29,9 +30,9 @@ from bridge.wire import (
     encode_command,
     rmw_attachment,
 )
+from bridge.zenoh_session import DEFAULT_ENDPOINT, POLL_S, make_config, open_session
 
 STATE_TIMEOUT_S = 0.1
-POLL_S = 20e-6  # poll the channel this often while waiting (Linux sleeps ≥ ~60 µs)
 COMMAND_VALID_NS = 50_000_000
 
 
@@ -248,3 +249,53 @@ class ZenohRobot:
         for sub in self._subs:
             sub.undeclare()
         self._token.undeclare()
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    """Where a controller finds a robot over Zenoh (`serve`/`headless --robot zenoh`);
+    picklable, so the console's loop process opens its own session."""
+
+    profile: str = "ros2dds"
+    namespace: str = ""
+    domain: int = 0
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    config_file: str | None = None
+
+    def wire(self) -> Wire:
+        return Wire(self.profile, self.namespace, self.domain)
+
+    def session(self, *, listen: bool = True):
+        """A Zenoh session to the robot (listen=False: connect only, for a second session)."""
+        connect = list(self.connect) or ([] if self.listen else [DEFAULT_ENDPOINT])
+        config = make_config(
+            listen=list(self.listen) if listen else [],
+            connect=connect or [e for e in self.listen],
+            config_file=self.config_file,
+        )
+        return open_session(config)
+
+    @classmethod
+    def from_args(cls, args) -> LinkSpec:
+        """From the command line's Zenoh options (`app.cli`)."""
+        return cls(
+            profile=args.profile,
+            namespace=args.namespace,
+            domain=args.domain,
+            connect=tuple(args.connect or ()),
+            listen=tuple(args.listen or ()),
+            config_file=args.zenoh_config,
+        )
+
+    def open(self, nominal, *, timeout_s: float = 30.0):
+        """(session, ZenohRobot) once the robot's first state has arrived; LinkLostError if
+        none within timeout_s (the session is closed then)."""
+        session = self.session()
+        try:
+            robot = ZenohRobot(session, self.wire(), nominal)
+            robot.wait_for_robot(timeout_s=timeout_s)
+        except Exception:
+            session.close()
+            raise
+        return session, robot

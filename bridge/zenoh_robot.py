@@ -38,9 +38,9 @@ from bridge.wire import (
     encode_odometry,
     rmw_attachment,
 )
+from bridge.zenoh_session import POLL_S
 
 COMMAND_TIMEOUT_S = 0.05
-POLL_S = 20e-6  # poll the channel this often while waiting (Linux sleeps ≥ ~60 µs)
 
 
 @dataclass

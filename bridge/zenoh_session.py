@@ -13,6 +13,7 @@ from pathlib import Path
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7448"  # 7447 is rmw_zenoh's router
 DEFAULT_LEASE_MS = 1000
+POLL_S = 20e-6  # poll a subscriber's channel this often while waiting (Linux sleeps ≥ ~60 µs)
 
 
 class ZenohConfigError(ValueError):

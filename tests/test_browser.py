@@ -5,29 +5,19 @@ reason; CI sets DUCTBOT_REQUIRE_BROWSER=1, which turns a missing Chromium into a
 from __future__ import annotations
 
 import os
-import shutil
 import time
 
 import numpy as np
 import pytest
 
+from app.bench_live import LAUNCH_ARGS, chromium_path
 from app.console import Console
 from app.scenario import load_scenario
 from robot_description.duct import DuctScene, default_layout
 
 pytestmark = pytest.mark.browser
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-LAUNCH_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
+CHROMIUM = chromium_path()
 
 
 def _require_browser():
