@@ -27,10 +27,13 @@ import numpy as np
 from bridge.disturbance import DisturbanceModel, NoDisturbance
 from bridge.friction import FrictionModel, NoFriction
 from bridge.interface import PlantDivergedError, RobotState, TorqueCommandError
+from bridge.plant_compiled import compiled_disturbance, compiled_friction, rk4_period
 from robot_description import Q1_JOINT_NAMES, DuctRobot
+from robot_description.compiled import UnsupportedModel, compiled_model
 
 STATE_SIZE = 13
 MAX_SUBSTEPS = 64
+ENGINES = ("compiled", "pinocchio")
 _Q_OF_X = np.array([0, 1, 2, 5, 6, 7])  # q = (x, y, θ, θ1, θ2, θ3) within the state
 
 
@@ -41,6 +44,10 @@ class SimulatedPlant:
         robot: the plant's own model (default: the packaged URDF). Not shared with a controller.
         friction, disturbance: see `bridge.friction`, `bridge.disturbance`.
         substeps: RK4 steps per control period, 1…64.
+        engine: "compiled" (default) integrates each period in Numba-compiled code
+            (`bridge.plant_compiled`) when the friction, the disturbance and the model have a
+            compiled form, else in Python; "pinocchio" always takes the Python/Pinocchio path
+            (the reference the compiled one is tested against).
         measurement_noise: standard deviation of Gaussian noise added by `read_state` to q1 [rad]
             and q̇1 [rad/s] (0 = exact); drawn from a generator seeded with `seed`.
         initial_state: the state at t = 0 (default: at rest at the origin, arm upright).
@@ -56,8 +63,13 @@ class SimulatedPlant:
         measurement_noise: tuple[float, float] = (0.0, 0.0),
         seed: int = 0,
         initial_state: RobotState | None = None,
+        engine: str = "compiled",
     ):
+        if engine not in ENGINES:
+            raise ValueError(f"engine must be one of {list(ENGINES)}, got {engine!r}")
+        self.engine = engine
         self.robot = robot if robot is not None else DuctRobot.load()
+        self._kernel_model = None  # (payload, mass scale) it was built for, CompiledModel
         self.friction = friction if friction is not None else NoFriction()
         self.disturbance = disturbance if disturbance is not None else NoDisturbance()
         if not (isinstance(substeps, int) and 1 <= substeps <= MAX_SUBSTEPS):
@@ -80,6 +92,47 @@ class SimulatedPlant:
         self._t_s = 0.0
         self._x = np.zeros(STATE_SIZE)
         self.reset(initial_state)
+
+    # ------------------------------------------------------------------------- compiled path
+    @property
+    def friction(self) -> FrictionModel:
+        return self._friction
+
+    @friction.setter
+    def friction(self, model: FrictionModel) -> None:
+        self._friction = model
+        self._friction_compiled = compiled_friction(model) if self.engine == "compiled" else None
+
+    @property
+    def disturbance(self) -> DisturbanceModel:
+        return self._disturbance
+
+    @disturbance.setter
+    def disturbance(self, model: DisturbanceModel) -> None:
+        self._disturbance = model
+        self._disturbance_compiled = (
+            compiled_disturbance(model) if self.engine == "compiled" else None
+        )
+
+    @property
+    def uses_compiled_engine(self) -> bool:
+        """Whether `step` runs the compiled period (see `engine`)."""
+        return self._compiled_model() is not None
+
+    def _compiled_model(self):
+        """The robot's CompiledModel, rebuilt when its payload or mass scale changed; None when
+        the Python path must be taken."""
+        if self._friction_compiled is None or self._disturbance_compiled is None:
+            return None
+        robot = self.robot
+        key = (robot.payload_kg, robot.mass_scale)
+        if self._kernel_model is None or self._kernel_model[0] != key:
+            try:
+                self._kernel_model = (key, compiled_model(robot))
+            except UnsupportedModel:
+                self._friction_compiled = None  # this robot: the Python path from now on
+                return None
+        return self._kernel_model[1]
 
     # ---------------------------------------------------------------------------------- state
     def reset(self, state: RobotState | None = None) -> None:
@@ -214,6 +267,9 @@ class SimulatedPlant:
         """
         if not (math.isfinite(dt_s) and 0.0 < dt_s <= 0.1):
             raise ValueError(f"dt_s must be in (0, 0.1] s, got {dt_s}")
+        model = self._compiled_model()
+        if model is not None:
+            return self._step_compiled(model, dt_s)
         h = dt_s / self.substeps
         t, x, tau = self._t_s, self._x, self._tau_cmd_Nm
         with np.errstate(all="ignore"):
@@ -237,6 +293,26 @@ class SimulatedPlant:
             raise PlantDivergedError(
                 f"state became non-finite between t = {self._t_s:.6f} s and {t:.6f} s; "
                 "kept the last finite state"
+            )
+        self._x, self._t_s = x, self._t_s + dt_s
+        return self.read_state()
+
+    def _step_compiled(self, model, dt_s: float) -> RobotState:
+        """`step` by `bridge.plant_compiled.rk4_period`."""
+        kind, params = self._friction_compiled
+        sines, step_times, step_values = self._disturbance_compiled
+        robot = self.robot
+        try:
+            x = rk4_period(
+                model, self._x, self._tau_cmd_Nm, self._t_s, dt_s, self.substeps, kind, params,
+                sines, step_times, step_values, robot._half_r, robot._r_over_R,
+            )  # fmt: skip
+        except ValueError as error:
+            raise PlantDivergedError(f"singular mass matrix at t = {self._t_s:.6f} s") from error
+        if not (math.isfinite(x @ x) or bool(np.all(np.isfinite(x)))):
+            raise PlantDivergedError(
+                f"state became non-finite between t = {self._t_s:.6f} s and "
+                f"{self._t_s + dt_s:.6f} s; kept the last finite state"
             )
         self._x, self._t_s = x, self._t_s + dt_s
         return self.read_state()

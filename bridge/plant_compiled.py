@@ -1,0 +1,161 @@
+"""The simulated plant's control period compiled with Numba: `SimulatedPlant.step`'s RK4 of eq. (5)
+with its friction and disturbance, without going back to Python between sub-steps.
+
+`SimulatedPlant` uses it whenever its friction and disturbance have a compiled form
+(`compiled_friction`, `compiled_disturbance`: all the models in `bridge.friction` and
+`bridge.disturbance`) and the robot's model is one `robot_description.compiled` supports; the
+plain Python/Pinocchio period stays as the reference (`engine="pinocchio"`), and the tests hold
+the two to each other. The arithmetic is the same classical RK4 with the torque held over the
+period (zero-order hold), d̄(t) evaluated at each stage's time.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from bridge.disturbance import (
+    NoDisturbance,
+    PaperDisturbance,
+    SinusoidDisturbance,
+    StepDisturbance,
+    SumDisturbance,
+)
+from bridge.friction import CoulombViscousFriction, NoFriction, PaperFriction
+from robot_description.compiled import forward_dynamics
+
+FRICTION_NONE, FRICTION_PAPER, FRICTION_COULOMB_VISCOUS = 0, 1, 2
+
+
+def compiled_friction(friction) -> tuple[int, np.ndarray] | None:
+    """(kind, parameters) of a friction model, or None if it has no compiled form.
+
+    paper: (m0, m1, m2, m3, g); Coulomb–viscous: (F_c (5), b (5), v_s)."""
+    if type(friction) is NoFriction:
+        return FRICTION_NONE, np.zeros(1)
+    if type(friction) is PaperFriction:
+        return FRICTION_PAPER, np.array([*friction.masses_kg, friction.gravity_mps2])
+    if type(friction) is CoulombViscousFriction:
+        return FRICTION_COULOMB_VISCOUS, np.concatenate(
+            [friction.coulomb_Nm, friction.viscous_Nms, [friction.smoothing_radps]]
+        )
+    return None
+
+
+def compiled_disturbance(disturbance) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """d̄(t) as (sinusoids (K, 3, 5): amplitude, ω, phase of Σ a sin(ω t + φ); step times (J,);
+    step values (J, 5)), or None if the model has no compiled form. The paper's cosines are
+    sines with phase π/2."""
+    sines, times, values = [], [], []
+
+    def collect(model) -> bool:
+        if type(model) is NoDisturbance:
+            return True
+        if type(model) is PaperDisturbance:
+            quarter = math.pi / 2
+            amplitude, omega = [3.0, 2.0, 0.8, 0.7, 4.0], [1.0, 1.0, 1.0, 3.0, 4.0]
+            sines.append([amplitude, omega, [0.0, quarter, 0.0, quarter, 0.0]])
+            return True
+        if type(model) is SinusoidDisturbance:
+            for a, w, p in zip(model.amplitude_Nm, model.omega_radps, model.phase_rad, strict=True):
+                sines.append([a, w, p])
+            return True
+        if type(model) is StepDisturbance:
+            times.extend(model.times_s.tolist())
+            values.extend(model.values_Nm.tolist())
+            return True
+        if type(model) is SumDisturbance:
+            return all(collect(part) for part in model.parts)
+        return False
+
+    if not collect(disturbance):
+        return None
+    return (
+        np.array(sines, dtype=float).reshape(-1, 3, 5),
+        np.array(times, dtype=float),
+        np.array(values, dtype=float).reshape(-1, 5),
+    )
+
+
+@njit(cache=True)
+def disturbance_at(sines, step_times, step_values, t_s):
+    """d̄(t) (5,) of `compiled_disturbance`'s arrays."""
+    d = np.zeros(5)
+    for k in range(sines.shape[0]):
+        for j in range(5):
+            d[j] += sines[k, 0, j] * np.sin(sines[k, 1, j] * t_s + sines[k, 2, j])
+    for k in range(step_times.shape[0]):
+        if step_times[k] <= t_s:
+            for j in range(5):
+                d[j] += step_values[k, j]
+    return d
+
+
+@njit(cache=True)
+def friction_reduced(kind, params, dq1, half_r_cos, r_over_R):
+    """F̄ (5,) of `bridge.friction`'s models (see there), from q̇1 and S(q)'s entries."""
+    F = np.zeros(5)
+    if kind == FRICTION_PAPER:
+        m0, m1, m2, m3, g = params[0], params[1], params[2], params[3], params[4]
+        theta_dot = -r_over_R * dq1[0] + r_over_R * dq1[1]
+        F_x = m0 * g * np.cos(theta_dot)
+        F_theta = m1 * g * np.sin(dq1[2])
+        F[0] = half_r_cos * F_x - r_over_R * F_theta
+        F[1] = half_r_cos * F_x + r_over_R * F_theta
+        F[2] = m2 * np.sin(dq1[3])
+        F[4] = m3 * g * np.cos(dq1[4])
+    elif kind == FRICTION_COULOMB_VISCOUS:
+        v_s = params[10]
+        for j in range(5):
+            F[j] = params[j] * np.tanh(dq1[j] / v_s) + params[5 + j] * dq1[j]
+    return F
+
+
+@njit(cache=True)
+def state_derivative(model, x, tau_Nm, d_Nm, friction_kind, friction_params, half_r, r_over_R):
+    """ẋ (13,) of the state x = (x, y, θ, θL, θR, θ1, θ2, θ3, q̇1) under τ, with d̄ given."""
+    cos_theta, sin_theta = np.cos(x[2]), np.sin(x[2])
+    dq1 = x[8:13]
+    F = friction_reduced(friction_kind, friction_params, dq1, half_r * cos_theta, r_over_R)
+    ddq1 = forward_dynamics(model, x[0], x[1], cos_theta, sin_theta, x[5:8], dq1, tau_Nm - F - d_Nm)
+    xdot = np.empty(13)
+    forward = half_r * dq1[0] + half_r * dq1[1]
+    xdot[0] = forward * cos_theta
+    xdot[1] = forward * sin_theta
+    xdot[2] = -r_over_R * dq1[0] + r_over_R * dq1[1]
+    xdot[3:8] = dq1
+    xdot[8:13] = ddq1
+    return xdot
+
+
+@njit(cache=True)
+def rk4_period(
+    model, x, tau_Nm, t_s, dt_s, substeps, friction_kind, friction_params,
+    sines, step_times, step_values, half_r, r_over_R,
+):  # fmt: skip
+    """x after one control period dt_s of `substeps` classical RK4 steps, τ held. Raises
+    ValueError if the reduced mass matrix stops being positive definite."""
+    h = dt_s / substeps
+    t = t_s
+    d_start = disturbance_at(sines, step_times, step_values, t)
+    for _ in range(substeps):
+        d_mid = disturbance_at(sines, step_times, step_values, t + 0.5 * h)
+        d_end = disturbance_at(sines, step_times, step_values, t + h)
+        k1 = state_derivative(
+            model, x, tau_Nm, d_start, friction_kind, friction_params, half_r, r_over_R
+        )
+        k2 = state_derivative(
+            model, x + 0.5 * h * k1, tau_Nm, d_mid, friction_kind, friction_params, half_r, r_over_R
+        )
+        k3 = state_derivative(
+            model, x + 0.5 * h * k2, tau_Nm, d_mid, friction_kind, friction_params, half_r, r_over_R
+        )
+        k4 = state_derivative(
+            model, x + h * k3, tau_Nm, d_end, friction_kind, friction_params, half_r, r_over_R
+        )
+        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        t = t + h
+        d_start = d_end
+    return x

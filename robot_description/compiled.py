@@ -1,0 +1,489 @@
+"""The robot's reduced dynamics (eq. 5) compiled with Numba, for the loops that need speed.
+
+Pinocchio stays the reference: `DuctRobot` computes everything through it, and the tests check
+this module against it (M̄, C̄ q̇r, Ḡ, q̈1 to ≈ 1e-12 at random states). What this module adds is
+the same algorithms — the composite-rigid-body algorithm for M and a recursive Newton–Euler pass
+for the rest — as Numba functions that other compiled code (the control law, the plant's RK4,
+the batch headless loop) calls without going back to Python: a Pinocchio call from Python costs
+more than the whole computation does in compiled code (≈ 1 µs here against 2–5 µs of call
+overhead, 8 calls per plant period).
+
+The model is read from the Pinocchio model `DuctRobot` builds from the URDF (joint tree, joint
+placements, joint types and axes, body inertias, including a payload or mass scale it carries),
+so the URDF stays the one source of truth. Supported joints: Pinocchio's planar joint (the root)
+and revolute joints about a principal axis (RX/RY/RZ and their unbounded forms) — what
+`generate_urdf.py` writes. Anything else raises `UnsupportedModel` and callers keep to Pinocchio.
+
+Conventions as Pinocchio's: spatial vectors (linear, angular), here all expressed in the world
+frame at the world origin; gravity (0, 0, −9.81). The dynamics are evaluated with the wheel
+angles at zero (as `DuctRobot` does; the wheels are axisymmetric).
+
+The Coriolis factorisation. C̄ q̇r = S_vᵀ C(q, v) S_v q̇r uses, for every body, the body-level
+factor B(I, v) u = ½ [v ×* (I u) + u ×* (I v) − I (v × u)] with Ṡ = v × S for the joint
+subspaces: the factorisation Pinocchio's `computeCoriolisMatrix` computes (Ṁ − 2C skew), so the
+controller's C̄ q̇1d is the same number either way (tested).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+PLANAR, REVOLUTE = 0, 1
+_AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
+
+
+class UnsupportedModel(ValueError):
+    """The Pinocchio model has a joint type this module does not implement."""
+
+
+class CompiledModel(NamedTuple):
+    """The arrays the compiled functions read. nj = Pinocchio's joint count (joint 0 = universe).
+
+    parent (nj,) int; joint_type (nj,) int (PLANAR / REVOLUTE); axis (nj, 3) revolute axes in the
+    joint frame; R_place (nj, 3, 3), p_place (nj, 3) joint placements in the parent's frame;
+    idx_v (nj,) int, first velocity index; mass (nj,) [kg]; lever (nj, 3) [m] centre of mass in
+    the joint frame; I_com (nj, 3, 3) [kg·m²] rotational inertia about it; S_v (nv, 5) the
+    constant map q̇1 → Pinocchio velocity; arm_joint (3,) int: the joints that carry θ1, θ2, θ3;
+    gravity_mps2; massless (nj,) bool: bodies with zero mass and inertia (the wheels), skipped.
+    """
+
+    parent: np.ndarray
+    joint_type: np.ndarray
+    axis: np.ndarray
+    R_place: np.ndarray
+    p_place: np.ndarray
+    idx_v: np.ndarray
+    mass: np.ndarray
+    lever: np.ndarray
+    I_com: np.ndarray
+    S_v: np.ndarray
+    arm_joint: np.ndarray
+    gravity_mps2: float
+    massless: np.ndarray
+
+
+def compiled_model(robot) -> CompiledModel:
+    """The `CompiledModel` of a `DuctRobot`'s Pinocchio model, with its current inertias (call
+    again after `set_inertial_uncertainty`). Raises UnsupportedModel for other joint types."""
+    model = robot.model
+    nj = model.njoints
+    parent = np.zeros(nj, dtype=np.int64)
+    joint_type = np.full(nj, -1, dtype=np.int64)
+    axis = np.zeros((nj, 3))
+    R_place = np.tile(np.eye(3), (nj, 1, 1))
+    p_place = np.zeros((nj, 3))
+    idx_v = np.zeros(nj, dtype=np.int64)
+    mass = np.zeros(nj)
+    lever = np.zeros((nj, 3))
+    I_com = np.zeros((nj, 3, 3))
+    for i in range(1, nj):
+        joint = model.joints[i]
+        name = joint.shortname()
+        if name == "JointModelPlanar":
+            joint_type[i] = PLANAR
+            if model.parents[i] != 0:
+                raise UnsupportedModel("the planar joint must be the root")
+        elif name in ("JointModelRX", "JointModelRY", "JointModelRZ") or name in (
+            "JointModelRUBX",
+            "JointModelRUBY",
+            "JointModelRUBZ",
+        ):
+            joint_type[i] = REVOLUTE
+            axis[i] = _AXES[name[-1]]
+        else:
+            raise UnsupportedModel(f"joint {model.names[i]!r} is a {name}, not supported")
+        if model.parents[i] >= i:
+            raise UnsupportedModel("joints must be ordered parents first")
+        parent[i] = model.parents[i]
+        placement = model.jointPlacements[i]
+        R_place[i], p_place[i] = placement.rotation, placement.translation
+        idx_v[i] = joint.idx_v
+        inertia = model.inertias[i]
+        mass[i], lever[i], I_com[i] = inertia.mass, inertia.lever, inertia.inertia
+    arm_joint = np.array(
+        [model.getJointId(n) for n in ("arm_joint1", "arm_joint2", "arm_joint3")], dtype=np.int64
+    )
+    return CompiledModel(
+        parent, joint_type, axis, R_place, p_place, idx_v, mass, lever, I_com,
+        np.ascontiguousarray(robot.S_v), arm_joint, float(-model.gravity.linear[2]),
+        (mass == 0.0) & np.all(I_com == 0.0, axis=(1, 2)) & np.all(lever == 0.0, axis=1),
+    )  # fmt: skip
+
+
+# ------------------------------------------------------------------------------- spatial algebra
+
+
+@njit(cache=True)
+def _mat6_vec(A, x, out):
+    for r in range(6):
+        acc = 0.0
+        for c in range(6):
+            acc += A[r, c] * x[c]
+        out[r] = acc
+
+
+@njit(cache=True)
+def _dot6(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3] + a[4] * b[4] + a[5] * b[5]
+
+
+@njit(cache=True)
+def _motion_cross(m1, m2, out):
+    """m1 × m2 for motions (linear, angular): (w1 × v2 + v1 × w2, w1 × w2)."""
+    v1x, v1y, v1z, w1x, w1y, w1z = m1[0], m1[1], m1[2], m1[3], m1[4], m1[5]
+    v2x, v2y, v2z, w2x, w2y, w2z = m2[0], m2[1], m2[2], m2[3], m2[4], m2[5]
+    out[0] = (w1y * v2z - w1z * v2y) + (v1y * w2z - v1z * w2y)
+    out[1] = (w1z * v2x - w1x * v2z) + (v1z * w2x - v1x * w2z)
+    out[2] = (w1x * v2y - w1y * v2x) + (v1x * w2y - v1y * w2x)
+    out[3] = w1y * w2z - w1z * w2y
+    out[4] = w1z * w2x - w1x * w2z
+    out[5] = w1x * w2y - w1y * w2x
+
+
+@njit(cache=True)
+def _force_cross(m, f, out):
+    """m ×* f for a motion m = (v, w) and a force f = (f, n): (w × f, w × n + v × f)."""
+    vx, vy, vz, wx, wy, wz = m[0], m[1], m[2], m[3], m[4], m[5]
+    fx, fy, fz, nx, ny, nz = f[0], f[1], f[2], f[3], f[4], f[5]
+    out[0] = wy * fz - wz * fy
+    out[1] = wz * fx - wx * fz
+    out[2] = wx * fy - wy * fx
+    out[3] = (wy * nz - wz * ny) + (vy * fz - vz * fy)
+    out[4] = (wz * nx - wx * nz) + (vz * fx - vx * fz)
+    out[5] = (wx * ny - wy * nx) + (vx * fy - vy * fx)
+
+
+@njit(cache=True)
+def kinematics(model, x_m, y_m, cos_theta, sin_theta, arm_rad):
+    """World placements and joint subspaces at the configuration (wheel angles zero).
+
+    Returns R (nj, 3, 3), p (nj, 3) (T_world_joint), S (nv, 6) the joint motion subspaces in the
+    world frame (column of velocity index k in row k), I (nj, 6, 6) spatial inertias in the world.
+    Written in scalar loops: NumPy operations on 3-vectors allocate, and would cost more here
+    than the arithmetic.
+    """
+    parent, joint_type, axis = model.parent, model.joint_type, model.axis
+    R_place, p_place, lever, I_com = model.R_place, model.p_place, model.lever, model.I_com
+    nj = parent.shape[0]
+    nv = model.S_v.shape[0]
+    angle = np.zeros(nj)
+    for k in range(3):
+        angle[model.arm_joint[k]] = arm_rad[k]
+    R = np.zeros((nj, 3, 3))
+    p = np.zeros((nj, 3))
+    R[0, 0, 0] = R[0, 1, 1] = R[0, 2, 2] = 1.0
+    S = np.zeros((nv, 6))
+    inertia = np.zeros((nj, 6, 6))
+    Rj = np.zeros((3, 3))
+    pj = np.zeros(3)
+    Rl = np.zeros((3, 3))
+    pl = np.zeros(3)
+    RI = np.zeros((3, 3))
+    Ic = np.zeros((3, 3))
+    c = np.zeros(3)
+    for i in range(1, nj):
+        if joint_type[i] == PLANAR:
+            Rj[0, 0], Rj[0, 1], Rj[0, 2] = cos_theta, -sin_theta, 0.0
+            Rj[1, 0], Rj[1, 1], Rj[1, 2] = sin_theta, cos_theta, 0.0
+            Rj[2, 0], Rj[2, 1], Rj[2, 2] = 0.0, 0.0, 1.0
+            pj[0], pj[1], pj[2] = x_m, y_m, 0.0
+        else:  # Rodrigues about a unit axis
+            co, si = np.cos(angle[i]), np.sin(angle[i])
+            ax, ay, az = axis[i, 0], axis[i, 1], axis[i, 2]
+            t = 1.0 - co
+            Rj[0, 0], Rj[0, 1], Rj[0, 2] = (
+                co + ax * ax * t,
+                ax * ay * t - az * si,
+                ax * az * t + ay * si,
+            )
+            Rj[1, 0], Rj[1, 1], Rj[1, 2] = (
+                ay * ax * t + az * si,
+                co + ay * ay * t,
+                ay * az * t - ax * si,
+            )
+            Rj[2, 0], Rj[2, 1], Rj[2, 2] = (
+                az * ax * t - ay * si,
+                az * ay * t + ax * si,
+                co + az * az * t,
+            )
+            pj[0] = pj[1] = pj[2] = 0.0
+        # T_world_i = T_world_parent · placement · joint(q)
+        a = parent[i]
+        for r in range(3):
+            for col in range(3):
+                Rl[r, col] = (
+                    R_place[i, r, 0] * Rj[0, col]
+                    + R_place[i, r, 1] * Rj[1, col]
+                    + R_place[i, r, 2] * Rj[2, col]
+                )
+            pl[r] = p_place[i, r] + (
+                R_place[i, r, 0] * pj[0] + R_place[i, r, 1] * pj[1] + R_place[i, r, 2] * pj[2]
+            )
+        for r in range(3):
+            for col in range(3):
+                R[i, r, col] = (
+                    R[a, r, 0] * Rl[0, col] + R[a, r, 1] * Rl[1, col] + R[a, r, 2] * Rl[2, col]
+                )
+            p[i, r] = p[a, r] + (R[a, r, 0] * pl[0] + R[a, r, 1] * pl[1] + R[a, r, 2] * pl[2])
+        px, py, pz = p[i, 0], p[i, 1], p[i, 2]
+        k = model.idx_v[i]
+        if joint_type[i] == PLANAR:
+            for r in range(3):  # vₓ, v_y along the platform's axes
+                S[k, r] = R[i, r, 0]
+                S[k + 1, r] = R[i, r, 1]
+            wx, wy, wz = R[i, 0, 2], R[i, 1, 2], R[i, 2, 2]  # ω about the platform's z
+            k_rot = k + 2
+        else:
+            wx = R[i, 0, 0] * axis[i, 0] + R[i, 0, 1] * axis[i, 1] + R[i, 0, 2] * axis[i, 2]
+            wy = R[i, 1, 0] * axis[i, 0] + R[i, 1, 1] * axis[i, 1] + R[i, 1, 2] * axis[i, 2]
+            wz = R[i, 2, 0] * axis[i, 0] + R[i, 2, 1] * axis[i, 1] + R[i, 2, 2] * axis[i, 2]
+            k_rot = k
+        S[k_rot, 0] = py * wz - pz * wy  # (p × ω, ω)
+        S[k_rot, 1] = pz * wx - px * wz
+        S[k_rot, 2] = px * wy - py * wx
+        S[k_rot, 3], S[k_rot, 4], S[k_rot, 5] = wx, wy, wz
+        if model.massless[i]:
+            continue
+        # spatial inertia at the world origin from m, c, I_c (world):
+        # [[m E, −m [c]×], [m [c]×, I_c − m [c]×[c]×]]
+        m = model.mass[i]
+        for r in range(3):
+            c[r] = p[i, r] + (
+                R[i, r, 0] * lever[i, 0] + R[i, r, 1] * lever[i, 1] + R[i, r, 2] * lever[i, 2]
+            )
+            for col in range(3):
+                RI[r, col] = (
+                    R[i, r, 0] * I_com[i, 0, col]
+                    + R[i, r, 1] * I_com[i, 1, col]
+                    + R[i, r, 2] * I_com[i, 2, col]
+                )
+        for r in range(3):
+            for col in range(3):
+                Ic[r, col] = (
+                    RI[r, 0] * R[i, col, 0] + RI[r, 1] * R[i, col, 1] + RI[r, 2] * R[i, col, 2]
+                )
+        cx, cy, cz = c[0], c[1], c[2]
+        I6 = inertia[i]
+        I6[0, 0] = I6[1, 1] = I6[2, 2] = m
+        # −m [c]× (upper right) and m [c]× (lower left)
+        I6[0, 4], I6[0, 5] = m * cz, -m * cy
+        I6[1, 3], I6[1, 5] = -m * cz, m * cx
+        I6[2, 3], I6[2, 4] = m * cy, -m * cx
+        I6[4, 0], I6[5, 0] = m * cz, -m * cy
+        I6[3, 1], I6[5, 1] = -m * cz, m * cx
+        I6[3, 2], I6[4, 2] = m * cy, -m * cx
+        # −m [c]×[c]× = m (|c|² E − c cᵀ)
+        c2 = cx * cx + cy * cy + cz * cz
+        for r in range(3):
+            for col in range(3):
+                I6[3 + r, 3 + col] = Ic[r, col] + m * ((c2 if r == col else 0.0) - c[r] * c[col])
+    return R, p, S, inertia
+
+
+@njit(cache=True)
+def _joint_columns(model, i):
+    """(first velocity index, count) of joint i."""
+    return model.idx_v[i], 3 if model.joint_type[i] == PLANAR else 1
+
+
+@njit(cache=True)
+def mass_matrix(model, S, inertia):
+    """M (nv, nv), Pinocchio's joint-space inertia, by the composite-rigid-body algorithm."""
+    parent = model.parent
+    nj = parent.shape[0]
+    nv = S.shape[0]
+    composite = inertia.copy()
+    for i in range(nj - 1, 0, -1):
+        a = parent[i]
+        if a > 0:
+            for r in range(6):
+                for col in range(6):
+                    composite[a, r, col] += composite[i, r, col]
+    M = np.zeros((nv, nv))
+    F = np.zeros(6)
+    for i in range(1, nj):
+        k0, n = _joint_columns(model, i)
+        for ka in range(k0, k0 + n):
+            _mat6_vec(composite[i], S[ka], F)
+            j = i
+            while j > 0:
+                kb0, nb = _joint_columns(model, j)
+                for kb in range(kb0, kb0 + nb):
+                    value = _dot6(S[kb], F)
+                    M[kb, ka] = value
+                    M[ka, kb] = value
+                j = parent[j]
+    return M
+
+
+@njit(cache=True)
+def rnea(model, S, inertia, v, v_ref, a_ref, gravity):
+    """M a_ref + C(q, v) v_ref (+ G if gravity) (nv,), one recursive Newton–Euler pass with the
+    Coriolis factorisation of the module docstring. v_ref = v, a_ref = 0, gravity: Pinocchio's
+    nonLinearEffects; v = v_ref = a_ref = 0, gravity: G. Scalar loops (see `kinematics`)."""
+    parent = model.parent
+    nj = parent.shape[0]
+    nv = S.shape[0]
+    vel = np.zeros((nj, 6))
+    vel_ref = np.zeros((nj, 6))
+    acc = np.zeros((nj, 6))
+    force = np.zeros((nj, 6))
+    if gravity:
+        acc[0, 2] = model.gravity_mps2  # a₀ = −g: gravity as an upward acceleration of the world
+    Svr = np.zeros(6)
+    tmp = np.zeros(6)
+    Iu = np.zeros(6)
+    Iv = np.zeros(6)
+    f = np.zeros(6)
+    for i in range(1, nj):
+        a = parent[i]
+        k0, n = _joint_columns(model, i)
+        for r in range(6):
+            Svr[r] = 0.0
+            vel[i, r] = vel[a, r]
+            acc[i, r] = acc[a, r]
+        for k in range(k0, k0 + n):
+            for r in range(6):
+                s = S[k, r]
+                vel[i, r] += s * v[k]
+                Svr[r] += s * v_ref[k]
+                acc[i, r] += s * a_ref[k]
+        for r in range(6):
+            vel_ref[i, r] = vel_ref[a, r] + Svr[r]
+        _motion_cross(vel[i], Svr, tmp)  # Ṡ q̇r with Ṡ = v × S
+        for r in range(6):
+            acc[i, r] += tmp[r]
+        if model.massless[i]:
+            continue  # no force of its own (force[i] stays zero)
+        I6 = inertia[i]
+        _mat6_vec(I6, acc[i], f)
+        _mat6_vec(I6, vel_ref[i], Iu)
+        _mat6_vec(I6, vel[i], Iv)
+        _force_cross(vel[i], Iu, tmp)
+        for r in range(6):
+            f[r] += 0.5 * tmp[r]
+        _force_cross(vel_ref[i], Iv, tmp)
+        for r in range(6):
+            f[r] += 0.5 * tmp[r]
+        _motion_cross(vel[i], vel_ref[i], tmp)
+        _mat6_vec(I6, tmp, Iu)
+        for r in range(6):
+            force[i, r] = f[r] - 0.5 * Iu[r]
+    tau = np.zeros(nv)
+    for i in range(nj - 1, 0, -1):
+        k0, n = _joint_columns(model, i)
+        for k in range(k0, k0 + n):
+            tau[k] = _dot6(S[k], force[i])
+        a = parent[i]
+        if a > 0:
+            for r in range(6):
+                force[a, r] += force[i, r]
+    return tau
+
+
+@njit(cache=True)
+def _times(A, x):
+    """A x for a small dense matrix, in loops."""
+    rows, cols = A.shape
+    out = np.zeros(rows)
+    for r in range(rows):
+        acc = 0.0
+        for c in range(cols):
+            acc += A[r, c] * x[c]
+        out[r] = acc
+    return out
+
+
+@njit(cache=True)
+def _transpose_times(A, y):
+    """Aᵀ y for a small dense matrix, in loops."""
+    rows, cols = A.shape
+    out = np.zeros(cols)
+    for c in range(cols):
+        acc = 0.0
+        for r in range(rows):
+            acc += A[r, c] * y[r]
+        out[c] = acc
+    return out
+
+
+@njit(cache=True)
+def _project(S_v, M):
+    """S_vᵀ M S_v (5, 5), using S_v's sparsity (most entries are zero)."""
+    nv, n = S_v.shape
+    MS = np.zeros((nv, n))
+    for r in range(nv):
+        for k in range(nv):
+            m = M[r, k]
+            if m != 0.0:
+                for c in range(n):
+                    MS[r, c] += m * S_v[k, c]
+    out = np.zeros((n, n))
+    for k in range(nv):
+        for r in range(n):
+            s = S_v[k, r]
+            if s != 0.0:
+                for c in range(n):
+                    out[r, c] += s * MS[k, c]
+    return out
+
+
+@njit(cache=True)
+def cholesky_solve(A, b):
+    """x with A x = b for a symmetric positive definite A (n, n), by Cholesky in loops. Raises
+    ValueError if A is not positive definite (a singular mass matrix)."""
+    n = A.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        d = A[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if d <= 0.0:  # (a NaN state passes on as NaN, for the caller's finiteness check)
+            raise ValueError("mass matrix not positive definite")
+        L[j, j] = np.sqrt(d)
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / L[j, j]
+    y = np.empty(n)
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * y[k]
+        y[i] = s / L[i, i]
+    x = np.empty(n)
+    for i in range(n - 1, -1, -1):
+        s = y[i]
+        for k in range(i + 1, n):
+            s -= L[k, i] * x[k]
+        x[i] = s / L[i, i]
+    return x
+
+
+@njit(cache=True)
+def reduced_terms(model, q, dq1, dq1_ref, ddq1_ref):
+    """(M̄ (5, 5), M̄ ddq1_ref + C̄ dq1_ref + Ḡ (5,)) at q (6,), q̇1 (5,) — eq. (5) and the
+    model term of the control law's eq. (8), S_vᵀ-projected; one CRBA and one RNEA pass."""
+    S_v = model.S_v
+    _, _, S, inertia = kinematics(model, q[0], q[1], np.cos(q[2]), np.sin(q[2]), q[3:6])
+    M = mass_matrix(model, S, inertia)
+    tau = rnea(
+        model, S, inertia, _times(S_v, dq1), _times(S_v, dq1_ref), _times(S_v, ddq1_ref), True
+    )
+    return _project(S_v, M), _transpose_times(S_v, tau)
+
+
+@njit(cache=True)
+def forward_dynamics(model, x_m, y_m, cos_theta, sin_theta, arm_rad, dq1, tau_Nm):
+    """q̈1 (5,) solving M̄ q̈1 = τ − C̄ q̇1 − Ḡ (eq. 5, B̄ = I); τ the total generalised force.
+    Raises ValueError if M̄ is not positive definite."""
+    S_v = model.S_v
+    _, _, S, inertia = kinematics(model, x_m, y_m, cos_theta, sin_theta, arm_rad)
+    M = mass_matrix(model, S, inertia)
+    v = _times(S_v, dq1)
+    h = rnea(model, S, inertia, v, v, np.zeros(v.shape[0]), True)
+    return cholesky_solve(_project(S_v, M), tau_Nm - _transpose_times(S_v, h))

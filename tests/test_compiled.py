@@ -1,0 +1,88 @@
+"""The compiled dynamics and plant period against Pinocchio and the Python plant."""
+
+import numpy as np
+import pytest
+
+from app.headless import build_plant
+from app.scenario import load_scenario
+from bridge.disturbance import (
+    PaperDisturbance,
+    SinusoidDisturbance,
+    StepDisturbance,
+    SumDisturbance,
+)
+from bridge.friction import CoulombViscousFriction
+from bridge.plant_compiled import compiled_disturbance, disturbance_at
+from bridge.sim_plant import SimulatedPlant
+from robot_description import DuctRobot
+from robot_description.compiled import compiled_model, forward_dynamics, reduced_terms
+
+
+@pytest.mark.parametrize("payload_kg, mass_scale", [(0.0, 1.0), (1.5, 1.3)])
+def test_reduced_dynamics_match_pinocchio(payload_kg, mass_scale):
+    robot = DuctRobot.load(payload_kg=payload_kg, mass_scale=mass_scale)
+    model = compiled_model(robot)
+    rng = np.random.default_rng(3)
+    for _ in range(100):
+        q, dq1 = rng.uniform(-3, 3, 6), rng.uniform(-4, 4, 5)
+        dq1_ref, ddq1_ref, tau = rng.uniform(-4, 4, 5), rng.uniform(-9, 9, 5), rng.uniform(-9, 9, 5)
+        M_bar, C_bar, G_bar = robot.reduced_dynamics(q, dq1)
+        M_c, term = reduced_terms(model, q, dq1, dq1_ref, ddq1_ref)
+        np.testing.assert_allclose(M_c, M_bar, rtol=0, atol=1e-12)
+        # C̄ q̇r with Pinocchio's Coriolis factorisation, not only C̄ q̇1 = the bias
+        np.testing.assert_allclose(
+            term, M_bar @ ddq1_ref + C_bar @ dq1_ref + G_bar, rtol=0, atol=1e-11
+        )
+        ddq1 = forward_dynamics(model, q[0], q[1], np.cos(q[2]), np.sin(q[2]), q[3:6], dq1, tau)
+        expected = robot.forward_dynamics(q, dq1, tau)
+        np.testing.assert_allclose(ddq1, expected, rtol=1e-9, atol=1e-9)
+
+
+def test_payload_change_reaches_the_compiled_plant():
+    plant = build_plant(load_scenario("paper"))
+    assert plant.uses_compiled_engine
+    plant.step(1e-3)
+    model_before = plant._compiled_model()
+    plant.robot.set_inertial_uncertainty(payload_kg=2.0, mass_scale=1.0)  # as headless does
+    assert plant._compiled_model() is not model_before
+    assert plant._compiled_model().mass.sum() == pytest.approx(plant.robot.total_mass_kg())
+
+
+def test_disturbances_compile_to_the_same_values():
+    models = [
+        PaperDisturbance(),
+        SinusoidDisturbance([[1, 2, 3, 4, 5], [0.5] * 5], [[1, 2, 3, 4, 5], [7] * 5]),
+        StepDisturbance([1.0, 2.0], [[1, 0, 0, 0, 0], [0, 0, 0, 0, 2]]),
+    ]
+    models.append(SumDisturbance(tuple(models)))
+    for model in models:
+        arrays = compiled_disturbance(model)
+        for t in (0.0, 0.3, 1.0, 1.5, 2.0, 7.7):
+            np.testing.assert_allclose(disturbance_at(*arrays, t), model.at(t), atol=1e-14)
+
+
+@pytest.mark.parametrize("friction", ["paper", "coulomb"])
+def test_compiled_period_matches_the_python_period(friction):
+    scenario = load_scenario("paper")
+    compiled = build_plant(scenario)
+    if friction == "coulomb":
+        compiled.friction = CoulombViscousFriction()
+    python = SimulatedPlant(
+        DuctRobot.load(),
+        friction=compiled.friction,
+        disturbance=compiled.disturbance,
+        substeps=compiled.substeps,
+        initial_state=compiled.true_state(),
+        engine="pinocchio",
+    )
+    assert compiled.uses_compiled_engine and not python.uses_compiled_engine
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        tau = rng.uniform(-2, 2, 5)
+        compiled.send_torque(tau)
+        python.send_torque(tau)
+        a, b = compiled.step(1e-3), python.step(1e-3)
+    # 50 open-loop periods: rounding only (the open loop amplifies it, slowly)
+    np.testing.assert_allclose(a.q1, b.q1, atol=1e-12)
+    np.testing.assert_allclose(a.dq1, b.dq1, atol=1e-10)
+    np.testing.assert_allclose(a.base_pose, b.base_pose, atol=1e-12)
