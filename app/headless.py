@@ -175,17 +175,42 @@ def build_plant(scenario: Scenario, *, payload_kg: float | None = None, disturba
     )
 
 
+def warm_up_compiled(scenario: Scenario) -> float:
+    """Compile — or load from Numba's disk cache — the compiled control law and plant period
+    that the scenario's period-by-period loop calls, so that a real-time loop (the console's,
+    `ductbot robot --sim`, a controller on the wire) does not stall on its first period.
+    Returns the seconds it took (≈ 20–40 s the first time on a machine, ≈ 1–2 s from the cache).
+    """
+    started = time.perf_counter()
+    nominal = DuctRobot.load()
+    controller = build_controller(scenario, nominal)
+    plant = build_plant(scenario)
+    state = plant.read_state()
+    controller.step(
+        controller.initial_state(), scenario.gains, state, scenario.reference.sample(0.0)
+    )
+    plant.send_torque(np.zeros(5))
+    plant.step(1.0 / scenario.rate_hz)
+    return time.perf_counter() - started
+
+
 def simulate(
     scenario: Scenario,
     *,
     progress: bool = False,
     enforce_stability: bool = True,
     remote=None,
+    engine: str = "compiled",
 ) -> Run:
     """Run the scenario's closed loop. Raises UnstableGains before running if the stability
     check refuses the gains at the scenario's rate (enforce_stability=False runs anyway, to
     study what the check prevents). `remote`: a robot over the wire (`ZenohRobot`) instead of
-    the in-process plant — it runs in real time and paces the loop; a lost link ends the run."""
+    the in-process plant — it runs in real time and paces the loop; a lost link ends the run.
+    engine "compiled" (default) runs the whole in-process loop in compiled code (`app.batch`)
+    when the controller and plant have compiled forms; "python" runs `ControlLoop.tick` and
+    `SimulatedPlant.step` period by period (the reference; the console's loop is this one)."""
+    if engine not in ("compiled", "python"):
+        raise ValueError(f"engine must be 'compiled' or 'python', got {engine!r}")
     nominal = DuctRobot.load()
     controller = build_controller(scenario, nominal)
     stability = stability_of(scenario, controller, nominal)
@@ -193,6 +218,10 @@ def simulate(
         require_stable(stability)
 
     plant = build_plant(scenario)
+    if engine == "compiled" and remote is None:
+        run = _simulate_compiled(scenario, nominal, controller, plant, stability, progress)
+        if run is not None:
+            return run
     loop = ControlLoop(remote or plant, controller, scenario.gains, scenario.reference)
     dt = 1.0 / scenario.rate_hz
     n = round(scenario.duration_s * scenario.rate_hz)
@@ -245,6 +274,105 @@ def simulate(
         run.wall_s = time.perf_counter() - started
         if bar is not None:
             bar.close()
+    run.brush_desired, run.brush_actual = brush_positions(run, nominal, scenario)
+    return run
+
+
+def _simulate_compiled(scenario, nominal, controller, plant, stability, progress) -> Run | None:
+    """`simulate` by `app.batch.run_periods`, or None if the controller or the plant has no
+    compiled form (then the Python loop runs)."""
+    from app.batch import STATUS_BOUND, STATUS_SINGULAR, run_periods
+    from controller.law_compiled import pack_gains
+    from controller.reference import sample_many
+
+    law = controller._compiled
+    if law is None or plant._compiled_model() is None:
+        return None
+    dt = 1.0 / scenario.rate_hz
+    n = round(scenario.duration_s * scenario.rate_hz)
+    started = time.perf_counter()
+    t = np.arange(n) * dt
+    q1d, dq1d, ddq1d = (np.ascontiguousarray(a) for a in sample_many(scenario.reference, t))
+    sigma_q, sigma_dq = plant.measurement_noise
+    noise_q, noise_dq = np.zeros((n, 5)), np.zeros((n, 5))
+    # The plant's generator, drawn in its order: the Python loop reads the state twice a period
+    # (the tick's read, then the one `step` returns, unused), q's noise before q̇'s each time.
+    rng = np.random.default_rng(scenario.seed)
+    if sigma_q > 0 and sigma_dq > 0:
+        z = rng.standard_normal((n, 2, 2, 5))
+        noise_q, noise_dq = sigma_q * z[:, 0, 0], sigma_dq * z[:, 0, 1]
+    elif sigma_q > 0:
+        noise_q = sigma_q * rng.standard_normal((n, 2, 5))[:, 0]
+    elif sigma_dq > 0:
+        noise_dq = sigma_dq * rng.standard_normal((n, 2, 5))[:, 0]
+    noise_q, noise_dq = np.ascontiguousarray(noise_q), np.ascontiguousarray(noise_dq)
+    q, dq = np.full((n, 6), np.nan), np.full((n, 6), np.nan)
+    signals = np.full((len(SIGNALS5), n, 5), np.nan)
+    weight_norm = np.full(n, np.nan)
+    saturated = np.zeros((n, 5), dtype=bool)
+    x = plant._x.copy()
+    state = controller.initial_state()
+    W_hat, integral = np.ascontiguousarray(state.W_hat), state.integral_x2.copy()
+    gains = pack_gains(scenario.gains)
+    kind, params = plant._friction_compiled
+    sines, step_times, step_values = plant._disturbance_compiled
+    robot = plant.robot
+    # segments: payload changes apply before the period at their time; the bar advances by 500
+    stops = sorted(
+        {n}
+        | {min(n, int(np.searchsorted(t, c.time_s))) for c in scenario.changes}
+        | (set(range(500, n, 500)) if progress else set())
+    )
+    changes = list(scenario.changes)
+    bar = _progress(n, scenario.name, scenario.controller) if progress else None
+    k, status, joint = 0, 0, 0
+    try:
+        while k < n:
+            while changes and changes[0].time_s <= t[k]:
+                change = changes.pop(0)
+                robot.set_inertial_uncertainty(
+                    payload_kg=change.payload_kg, mass_scale=change.mass_scale
+                )
+            stop = next(s for s in stops if s > k)
+            k_before = k
+            k, status, joint, x, W_hat, integral = run_periods(
+                law, gains, plant._compiled_model(), kind, params, sines, step_times,
+                step_values, robot._half_r, robot._r_over_R, plant.substeps, dt, t, q1d, dq1d,
+                ddq1d, noise_q, noise_dq, x, W_hat, integral, k, stop,
+                scenario.divergence_bound_rad, q, dq, signals, weight_norm, saturated,
+            )  # fmt: skip
+            if bar is not None:
+                bar.update(k - k_before)
+            if status != 0:
+                break
+    finally:
+        if bar is not None:
+            bar.close()
+    run = Run(
+        scenario, t, q, dq, dict(zip(SIGNALS5, signals, strict=True)), weight_norm, saturated,
+        stability,
+    )  # fmt: skip
+    if status != 0:
+        run.diverged = True
+        if status == STATUS_BOUND:
+            e = signals[SIGNALS5.index("e"), k, joint]
+            run.divergence_reason = (
+                f"tracking error of {Q1_JOINT_NAMES[joint]} reached {e:.3g} rad at "
+                f"t = {t[k]:.3f} s (bound ±{scenario.divergence_bound_rad:g} rad)"
+            )
+        elif status == STATUS_SINGULAR:
+            run.divergence_reason = f"singular mass matrix at t = {t[k]:.6f} s"
+        else:
+            run.divergence_reason = (
+                f"state became non-finite between t = {t[k]:.6f} s and {t[k] + dt:.6f} s; "
+                "kept the last finite state"
+            )
+        keep = slice(0, k + 1)  # the period that stopped the run was recorded
+        run.t, run.q, run.dq = t[keep], q[keep], dq[keep]
+        run.signals = {name: value[keep] for name, value in run.signals.items()}
+        run.weight_norm, run.saturated = weight_norm[keep], saturated[keep]
+    run.wall_s = time.perf_counter() - started
+    run.extra["engine"] = "compiled"
     run.brush_desired, run.brush_actual = brush_positions(run, nominal, scenario)
     return run
 
@@ -501,6 +629,7 @@ def main(args) -> int:
 
 def _run_remote(scenario: Scenario, args, out: Path, progress: bool) -> int:
     """`--robot zenoh`: the scenario's loop against a robot serving the wire."""
+    warm_up_compiled(scenario)  # before the link: the first period must not stall
     from bridge.wire import WireError
     from bridge.zenoh_client import LinkSpec
     from bridge.zenoh_session import ZenohConfigError

@@ -13,7 +13,7 @@ import threading
 
 
 def main(args) -> int:
-    from app.headless import build_plant
+    from app.headless import build_plant, warm_up_compiled
     from app.scenario import ScenarioError, load_scenario
     from bridge.wire import Wire, WireError
     from bridge.zenoh_robot import RobotNode
@@ -38,6 +38,7 @@ def main(args) -> int:
     except (ScenarioError, WireError, ZenohConfigError) as error:
         print(f"ductbot robot: {error}", file=sys.stderr)
         return 2
+    warm_up_compiled(scenario)  # before serving: the first period must not stall
     plant = build_plant(scenario)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.headless import GainsChecker, build_controller, build_plant
+from app.headless import GainsChecker, build_controller, build_plant, warm_up_compiled
 from app.loop import ControlLoop, advance_desired_pose, tick_signals
 from app.scenario import Scenario
 from bridge.clock import FixedRateClock, Timing
@@ -114,6 +114,7 @@ class LoopCore:
         self.link = link
         self._remote = None
         self.dt_s = 1.0 / scenario.rate_hz
+        warm_up_compiled(scenario)  # before the first period (and before a link opens)
         self._nominal = DuctRobot.load()
         self._controllers = {
             name: build_controller(scenario.with_overrides(controller=name), self._nominal)

@@ -54,6 +54,7 @@ Discretisation = Literal["gain-limited", "explicit"]
 DISCRETISATIONS = ("gain-limited", "explicit")
 _ONES, _ZEROS = np.ones(5), np.zeros(5)
 _EYE = np.eye(5)
+ENGINES = ("compiled", "python")
 STEP_GAIN_LIMIT = 1.9  # g: largest nominal per-period velocity gain h K_v/m ("gain-limited")
 
 
@@ -95,6 +96,20 @@ class ControlOutput:
     d_hat_Nm: np.ndarray  # K_d x2 / (‖x2‖ + δ), at the evaluation point
     tau_bar_Nm: np.ndarray  # τ̄ of eq. (15)
     weight_norm: float  # ‖Ŵ‖ (Frobenius) after the update
+
+
+def _finite_state(q: np.ndarray, dq1: np.ndarray) -> bool:
+    """Whether q, q̇1 are float arrays of shapes (6,), (5,) with finite entries (else the Python
+    path runs, whose checks say what is wrong)."""
+    return (
+        type(q) is np.ndarray
+        and type(dq1) is np.ndarray
+        and q.shape == (6,)
+        and dq1.shape == (5,)
+        and q.dtype == np.float64
+        and dq1.dtype == np.float64
+        and math.isfinite(sum(q.tolist()) + sum(dq1.tolist()))
+    )
 
 
 def tracking_errors(ref: ReferenceSample, q1, dq1, alpha: float):
@@ -241,6 +256,7 @@ class AdaptiveRobustController:
         use_robust: bool = True,
         discretisation: Discretisation = "gain-limited",
         step_gain_limit: float = STEP_GAIN_LIMIT,
+        engine: str = "compiled",
     ):
         if not (np.isfinite(rate_hz) and 10.0 <= rate_hz <= 100_000.0):
             raise InvalidGain(f"rate_hz must be in [10, 100000] Hz, got {rate_hz}")
@@ -263,6 +279,15 @@ class AdaptiveRobustController:
         self.effort_limit_Nm = nominal.limits.effort_Nm
         self._negative_limit_Nm = -self.effort_limit_Nm
         self.name = "arc" if (use_network or use_robust) else "baseline"
+        if engine not in ENGINES:
+            raise InvalidGain(f"engine must be one of {list(ENGINES)}, got {engine!r}")
+        # "compiled": `step` runs `controller.law_compiled.law_step` (the same law in Numba) when
+        # the network and model have a compiled form; "python" always runs the code below.
+        from controller.law_compiled import pack_law  # (imports this module's names)
+
+        self._compiled = pack_law(self) if engine == "compiled" else None
+        self.engine = "compiled" if self._compiled is not None else "python"
+        self._packed_gains: tuple | None = None  # (gains, pack_gains(gains)) last used
 
     @property
     def n_hidden(self) -> int:
@@ -285,6 +310,8 @@ class AdaptiveRobustController:
         adapt=False freezes Ŵ and ∫x2 (used when the link to the robot is lost).
         """
         q, dq1 = measured.q, measured.dq1
+        if self._compiled is not None and _finite_state(q, dq1):
+            return self._step_compiled(state, gains, measured, ref, adapt)
         e, de, x2 = tracking_errors(ref, measured.q1, dq1, gains.alpha)
         M_bar, C_bar, G_bar = self.nominal._reduced_dynamics_fast(q, dq1)
         norm_x2 = _norm(x2)
@@ -335,3 +362,22 @@ class AdaptiveRobustController:
             tau_cmd, tau, saturated, e, de, x2, f_hat, d_hat, tau_bar, _norm(W_hat)
         )
         return new_state, output
+
+    def _step_compiled(self, state, gains, measured, ref, adapt):
+        """`step` by `controller.law_compiled.law_step`."""
+        from controller.law_compiled import law_step, pack_gains
+
+        packed = self._packed_gains
+        if packed is None or packed[0] is not gains:
+            packed = self._packed_gains = (gains, pack_gains(gains))
+        W_hat = state.W_hat
+        if not (W_hat.flags.c_contiguous and W_hat.dtype == np.float64):
+            W_hat = np.ascontiguousarray(W_hat, dtype=float)
+        (tau_cmd, tau, saturated, e, de, x2, f_hat, d_hat, tau_bar, W_next, integral, norm) = (
+            law_step(
+                self._compiled, packed[1], measured.q, measured.q1, measured.dq1,
+                ref.q1d, ref.dq1d, ref.ddq1d, W_hat, state.integral_x2, adapt,
+            )
+        )  # fmt: skip
+        output = ControlOutput(tau_cmd, tau, saturated, e, de, x2, f_hat, d_hat, tau_bar, norm)
+        return ControllerState(W_next, integral), output

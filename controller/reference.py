@@ -158,3 +158,40 @@ class HoldReference:
 
     def sample(self, t_s: float) -> ReferenceSample:
         return ReferenceSample(np.array(self.q1d, dtype=float), np.zeros(5), np.zeros(5))
+
+
+def sample_many(reference: Reference, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """q1d, q̇1d, q̈1d at every time of t_s (n,), each (n, 5): what `reference.sample` gives at
+    each time, vectorised for the references that allow it (the paper's, sinusoids, planned
+    paths), sample by sample otherwise."""
+    t = np.asarray(t_s, dtype=float)
+    if type(reference) is PaperReference:
+        c1, s1, c2, s2 = np.cos(t), np.sin(t), np.cos(2 * t), np.sin(2 * t)
+        return (
+            np.stack([2 * c1, 2 * s1, c2, s2, -c2], axis=1),
+            np.stack([-2 * s1, 2 * c1, -2 * s2, 2 * c2, 2 * s2], axis=1),
+            np.stack([-2 * c1, -2 * s1, -4 * c2, -4 * s2, 4 * c2], axis=1),
+        )
+    if type(reference) is SinusoidReference:
+        a, w = reference.amplitude_rad, reference.omega_radps
+        angle = w * t[:, None, None] + reference.phase_rad  # (n, K, 5)
+        s, c = np.sin(angle), np.cos(angle)
+        return (
+            reference.offset_rad + np.sum(a * s, axis=1),
+            np.sum(a * w * c, axis=1),
+            -np.sum(a * w * w * s, axis=1),
+        )
+    splines = getattr(reference, "q1_spline", None)
+    if splines is not None and hasattr(reference, "dq1_spline"):  # a PlannedPath
+        clipped = np.clip(t, 0.0, reference.duration_s)
+        moving = ((clipped > 0.0) & (clipped < reference.duration_s))[:, None]
+        return (
+            reference.q1_spline(clipped),
+            np.where(moving, reference.dq1_spline(clipped), 0.0),
+            np.where(moving, reference.ddq1_spline(clipped), 0.0),
+        )
+    samples = [reference.sample(float(ti)) for ti in t]
+    return tuple(
+        np.array([getattr(s, name) for s in samples]).reshape(len(t), 5)
+        for name in ("q1d", "dq1d", "ddq1d")
+    )

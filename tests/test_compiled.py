@@ -86,3 +86,99 @@ def test_compiled_period_matches_the_python_period(friction):
     np.testing.assert_allclose(a.q1, b.q1, atol=1e-12)
     np.testing.assert_allclose(a.dq1, b.dq1, atol=1e-10)
     np.testing.assert_allclose(a.base_pose, b.base_pose, atol=1e-12)
+
+
+@pytest.mark.parametrize("discretisation", ["gain-limited", "explicit"])
+@pytest.mark.parametrize("use_network, use_robust", [(True, True), (False, False), (True, False)])
+def test_compiled_law_matches_the_python_law(discretisation, use_network, use_robust):
+    from app.headless import build_controller
+    from controller.law import AdaptiveRobustController
+
+    scenario = load_scenario("paper")
+    nominal = DuctRobot.load()
+    network = build_controller(scenario, nominal).network
+    options = dict(
+        rate_hz=scenario.rate_hz,
+        use_network=use_network,
+        use_robust=use_robust,
+        discretisation=discretisation,
+    )
+    compiled = AdaptiveRobustController(network, nominal, **options)
+    python = AdaptiveRobustController(network, nominal, engine="python", **options)
+    assert (compiled.engine, python.engine) == ("compiled", "python")
+    plant = build_plant(scenario)
+    state_c, state_p = compiled.initial_state(), python.initial_state()
+    for k in range(600):  # along a closed-loop run driven by the Python law
+        measured, ref = plant.read_state(), scenario.reference.sample(k * 1e-3)
+        state_c, out_c = compiled.step(state_c, scenario.gains, measured, ref)
+        state_p, out_p = python.step(state_p, scenario.gains, measured, ref)
+        np.testing.assert_allclose(out_c.tau_unsaturated_Nm, out_p.tau_unsaturated_Nm, atol=1e-10)
+        np.testing.assert_allclose(out_c.d_hat_Nm, out_p.d_hat_Nm, atol=1e-10)
+        np.testing.assert_array_equal(out_c.saturated, out_p.saturated)
+        plant.send_torque(out_p.tau_cmd_Nm)
+        plant.step(1e-3)
+    np.testing.assert_allclose(state_c.W_hat, state_p.W_hat, atol=1e-10)
+    np.testing.assert_allclose(state_c.integral_x2, state_p.integral_x2, atol=1e-12)
+    assert out_c.weight_norm == pytest.approx(out_p.weight_norm, abs=1e-10)
+
+
+def test_compiled_law_refuses_non_finite_state_like_the_python_law():
+    from app.headless import build_controller
+    from bridge.interface import RobotState
+
+    scenario = load_scenario("paper")
+    controller = build_controller(scenario, DuctRobot.load())
+    assert controller.engine == "compiled"
+    bad = RobotState(0.0, np.zeros(3), np.array([0, 0, np.nan, 0, 0.0]), np.zeros(5))
+    with pytest.raises(ValueError, match="finite"):
+        controller.step(
+            controller.initial_state(), scenario.gains, bad, scenario.reference.sample(0.0)
+        )
+
+
+@pytest.mark.parametrize("name", ["paper", "paper-coulomb"])
+def test_compiled_headless_run_matches_the_python_loop(name):
+    from app.headless import metrics, simulate
+
+    scenario = load_scenario(name)
+    scenario = scenario.__class__(**{**scenario.__dict__, "duration_s": 3.0})
+    compiled, python = simulate(scenario), simulate(scenario, engine="python")
+    assert compiled.extra.get("engine") == "compiled" and "engine" not in python.extra
+    assert len(compiled.t) == len(python.t) == 3000
+    for signal in ("e", "q1", "tau", "f_hat"):
+        np.testing.assert_allclose(
+            compiled.signals[signal], python.signals[signal], atol=1e-6, err_msg=signal
+        )
+    np.testing.assert_allclose(compiled.q, python.q, atol=1e-9)
+    np.testing.assert_allclose(
+        metrics(compiled)["rms_error_after_transient"],
+        metrics(python)["rms_error_after_transient"],
+        rtol=1e-6,
+    )
+
+
+def test_compiled_headless_run_stops_at_the_divergence_bound_like_the_python_loop():
+    from app.headless import simulate
+
+    scenario = load_scenario("paper")
+    scenario = scenario.__class__(
+        **{**scenario.__dict__, "duration_s": 2.0, "divergence_bound_rad": 1e-3}
+    )
+    compiled = simulate(scenario, enforce_stability=False)
+    python = simulate(scenario, enforce_stability=False, engine="python")
+    assert compiled.diverged and python.diverged
+    assert compiled.divergence_reason == python.divergence_reason
+    assert len(compiled.t) == len(python.t)
+
+
+def test_compiled_headless_run_draws_the_plants_measurement_noise():
+    import dataclasses
+
+    from app.headless import simulate
+
+    scenario = dataclasses.replace(load_scenario("paper-coulomb"), duration_s=1.0)
+    for noise in ((1e-4, 1e-3), (1e-4, 0.0), (0.0, 1e-3)):
+        noisy = dataclasses.replace(scenario, noise=noise)
+        compiled, python = simulate(noisy), simulate(noisy, engine="python")
+        np.testing.assert_allclose(compiled.signals["q1"], python.signals["q1"], atol=1e-12)
+        np.testing.assert_allclose(compiled.signals["dq1"], python.signals["dq1"], atol=1e-10)
