@@ -79,7 +79,7 @@ def compiled_disturbance(disturbance) -> tuple[np.ndarray, np.ndarray, np.ndarra
     )
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def disturbance_at(sines, step_times, step_values, t_s):
     """d̄(t) (5,) of `compiled_disturbance`'s arrays."""
     d = np.zeros(5)
@@ -93,7 +93,7 @@ def disturbance_at(sines, step_times, step_values, t_s):
     return d
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def friction_reduced(kind, params, dq1, half_r_cos, r_over_R):
     """F̄ (5,) of `bridge.friction`'s models (see there), from q̇1 and S(q)'s entries."""
     F = np.zeros(5)
@@ -113,7 +113,7 @@ def friction_reduced(kind, params, dq1, half_r_cos, r_over_R):
     return F
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def state_derivative(model, x, tau_Nm, d_Nm, friction_kind, friction_params, half_r, r_over_R):
     """ẋ (13,) of the state x = (x, y, θ, θL, θR, θ1, θ2, θ3, q̇1) under τ, with d̄ given."""
     cos_theta, sin_theta = np.cos(x[2]), np.sin(x[2])
@@ -130,32 +130,32 @@ def state_derivative(model, x, tau_Nm, d_Nm, friction_kind, friction_params, hal
     return xdot
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def rk4_period(
     model, x, tau_Nm, t_s, dt_s, substeps, friction_kind, friction_params,
     sines, step_times, step_values, half_r, r_over_R,
 ):  # fmt: skip
     """x after one control period dt_s of `substeps` classical RK4 steps, τ held. Raises
-    ValueError if the reduced mass matrix stops being positive definite."""
+    ValueError if the reduced mass matrix stops being positive definite. The four stages run
+    through one call site of `state_derivative` (inlined once, with the dynamics)."""
     h = dt_s / substeps
     t = t_s
     d_start = disturbance_at(sines, step_times, step_values, t)
+    k = np.empty((4, 13))
     for _ in range(substeps):
         d_mid = disturbance_at(sines, step_times, step_values, t + 0.5 * h)
         d_end = disturbance_at(sines, step_times, step_values, t + h)
-        k1 = state_derivative(
-            model, x, tau_Nm, d_start, friction_kind, friction_params, half_r, r_over_R
-        )
-        k2 = state_derivative(
-            model, x + 0.5 * h * k1, tau_Nm, d_mid, friction_kind, friction_params, half_r, r_over_R
-        )
-        k3 = state_derivative(
-            model, x + 0.5 * h * k2, tau_Nm, d_mid, friction_kind, friction_params, half_r, r_over_R
-        )
-        k4 = state_derivative(
-            model, x + h * k3, tau_Nm, d_end, friction_kind, friction_params, half_r, r_over_R
-        )
-        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        for stage in range(4):
+            if stage == 0:
+                x_stage, d = x, d_start
+            elif stage == 3:
+                x_stage, d = x + h * k[2], d_end
+            else:
+                x_stage, d = x + 0.5 * h * k[stage - 1], d_mid
+            k[stage] = state_derivative(
+                model, x_stage, tau_Nm, d, friction_kind, friction_params, half_r, r_over_R
+            )
+        x = x + (h / 6.0) * (k[0] + 2.0 * k[1] + 2.0 * k[2] + k[3])
         t = t + h
         d_start = d_end
     return x

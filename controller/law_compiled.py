@@ -107,7 +107,7 @@ def pack_gains(gains: Gains) -> tuple:
     )
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def features(law, u):
     """σ(u) (k,) of the stacked Gaussian RBF networks (`controller.rbf.RBFNetwork.features`)."""
     k, m = law.centres.shape
@@ -121,7 +121,7 @@ def features(law, u):
     return sigma
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _spd_inverse(A):
     """A⁻¹ of a symmetric positive definite (n, n) matrix by Cholesky, in loops (LAPACK through
     Numba costs more than the arithmetic at n = 5). Raises ValueError if A is not SPD."""
@@ -157,7 +157,7 @@ def _spd_inverse(A):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def largest_eigenvalue(A):
     """λ_max of a symmetric (n, n) matrix by cyclic Jacobi rotations to machine precision."""
     n = A.shape[0]
@@ -197,7 +197,7 @@ def largest_eigenvalue(A):
     return best
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _largest_gain(M_inv, scale, K_v, dt_s):
     k = np.sqrt(scale * K_v)
     G = np.empty((5, 5))
@@ -207,7 +207,7 @@ def _largest_gain(M_inv, scale, K_v, dt_s):
     return dt_s * largest_eigenvalue(G)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def gain_limited_scaling(M_bar, K_v, K_e, dt_s, step_gain_limit):
     """`controller.law.gain_limited_scaling`: (scale, horizon [s], m), each (5,)."""
     M_inv = _spd_inverse(M_bar)
@@ -236,7 +236,7 @@ def gain_limited_scaling(M_bar, K_v, K_e, dt_s, step_gain_limit):
     return scale, horizon, m
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def law_step(law, gains, q, q1, dq1, q1d, dq1d, ddq1d, W_hat, integral_x2, adapt):
     """One period of `AdaptiveRobustController.step` (see `controller.law` for the equations).
 

@@ -5,8 +5,9 @@ this module against it (M̄, C̄ q̇r, Ḡ, q̈1 to ≈ 1e-12 at random states).
 the same algorithms — the composite-rigid-body algorithm for M and a recursive Newton–Euler pass
 for the rest — as Numba functions that other compiled code (the control law, the plant's RK4,
 the batch headless loop) calls without going back to Python: a Pinocchio call from Python costs
-more than the whole computation does in compiled code (≈ 1 µs here against 2–5 µs of call
-overhead, 8 calls per plant period).
+more in call overhead than the computation does compiled (q̈1: ≈ 2.8 µs compiled against ≈ 9 µs
+through Pinocchio's Python binding here). Every function is inlined into its caller
+(`inline="always"`): passing the model's arrays across a call boundary cost 20–40 % here.
 
 The model is read from the Pinocchio model `DuctRobot` builds from the URDF (joint tree, joint
 placements, joint types and axes, body inertias, including a payload or mass scale it carries),
@@ -39,6 +40,40 @@ class UnsupportedModel(ValueError):
     """The Pinocchio model has a joint type this module does not implement."""
 
 
+class Workspace(NamedTuple):
+    """Scratch arrays the compiled functions reuse (allocating them per call would cost as much
+    as the arithmetic). One per `CompiledModel`: not for concurrent use, like `pinocchio.Data`."""
+
+    R: np.ndarray  # (nj, 3, 3)
+    p: np.ndarray  # (nj, 3)
+    S: np.ndarray  # (nv, 6)
+    inertia: np.ndarray  # (nj, 6, 6)
+    composite: np.ndarray  # (nj, 6, 6)
+    M: np.ndarray  # (nv, nv)
+    vel: np.ndarray  # (nj, 6)
+    vel_ref: np.ndarray
+    acc: np.ndarray
+    force: np.ndarray
+    six: np.ndarray  # (6, 6): six 6-vectors
+    three: np.ndarray  # (4, 3, 3): four 3 × 3 matrices
+    vec3: np.ndarray  # (3, 3): three 3-vectors
+    angle: np.ndarray  # (nj,)
+    nv_vectors: np.ndarray  # (4, nv)
+    MS: np.ndarray  # (nv, 5)
+    M_bar: np.ndarray  # (5, 5)
+    L: np.ndarray  # (5, 5)
+
+
+def _workspace(nj: int, nv: int) -> Workspace:
+    return Workspace(
+        np.zeros((nj, 3, 3)), np.zeros((nj, 3)), np.zeros((nv, 6)), np.zeros((nj, 6, 6)),
+        np.zeros((nj, 6, 6)), np.zeros((nv, nv)), np.zeros((nj, 6)), np.zeros((nj, 6)),
+        np.zeros((nj, 6)), np.zeros((nj, 6)), np.zeros((6, 6)), np.zeros((4, 3, 3)),
+        np.zeros((3, 3)), np.zeros(nj), np.zeros((4, nv)), np.zeros((nv, 5)), np.zeros((5, 5)),
+        np.zeros((5, 5)),
+    )  # fmt: skip
+
+
 class CompiledModel(NamedTuple):
     """The arrays the compiled functions read. nj = Pinocchio's joint count (joint 0 = universe).
 
@@ -47,7 +82,8 @@ class CompiledModel(NamedTuple):
     idx_v (nj,) int, first velocity index; mass (nj,) [kg]; lever (nj, 3) [m] centre of mass in
     the joint frame; I_com (nj, 3, 3) [kg·m²] rotational inertia about it; S_v (nv, 5) the
     constant map q̇1 → Pinocchio velocity; arm_joint (3,) int: the joints that carry θ1, θ2, θ3;
-    gravity_mps2; massless (nj,) bool: bodies with zero mass and inertia (the wheels), skipped.
+    gravity_mps2; massless (nj,) bool: bodies with zero mass and inertia (the wheels), skipped;
+    work: the `Workspace`.
     """
 
     parent: np.ndarray
@@ -63,6 +99,7 @@ class CompiledModel(NamedTuple):
     arm_joint: np.ndarray
     gravity_mps2: float
     massless: np.ndarray
+    work: Workspace
 
 
 def compiled_model(robot) -> CompiledModel:
@@ -110,13 +147,14 @@ def compiled_model(robot) -> CompiledModel:
         parent, joint_type, axis, R_place, p_place, idx_v, mass, lever, I_com,
         np.ascontiguousarray(robot.S_v), arm_joint, float(-model.gravity.linear[2]),
         (mass == 0.0) & np.all(I_com == 0.0, axis=(1, 2)) & np.all(lever == 0.0, axis=1),
+        _workspace(nj, model.nv),
     )  # fmt: skip
 
 
 # ------------------------------------------------------------------------------- spatial algebra
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _mat6_vec(A, x, out):
     for r in range(6):
         acc = 0.0
@@ -125,12 +163,12 @@ def _mat6_vec(A, x, out):
         out[r] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _dot6(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3] + a[4] * b[4] + a[5] * b[5]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _motion_cross(m1, m2, out):
     """m1 × m2 for motions (linear, angular): (w1 × v2 + v1 × w2, w1 × w2)."""
     v1x, v1y, v1z, w1x, w1y, w1z = m1[0], m1[1], m1[2], m1[3], m1[4], m1[5]
@@ -143,7 +181,7 @@ def _motion_cross(m1, m2, out):
     out[5] = w1x * w2y - w1y * w2x
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _force_cross(m, f, out):
     """m ×* f for a motion m = (v, w) and a force f = (f, n): (w × f, w × n + v × f)."""
     vx, vy, vz, wx, wy, wz = m[0], m[1], m[2], m[3], m[4], m[5]
@@ -156,7 +194,7 @@ def _force_cross(m, f, out):
     out[5] = (wx * ny - wy * nx) + (vx * fy - vy * fx)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def kinematics(model, x_m, y_m, cos_theta, sin_theta, arm_rad):
     """World placements and joint subspaces at the configuration (wheel angles zero).
 
@@ -168,22 +206,16 @@ def kinematics(model, x_m, y_m, cos_theta, sin_theta, arm_rad):
     parent, joint_type, axis = model.parent, model.joint_type, model.axis
     R_place, p_place, lever, I_com = model.R_place, model.p_place, model.lever, model.I_com
     nj = parent.shape[0]
-    nv = model.S_v.shape[0]
-    angle = np.zeros(nj)
+    # The workspace's arrays: entries this function never writes stay zero (the model's
+    # structure is fixed), the rest it overwrites on every call.
+    work = model.work
+    angle = work.angle
     for k in range(3):
         angle[model.arm_joint[k]] = arm_rad[k]
-    R = np.zeros((nj, 3, 3))
-    p = np.zeros((nj, 3))
+    R, p, S, inertia = work.R, work.p, work.S, work.inertia
     R[0, 0, 0] = R[0, 1, 1] = R[0, 2, 2] = 1.0
-    S = np.zeros((nv, 6))
-    inertia = np.zeros((nj, 6, 6))
-    Rj = np.zeros((3, 3))
-    pj = np.zeros(3)
-    Rl = np.zeros((3, 3))
-    pl = np.zeros(3)
-    RI = np.zeros((3, 3))
-    Ic = np.zeros((3, 3))
-    c = np.zeros(3)
+    Rj, Rl, RI, Ic = work.three[0], work.three[1], work.three[2], work.three[3]
+    pj, pl, c = work.vec3[0], work.vec3[1], work.vec3[2]
     for i in range(1, nj):
         if joint_type[i] == PLANAR:
             Rj[0, 0], Rj[0, 1], Rj[0, 2] = cos_theta, -sin_theta, 0.0
@@ -283,27 +315,27 @@ def kinematics(model, x_m, y_m, cos_theta, sin_theta, arm_rad):
     return R, p, S, inertia
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _joint_columns(model, i):
     """(first velocity index, count) of joint i."""
     return model.idx_v[i], 3 if model.joint_type[i] == PLANAR else 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def mass_matrix(model, S, inertia):
     """M (nv, nv), Pinocchio's joint-space inertia, by the composite-rigid-body algorithm."""
     parent = model.parent
     nj = parent.shape[0]
-    nv = S.shape[0]
-    composite = inertia.copy()
+    composite = model.work.composite
+    composite[:] = inertia
     for i in range(nj - 1, 0, -1):
         a = parent[i]
         if a > 0:
             for r in range(6):
                 for col in range(6):
                     composite[a, r, col] += composite[i, r, col]
-    M = np.zeros((nv, nv))
-    F = np.zeros(6)
+    M = model.work.M  # entries of unrelated joints (no ancestor relation) stay zero
+    F = model.work.six[0]
     for i in range(1, nj):
         k0, n = _joint_columns(model, i)
         for ka in range(k0, k0 + n):
@@ -319,7 +351,7 @@ def mass_matrix(model, S, inertia):
     return M
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def rnea(model, S, inertia, v, v_ref, a_ref, gravity):
     """M a_ref + C(q, v) v_ref (+ G if gravity) (nv,), one recursive Newton–Euler pass with the
     Coriolis factorisation of the module docstring. v_ref = v, a_ref = 0, gravity: Pinocchio's
@@ -327,17 +359,10 @@ def rnea(model, S, inertia, v, v_ref, a_ref, gravity):
     parent = model.parent
     nj = parent.shape[0]
     nv = S.shape[0]
-    vel = np.zeros((nj, 6))
-    vel_ref = np.zeros((nj, 6))
-    acc = np.zeros((nj, 6))
-    force = np.zeros((nj, 6))
-    if gravity:
-        acc[0, 2] = model.gravity_mps2  # a₀ = −g: gravity as an upward acceleration of the world
-    Svr = np.zeros(6)
-    tmp = np.zeros(6)
-    Iu = np.zeros(6)
-    Iv = np.zeros(6)
-    f = np.zeros(6)
+    work = model.work
+    vel, vel_ref, acc, force = work.vel, work.vel_ref, work.acc, work.force  # row 0 stays zero
+    acc[0, 2] = model.gravity_mps2 if gravity else 0.0  # a₀ = −g: gravity as the world's lift
+    Svr, tmp, Iu, Iv, f = work.six[1], work.six[2], work.six[3], work.six[4], work.six[5]
     for i in range(1, nj):
         a = parent[i]
         k0, n = _joint_columns(model, i)
@@ -357,7 +382,9 @@ def rnea(model, S, inertia, v, v_ref, a_ref, gravity):
         for r in range(6):
             acc[i, r] += tmp[r]
         if model.massless[i]:
-            continue  # no force of its own (force[i] stays zero)
+            for r in range(6):  # no force of its own
+                force[i, r] = 0.0
+            continue
         I6 = inertia[i]
         _mat6_vec(I6, acc[i], f)
         _mat6_vec(I6, vel_ref[i], Iu)
@@ -384,7 +411,7 @@ def rnea(model, S, inertia, v, v_ref, a_ref, gravity):
     return tau
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _times(A, x):
     """A x for a small dense matrix, in loops."""
     rows, cols = A.shape
@@ -397,7 +424,7 @@ def _times(A, x):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _transpose_times(A, y):
     """Aᵀ y for a small dense matrix, in loops."""
     rows, cols = A.shape
@@ -410,18 +437,18 @@ def _transpose_times(A, y):
     return out
 
 
-@njit(cache=True)
-def _project(S_v, M):
-    """S_vᵀ M S_v (5, 5), using S_v's sparsity (most entries are zero)."""
+@njit(cache=True, inline="always")
+def _project(S_v, M, MS, out):
+    """S_vᵀ M S_v (5, 5) into out, using S_v's sparsity (most entries are zero); MS scratch."""
     nv, n = S_v.shape
-    MS = np.zeros((nv, n))
+    MS[:] = 0.0
     for r in range(nv):
         for k in range(nv):
             m = M[r, k]
             if m != 0.0:
                 for c in range(n):
                     MS[r, c] += m * S_v[k, c]
-    out = np.zeros((n, n))
+    out[:] = 0.0
     for k in range(nv):
         for r in range(n):
             s = S_v[k, r]
@@ -431,12 +458,12 @@ def _project(S_v, M):
     return out
 
 
-@njit(cache=True)
-def cholesky_solve(A, b):
-    """x with A x = b for a symmetric positive definite A (n, n), by Cholesky in loops. Raises
-    ValueError if A is not positive definite (a singular mass matrix)."""
+@njit(cache=True, inline="always")
+def cholesky_solve(A, b, L):
+    """x with A x = b for a symmetric positive definite A (n, n), by Cholesky in loops (L: an
+    (n, n) scratch array). Raises ValueError if A is not positive definite (a singular mass
+    matrix)."""
     n = A.shape[0]
-    L = np.zeros((n, n))
     for j in range(n):
         d = A[j, j]
         for k in range(j):
@@ -464,7 +491,7 @@ def cholesky_solve(A, b):
     return x
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def reduced_terms(model, q, dq1, dq1_ref, ddq1_ref):
     """(M̄ (5, 5), M̄ ddq1_ref + C̄ dq1_ref + Ḡ (5,)) at q (6,), q̇1 (5,) — eq. (5) and the
     model term of the control law's eq. (8), S_vᵀ-projected; one CRBA and one RNEA pass."""
@@ -474,10 +501,12 @@ def reduced_terms(model, q, dq1, dq1_ref, ddq1_ref):
     tau = rnea(
         model, S, inertia, _times(S_v, dq1), _times(S_v, dq1_ref), _times(S_v, ddq1_ref), True
     )
-    return _project(S_v, M), _transpose_times(S_v, tau)
+    M_bar = np.empty((5, 5))
+    _project(S_v, M, model.work.MS, M_bar)
+    return M_bar, _transpose_times(S_v, tau)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def forward_dynamics(model, x_m, y_m, cos_theta, sin_theta, arm_rad, dq1, tau_Nm):
     """q̈1 (5,) solving M̄ q̈1 = τ − C̄ q̇1 − Ḡ (eq. 5, B̄ = I); τ the total generalised force.
     Raises ValueError if M̄ is not positive definite."""
@@ -486,4 +515,6 @@ def forward_dynamics(model, x_m, y_m, cos_theta, sin_theta, arm_rad, dq1, tau_Nm
     M = mass_matrix(model, S, inertia)
     v = _times(S_v, dq1)
     h = rnea(model, S, inertia, v, v, np.zeros(v.shape[0]), True)
-    return cholesky_solve(_project(S_v, M), tau_Nm - _transpose_times(S_v, h))
+    work = model.work
+    _project(S_v, M, work.MS, work.M_bar)
+    return cholesky_solve(work.M_bar, tau_Nm - _transpose_times(S_v, h), work.L)
