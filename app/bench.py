@@ -260,13 +260,25 @@ def measure_live(quick: bool, soak_s: float) -> list[Figure]:
         ),
         _goal(
             Figure(
-                "live loop missed periods",
+                "live loop missed periods (baseline: the idle loop alone)",
                 100 * live["missed_fraction"],
                 "%",
                 100 * idle["missed_fraction"],
             ),
             live["missed_fraction"] <= 0.001,
             "≤ 0.1 %",
+        ),
+        Figure(
+            "idle 1 kHz loop beside it, same priority ("
+            + live["idle_beside"]["priority"]
+            + ") and load: missed periods",
+            100 * live["idle_beside"]["missed_fraction"],
+            "%",
+        ),
+        Figure(
+            "idle loop beside it: p99 period error",
+            live["idle_beside"]["p99_ms"],
+            "ms",
         ),
         _goal(
             Figure("console GUI-side CPU share", 100 * live["gui_cpu_share"], "% of a core"),
@@ -275,16 +287,33 @@ def measure_live(quick: bool, soak_s: float) -> list[Figure]:
         ),
         _goal(
             Figure(
-                "plot updates applied in the browser (slowest plot)",
+                "plot updates applied in the browser (slowest plot, 3D view on; baseline: "
+                "sent by the console)",
                 live["plot_updates_per_s"],
                 "Hz",
-                20.0,
-                live["plot_updates_per_s"] / 20.0,
+                live["plot_updates_sent_per_s"],
+                live["plot_updates_per_s"] / max(live["plot_updates_sent_per_s"], 1e-9),
             ),
             live["plot_updates_per_s"] >= 20,
             "≥ 20 Hz",
         ),
     ]
+    plots_only = live_loop(8.0 if quick else 20.0, clients=1, view_3d=False)
+    if "error" not in plots_only:
+        figures.append(
+            _goal(
+                Figure(
+                    "plot updates applied in the browser (slowest plot, 3D view off)",
+                    plots_only["plot_updates_per_s"],
+                    "Hz",
+                    plots_only["plot_updates_sent_per_s"],
+                    plots_only["plot_updates_per_s"]
+                    / max(plots_only["plot_updates_sent_per_s"], 1e-9),
+                ),
+                plots_only["plot_updates_per_s"] >= 20,
+                "≥ 20 Hz",
+            )
+        )
     if soak_s > 0:
         growth = live["rss_after_mb"] - live["rss_before_mb"]
         figures.append(

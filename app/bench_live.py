@@ -72,6 +72,33 @@ def idle_loop(seconds: float, rate_hz: float = 1000.0) -> dict:
     }
 
 
+def _idle_loop_child(seconds: float, results) -> None:
+    from app.runner import _raise_priority
+
+    priority = _raise_priority()
+    results.put({**idle_loop(seconds), "priority": priority})
+
+
+def idle_loop_beside(seconds: float):
+    """Start an idle 1 kHz sleep loop in its own process at the console loop's priority
+    (SCHED_FIFO where allowed), to run beside a measurement under the same machine load.
+    Returns a function that waits for and returns its figures."""
+    import multiprocessing as mp
+
+    context = mp.get_context("spawn")
+    results = context.Queue()
+    process = context.Process(target=_idle_loop_child, args=(seconds, results), daemon=True)
+    process.start()
+
+    def result() -> dict:
+        try:
+            return results.get(timeout=seconds + 60)
+        finally:
+            process.join(5)
+
+    return result
+
+
 def _cpu_s() -> float:
     usage = resource.getrusage(resource.RUSAGE_SELF)
     return usage.ru_utime + usage.ru_stime
@@ -85,8 +112,14 @@ def rss_mb(pid: int | None = None) -> float:
     return float("nan")
 
 
-def live_loop(seconds: float, clients: int = 2, soak_s: float = 0.0) -> dict:
-    """The console with `clients` Chromium pages: loop timing, browser plot rate, CPU, RSS."""
+VIEWPORT = {"width": 1000, "height": 720}
+
+
+def live_loop(
+    seconds: float, clients: int = 2, soak_s: float = 0.0, *, view_3d: bool = True
+) -> dict:
+    """The console with `clients` Chromium pages: loop timing, browser plot rate, CPU, RSS.
+    view_3d False: the console's "3D view" switched off (plots only) before measuring."""
     import viser
     from playwright.sync_api import sync_playwright
 
@@ -105,12 +138,14 @@ def live_loop(seconds: float, clients: int = 2, soak_s: float = 0.0) -> dict:
             browser = p.chromium.launch(executable_path=chromium, args=LAUNCH_ARGS)
             pages = []
             for k in range(clients):
-                page = browser.new_page(viewport={"width": 1000, "height": 720})
+                page = browser.new_page(viewport=VIEWPORT)
                 if k == 0:
                     page.add_init_script(COUNTER_JS)
                 page.goto(url)
                 page.get_by_role("button", name="E-STOP", exact=True).wait_for(timeout=120_000)
                 pages.append(page)
+            if not view_3d:
+                console.view_3d.value = False
             console.runner.start()
             time.sleep(4.0)  # the first seconds clear a backlog (browser-testing.md)
             loop_pid = getattr(getattr(console.runner, "_process", None), "pid", None)
@@ -122,13 +157,17 @@ def live_loop(seconds: float, clients: int = 2, soak_s: float = 0.0) -> dict:
             if soak_s > 0:
                 time.sleep(soak_s)
             rss_after = console_rss()
+            idle_beside = idle_loop_beside(seconds)
             start_timing = console.runner.timing()
             first = pages[0].evaluate(READ_JS)
+            sent0 = console.plot_updates_sent
             cpu0, wall0 = _cpu_s(), time.monotonic()
             time.sleep(seconds)
             cpu1, wall1 = _cpu_s(), time.monotonic()
+            sent1 = console.plot_updates_sent
             last = pages[0].evaluate(READ_JS)
             timing = console.runner.timing()
+            idle = idle_beside()
             browser.close()
     finally:
         console.close()
@@ -148,8 +187,10 @@ def live_loop(seconds: float, clients: int = 2, soak_s: float = 0.0) -> dict:
         "gui_cpu_share": (cpu1 - cpu0) / (wall1 - wall0),
         "plot_updates_per_s": float(np.min(rates)) if rates else 0.0,
         "plot_updates_per_s_each": [round(r, 2) for r in rates],
+        "plot_updates_sent_per_s": (sent1 - sent0) / (wall1 - wall0),
         "rss_before_mb": rss_before,
         "rss_after_mb": rss_after,
         "soak_s": soak_s,
         "clients": clients,
+        "idle_beside": idle,  # the idle loop at the same priority, under the same load
     }

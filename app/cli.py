@@ -113,6 +113,13 @@ def _add_headless(sub) -> None:
     p.add_argument("--rate", type=float, default=None, help="control rate [Hz] override")
     p.add_argument("--substeps", type=int, default=None, help="plant RK4 sub-steps override")
     p.add_argument(
+        "--engine",
+        choices=("compiled", "python"),
+        default="compiled",
+        help="compiled: the whole loop in Numba-compiled code (default); python: period by "
+        "period through ControlLoop and SimulatedPlant, the reference implementation",
+    )
+    p.add_argument(
         "--compare",
         action="store_true",
         help="run ARC and the baseline, with and without d(t); print one table",

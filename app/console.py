@@ -33,7 +33,7 @@ from robot_description.duct import DuctLayoutError, DuctScene, default_layout, l
 DUCT_COLOUR = (150, 160, 170)
 JOINT_COLOURS = ("#d62728", "#1f77b4", "#2ca02c", "#ff7f0e", "#9467bd")
 SHORT_NAMES = ("θL", "θR", "θ1", "θ2", "θ3")
-SCENE_HZ, PLOT_HZ, STATUS_HZ, TRAIL_HZ = 30.0, 20.0, 4.0, 5.0
+SCENE_HZ, PLOT_HZ, STATUS_HZ, TRAIL_HZ = 30.0, 25.0, 4.0, 5.0
 TRAIL_POINTS = 300
 X_RANGE_HZ, X_LOOKAHEAD_S = 2.0, 0.6  # explicit x ranges re-sent at 2 Hz, 0.6 s ahead
 PLOT_POINTS = 300  # per series: every plot update re-sends whole series (browser-testing.md)
@@ -106,6 +106,7 @@ class Console:
         self._stop = threading.Event()
         self._trails = {k: [] for k in ("brush", "brush_desired", "base", "base_desired")}
         self._next_x_range = 0.0  # _update_plots: when the x ranges are re-sent
+        self.plot_updates_sent = 0  # plot updates sent since start (the bench's baseline)
         self._build_scene()
         self._build_gui()
         self._display = threading.Thread(
@@ -127,7 +128,7 @@ class Console:
         scene.configure_environment_map(None)
         scene.add_light_hemisphere("/light", intensity=1.2)
         walls = self.duct.wall_mesh()
-        scene.add_mesh_simple(
+        self.duct_handle = scene.add_mesh_simple(
             "/duct",
             np.asarray(walls.vertices, dtype=np.float32),
             np.asarray(walls.faces, dtype=np.uint32),
@@ -152,6 +153,16 @@ class Console:
         if self.follow.value:
             for client in self.server.get_clients().values():
                 client.camera.look_at = (float(pose[0]), float(pose[1]), 0.15)
+
+    def _set_view_3d(self) -> None:
+        """Show or hide the 3D scene (duct, robot, trails); the display loop stops updating it
+        while hidden and brings it up to date when shown."""
+        visible = bool(self.view_3d.value)
+        with self.server.atomic():
+            self.duct_handle.visible = visible
+            self.base_frame.visible = visible
+            for handle in self._trail_handles.values():
+                handle.visible = visible
 
     def _update_trails(self, snapshot) -> None:
         points = {
@@ -182,7 +193,15 @@ class Console:
     # ---------------------------------------------------------------------------------- gui
     def _build_gui(self) -> None:
         gui = self.server.gui
-        gui.configure_theme(control_width="large")
+        # The panel docked beside the 3D view rather than floating over it: the view keeps the
+        # whole scene visible, and its canvas is smaller, which in software WebGL doubled the
+        # plot updates the page applies (1.7 → 3.4 per second measured with the 3D view on).
+        main_panel = getattr(gui, "main_panel", None)  # viser ≥ 1.1
+        if main_panel is not None:
+            gui.configure_theme(control_width="large")
+            main_panel.dock_right()
+        else:
+            gui.configure_theme(control_layout="fixed", control_width="large")
         self.status = gui.add_markdown("starting…")
         with gui.add_folder("Run"):
             self.start_button = gui.add_button("Start", icon=viser.Icon.PLAYER_PLAY)
@@ -229,6 +248,13 @@ class Console:
             self.reset_weights = gui.add_button("Reset network weights")
             self.record = gui.add_checkbox("Record (MCAP)", False)
             self.follow = gui.add_checkbox("Follow robot", False)
+            self.view_3d = gui.add_checkbox(
+                "3D view",
+                True,
+                hint="Off: the duct, robot and trails are hidden and not updated, for plots at "
+                "full rate in a browser without a GPU (software WebGL renders this scene at a "
+                "few frames per second, and the browser applies plot updates with frames).",
+            )
         self.controller.on_update(lambda _: self._set_controller())
         self._showing_reference = False
         self.reference.on_update(lambda _: self._reference_selected())
@@ -236,6 +262,7 @@ class Console:
         self.payload.on_update(lambda _: self.runner.set_payload(self.payload.value))
         self.reset_weights.on_click(lambda _: self.runner.reset_weights())
         self.record.on_update(lambda _: self._set_recording())
+        self.view_3d.on_update(lambda _: self._set_view_3d())
 
         self.gain_message = None
         self.sketch = SketchPanel(self.server, self)
@@ -427,6 +454,7 @@ class Console:
         keep = np.flatnonzero(h["t"] >= h["t"][-1] - self.window_s.value)
         keep = keep[:: max(1, len(keep) // PLOT_POINTS)]
         t = h["t"][keep]
+        self.plot_updates_sent += 1
         now = time.monotonic()
         rescale = now >= self._next_x_range  # explicit x ranges at X_RANGE_HZ (see below)
         with self.server.atomic():
@@ -509,10 +537,11 @@ class Console:
             try:
                 snapshot = self.runner.snapshot()
                 self.teleop.watchdog()
-                if now >= next_scene:
+                view_3d = self.view_3d.value
+                if view_3d and now >= next_scene:
                     self._update_scene(snapshot)
                     next_scene = max(next_scene + 1.0 / SCENE_HZ, now)
-                if now >= next_trail:
+                if view_3d and now >= next_trail:
                     self._update_trails(snapshot)
                     next_trail = max(next_trail + 1.0 / TRAIL_HZ, now)
                 if now >= next_plot:

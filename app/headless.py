@@ -49,7 +49,11 @@ class Run:
     brush_actual: np.ndarray | None = None  # (n, 3) [m]
 
 
-def build_controller(scenario: Scenario, nominal: DuctRobot) -> AdaptiveRobustController:
+def build_controller(
+    scenario: Scenario, nominal: DuctRobot, *, engine: str = "compiled"
+) -> AdaptiveRobustController:
+    """The scenario's controller. engine "compiled" (its law in compiled code where it has a
+    compiled form) or "python" (`controller.law` itself)."""
     arc = scenario.controller == "arc"
     net_cfg = scenario.network
     network = None
@@ -74,6 +78,7 @@ def build_controller(scenario: Scenario, nominal: DuctRobot) -> AdaptiveRobustCo
         use_network=arc,
         use_robust=arc,
         discretisation=scenario.discretisation,
+        engine=engine,
     )
 
 
@@ -156,10 +161,17 @@ def initial_state(scenario: Scenario) -> RobotState:
     return RobotState(0.0, base, q1, dq1)
 
 
-def build_plant(scenario: Scenario, *, payload_kg: float | None = None, disturbance=None):
+def build_plant(
+    scenario: Scenario,
+    *,
+    payload_kg: float | None = None,
+    disturbance=None,
+    engine: str = "compiled",
+):
     """The scenario's simulated plant — its friction, disturbance (or `disturbance`), payload
     (or `payload_kg`), mass scale, sub-steps, noise and initial state. Headless runs, the
-    console's loop and `ductbot robot --sim` all build it here."""
+    console's loop and `ductbot robot --sim` all build it here. engine: "compiled" or
+    "pinocchio" (`SimulatedPlant`'s)."""
     robot = DuctRobot.load(
         payload_kg=scenario.payload_kg if payload_kg is None else payload_kg,
         mass_scale=scenario.mass_scale,
@@ -172,6 +184,7 @@ def build_plant(scenario: Scenario, *, payload_kg: float | None = None, disturba
         measurement_noise=scenario.noise,
         seed=scenario.seed,
         initial_state=initial_state(scenario),
+        engine=engine,
     )
 
 
@@ -207,17 +220,19 @@ def simulate(
     study what the check prevents). `remote`: a robot over the wire (`ZenohRobot`) instead of
     the in-process plant — it runs in real time and paces the loop; a lost link ends the run.
     engine "compiled" (default) runs the whole in-process loop in compiled code (`app.batch`)
-    when the controller and plant have compiled forms; "python" runs `ControlLoop.tick` and
-    `SimulatedPlant.step` period by period (the reference; the console's loop is this one)."""
+    when the controller and plant have compiled forms; "python" runs `ControlLoop.tick` with
+    `controller.law` and `SimulatedPlant.step` with Pinocchio, period by period: the reference
+    implementation, all Python. (The console's loop and a run against a remote robot go period
+    by period with the compiled law and plant.)"""
     if engine not in ("compiled", "python"):
         raise ValueError(f"engine must be 'compiled' or 'python', got {engine!r}")
     nominal = DuctRobot.load()
-    controller = build_controller(scenario, nominal)
+    controller = build_controller(scenario, nominal, engine=engine)
     stability = stability_of(scenario, controller, nominal)
     if enforce_stability:
         require_stable(stability)
 
-    plant = build_plant(scenario)
+    plant = build_plant(scenario, engine="compiled" if engine == "compiled" else "pinocchio")
     if engine == "compiled" and remote is None:
         run = _simulate_compiled(scenario, nominal, controller, plant, stability, progress)
         if run is not None:
@@ -233,6 +248,9 @@ def simulate(
     saturated = np.zeros((n, 5), dtype=bool)
     changes = list(scenario.changes)
     run = Run(scenario, t, q, dq, sig, weight_norm, saturated, stability)
+    run.extra["engine"] = (
+        "python" if engine == "python" else "period by period (compiled law and plant)"
+    )
 
     bar = _progress(n, scenario.name, scenario.controller) if progress else None
     started = time.perf_counter()
@@ -449,6 +467,7 @@ def metrics(run: Run) -> dict:
         "discretisation": s.discretisation,
         "wall_s": run.wall_s,
         "real_time_factor": duration / run.wall_s if run.wall_s > 0 else float("nan"),
+        "engine": run.extra.get("engine", ""),
         **({"link": run.extra["link"]} if "link" in run.extra else {}),
     }
 
@@ -603,14 +622,17 @@ def main(args) -> int:
 
     if getattr(args, "robot", "sim") == "zenoh":
         return _run_remote(scenario, args, out, progress)
-    run = simulate(scenario, progress=progress)
-    companion = None if args.no_overlay else simulate(_toggled(scenario), progress=progress)
+    engine = getattr(args, "engine", "compiled")
+    run = simulate(scenario, progress=progress, engine=engine)
+    companion = (
+        None if args.no_overlay else simulate(_toggled(scenario), progress=progress, engine=engine)
+    )
     result = write_outputs(run, out, companion=companion)
     rms = np.array(result["rms_error_after_transient"])
     print(
         f"{scenario.name}: {scenario.controller}, d(t) {scenario.disturbance_kind}, "
         f"{scenario.rate_hz:g} Hz, {result['duration_s']:g} s in {result['wall_s']:.1f} s "
-        f"(×{result['real_time_factor']:.1f} real time)"
+        f"(×{result['real_time_factor']:.1f} real time, {run.extra['engine']} loop)"
     )
     print(
         f"RMS error after {scenario.transient_s:g} s [rad]: "

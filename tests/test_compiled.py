@@ -143,7 +143,7 @@ def test_compiled_headless_run_matches_the_python_loop(name):
     scenario = load_scenario(name)
     scenario = scenario.__class__(**{**scenario.__dict__, "duration_s": 3.0})
     compiled, python = simulate(scenario), simulate(scenario, engine="python")
-    assert compiled.extra.get("engine") == "compiled" and "engine" not in python.extra
+    assert (compiled.extra["engine"], python.extra["engine"]) == ("compiled", "python")
     assert len(compiled.t) == len(python.t) == 3000
     for signal in ("e", "q1", "tau", "f_hat"):
         np.testing.assert_allclose(
