@@ -30,7 +30,13 @@ from bridge.wire import (
     encode_command,
     rmw_attachment,
 )
-from bridge.zenoh_session import DEFAULT_ENDPOINT, POLL_S, make_config, open_session
+from bridge.zenoh_session import (
+    DEFAULT_ENDPOINT,
+    POLL_S,
+    make_config,
+    open_session,
+    reduce_timer_slack,
+)
 
 STATE_TIMEOUT_S = 0.1
 COMMAND_VALID_NS = 50_000_000
@@ -91,6 +97,7 @@ class ZenohRobot:
         ]
         self._joint_sub, self._odom_sub = self._subs[0], self._subs[1]
         self._token = session.liveliness().declare_token(wire.liveliness(role))
+        reduce_timer_slack()  # the thread that builds the link is the loop that polls it
 
     # ------------------------------------------------------------------------ callbacks
     def _poll(self) -> None:

@@ -38,7 +38,7 @@ from bridge.wire import (
     encode_odometry,
     rmw_attachment,
 )
-from bridge.zenoh_session import POLL_S
+from bridge.zenoh_session import POLL_S, reduce_timer_slack
 
 COMMAND_TIMEOUT_S = 0.05
 
@@ -221,6 +221,7 @@ class RobotNode:
         return stamp
 
     def run(self, stop: threading.Event, duration_s: float | None = None) -> None:
+        reduce_timer_slack()  # this thread polls the command channel
         clock = FixedRateClock(self.dt_s)
         started = time.monotonic()
         next_link = 0.0

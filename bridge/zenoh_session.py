@@ -14,6 +14,24 @@ from pathlib import Path
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7448"  # 7447 is rmw_zenoh's router
 DEFAULT_LEASE_MS = 1000
 POLL_S = 20e-6  # poll a subscriber's channel this often while waiting (Linux sleeps ≥ ~60 µs)
+POLL_TIMER_SLACK_NS = 1000  # the polling thread's timer slack (Linux default 50 µs)
+
+
+def reduce_timer_slack(slack_ns: int = POLL_TIMER_SLACK_NS) -> bool:
+    """Ask Linux to wake the calling thread's sleeps within `slack_ns` of their time instead of
+    the default 50 µs (prctl PR_SET_TIMERSLACK; per thread). A polling loop's `sleep(POLL_S)`
+    then takes ≈ 60 µs instead of ≈ 110 µs here, which is latency on every message of the link.
+    Returns whether it was set (False off Linux; real-time threads have no slack anyway)."""
+    import ctypes
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(29, int(slack_ns), 0, 0, 0) == 0  # 29 = PR_SET_TIMERSLACK
+    except (OSError, AttributeError):
+        return False
 
 
 class ZenohConfigError(ValueError):
