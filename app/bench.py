@@ -32,7 +32,7 @@ from bridge.friction import PaperFriction
 from bridge.interface import RobotState
 from bridge.sim_accuracy import substep_errors
 from bridge.sim_plant import SimulatedPlant
-from robot_description import DuctRobot
+from robot_description import Q1_JOINT_NAMES, DuctRobot
 
 
 @dataclass
@@ -361,7 +361,35 @@ def measure_link(quick: bool) -> list[Figure]:
             result["ratio"]["p99_ms"] <= 1.5,
             "≤ 1.5× bare echo",
         ),
+        *closed_loop_figures(quick),
     ]
+
+
+def closed_loop_figures(quick: bool) -> list[Figure]:
+    """The paper scenario closed over Zenoh in real time against in-process (issue #6's goal
+    ≤ 1.2×), at the simulated robot's default answer wait and at 0.9 of a period."""
+    from app.link_bench import closed_loop_over_wire
+
+    figures = []
+    for answer_wait in (0.6, 0.9):
+        result = closed_loop_over_wire(8.0 if quick else 20.0, answer_wait)
+        j = int(np.argmax(result["ratio"]))  # the joint the link hurts most
+        worst = result["ratio"][j]
+        figures.append(
+            _goal(
+                Figure(
+                    f"paper scenario over Zenoh in real time, answer wait {answer_wait:g} "
+                    f"period: RMS error of {Q1_JOINT_NAMES[j]} (baseline: in-process)",
+                    result["rms_remote"][j],
+                    "rad",
+                    result["rms_local"][j],
+                    worst,
+                ),
+                worst <= 1.2 and not result["diverged"],
+                "≤ 1.2× in-process",
+            )
+        )
+    return figures
 
 
 def machine() -> dict[str, object]:

@@ -178,6 +178,15 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="simulated robot: step one period per answered state instead of in real time",
     )
+    robot.add_argument(
+        "--answer-wait",
+        type=float,
+        default=0.6,
+        metavar="FRACTION",
+        help="real time: how long into each period the simulated robot waits for the command "
+        "answering its state before it steps, as a fraction of the period, in (0, 0.95] "
+        "(default 0.6); a later answer is applied from the next period",
+    )
     _add_link(robot)
     _add_bench(sub)
     _add_describe(sub)

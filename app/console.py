@@ -469,7 +469,7 @@ class Console:
                 # Blank-plot guard: viser can leave a chart whose scale was automatic with a
                 # broken x scale when it streams during a page load. Every chart carries an
                 # explicit x range instead, re-sent at X_RANGE_HZ (each one rebuilds the chart
-                # in the client: too costly at the plots' 20 Hz) and reaching X_LOOKAHEAD_S
+                # in the client: too costly at the plots' 25 Hz) and reaching X_LOOKAHEAD_S
                 # past the newest sample, so the data stays inside it until the next one.
                 x = {
                     "time": False,
@@ -581,6 +581,9 @@ def serve(
     import signal
 
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM cleans up like Ctrl-C
+    from app.headless import compile_ahead
+
+    compile_ahead(scenario, "ductbot serve")  # here, before the loop process must keep time
     server = viser.ViserServer(host=host, port=port, label="ductbot", verbose=False)
     console = Console(server, scenario, DuctScene.build(layout), loop_mode=loop_mode, link=link)
     print(f"ductbot console: http://{host}:{server.get_port()}  (Ctrl-C to stop)", flush=True)

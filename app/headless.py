@@ -207,6 +207,36 @@ def warm_up_compiled(scenario: Scenario) -> float:
     return time.perf_counter() - started
 
 
+def compile_ahead(scenario: Scenario, who: str, *, batch: bool = False) -> float:
+    """`warm_up_compiled` (and with batch=True the headless loop's kernel too), telling the
+    user on stderr when it is the first compile on this machine (≈ 1 min, once: Numba caches
+    it on disk). Returns the seconds it took."""
+    import threading
+
+    done = threading.Event()
+
+    def announce():
+        if not done.wait(2.0):
+            print(
+                f"{who}: compiling the dynamics, plant and control law (first run on this "
+                "machine, ≈ 1 min; cached afterwards)…",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    threading.Thread(target=announce, daemon=True).start()
+    started = time.perf_counter()
+    try:
+        warm_up_compiled(scenario)
+        if batch:
+            import dataclasses
+
+            simulate(dataclasses.replace(scenario, duration_s=2.0 / scenario.rate_hz))
+    finally:
+        done.set()
+    return time.perf_counter() - started
+
+
 def simulate(
     scenario: Scenario,
     *,
@@ -651,7 +681,7 @@ def main(args) -> int:
 
 def _run_remote(scenario: Scenario, args, out: Path, progress: bool) -> int:
     """`--robot zenoh`: the scenario's loop against a robot serving the wire."""
-    warm_up_compiled(scenario)  # before the link: the first period must not stall
+    compile_ahead(scenario, "ductbot headless")  # before the link: no stall in the first period
     from bridge.wire import WireError
     from bridge.zenoh_client import LinkSpec
     from bridge.zenoh_session import ZenohConfigError

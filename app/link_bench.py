@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 
-def _free_port() -> int:
+def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -49,7 +49,7 @@ def bare_echo(seconds: float = 10.0, rate_hz: float = 1000.0) -> dict:
 
     from bridge.zenoh_session import make_config
 
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     context = mp.get_context("spawn")
     ready, stop = context.Event(), context.Event()
     server = context.Process(target=_echo_server, args=(endpoint, ready, stop), daemon=True)
@@ -96,7 +96,7 @@ def ductbot_round_trip(seconds: float = 10.0, profile: str = "ros2dds") -> dict:
     from bridge.zenoh_session import make_config, open_session
     from robot_description import DuctRobot
 
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     script = Path(sys.executable).with_name("ductbot")
     command = [str(script)] if script.exists() else [sys.executable, "-m", "app.cli"]
     robot = subprocess.Popen(
@@ -136,6 +136,52 @@ def ductbot_round_trip(seconds: float = 10.0, profile: str = "ros2dds") -> dict:
         "median_ms": figures.get("rtt_ms_p50"),
         "p99_ms": figures.get("rtt_ms_p99"),
         "answered": answered,
+        "robot": figures,
+    }
+
+
+def closed_loop_over_wire(seconds: float = 10.0, answer_wait: float = 0.6) -> dict:
+    """The paper scenario closed over Zenoh in real time — `ductbot robot --sim` in its own
+    process, the loop here paced by its states — against the same scenario in-process: RMS
+    errors after the transient per joint, and their ratios."""
+    import dataclasses
+
+    from app.headless import metrics, simulate, warm_up_compiled
+    from app.scenario import load_scenario
+    from bridge.zenoh_client import LinkSpec
+    from robot_description import DuctRobot
+
+    scenario = load_scenario("paper")
+    scenario = dataclasses.replace(
+        scenario, duration_s=seconds, transient_s=min(scenario.transient_s, seconds / 3)
+    )
+    local = metrics(simulate(scenario))["rms_error_after_transient"]
+    warm_up_compiled(scenario)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    script = Path(sys.executable).with_name("ductbot")
+    command = [str(script)] if script.exists() else [sys.executable, "-m", "app.cli"]
+    robot = subprocess.Popen(
+        [*command, "robot", "--sim", "--listen", endpoint, "--answer-wait", str(answer_wait),
+         "--duration", str(seconds + 30)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        robot.stdout.readline()
+        session, link = LinkSpec(connect=(endpoint,)).open(DuctRobot.load(), timeout_s=20.0)
+        with session:
+            run = simulate(scenario, remote=link)
+            figures = dict(link.robot_link)
+            link.close()
+    finally:
+        robot.terminate()
+        robot.wait(10)
+    remote = metrics(run)["rms_error_after_transient"]
+    return {
+        "rms_local": local,
+        "rms_remote": remote,
+        "ratio": [r / max(lo, 1e-12) for r, lo in zip(remote, local, strict=True)],
+        "diverged": run.diverged,
+        "answer_wait": answer_wait,
         "robot": figures,
     }
 

@@ -7,13 +7,14 @@ link safety. Runs until Ctrl-C / SIGTERM (or --duration).
 
 from __future__ import annotations
 
+import math
 import signal
 import sys
 import threading
 
 
 def main(args) -> int:
-    from app.headless import build_plant, warm_up_compiled
+    from app.headless import build_plant, compile_ahead
     from app.scenario import ScenarioError, load_scenario
     from bridge.wire import Wire, WireError
     from bridge.zenoh_robot import RobotNode
@@ -27,6 +28,12 @@ def main(args) -> int:
             file=sys.stderr,
         )
         return 2
+    answer_wait = getattr(args, "answer_wait", 0.6)
+    if not (math.isfinite(answer_wait) and 0.0 < answer_wait <= 0.95):
+        print(
+            f"ductbot robot: --answer-wait must be in (0, 0.95], got {answer_wait}", file=sys.stderr
+        )
+        return 2
     try:
         scenario = load_scenario(args.scenario)
         wire = Wire(args.profile, args.namespace, args.domain)
@@ -38,7 +45,7 @@ def main(args) -> int:
     except (ScenarioError, WireError, ZenohConfigError) as error:
         print(f"ductbot robot: {error}", file=sys.stderr)
         return 2
-    warm_up_compiled(scenario)  # before serving: the first period must not stall
+    compile_ahead(scenario, "ductbot robot")  # before serving: no stall in the first period
     plant = build_plant(scenario)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -55,6 +62,7 @@ def main(args) -> int:
             joint_names=Q1_JOINT_NAMES,
             rate_hz=scenario.rate_hz,
             lockstep=args.lockstep,
+            answer_wait=answer_wait,
         )
         print(
             f"ductbot robot: simulated robot ({scenario.name}) serving {wire.profile} keys "

@@ -658,7 +658,7 @@ class ProcessRunner(_RunnerApi):
             target=self._receive, name="ductbot-loop-status", daemon=True
         )
         self._receiver.start()
-        deadline = time.monotonic() + 60.0
+        deadline = time.monotonic() + 300.0  # a first compile (no disk cache yet) takes ≈ 1 min
         with self._updated:
             while self._snapshot is None:
                 if not self._process.is_alive():
@@ -667,7 +667,7 @@ class ProcessRunner(_RunnerApi):
                         f"{self._process.exitcode} before it started"
                     )
                 if time.monotonic() > deadline:
-                    raise RuntimeError("the loop process did not start within 60 s")
+                    raise RuntimeError("the loop process did not start within 300 s")
                 self._updated.wait(timeout=0.2)
 
     def _send(self, name: str, *args) -> None:

@@ -79,7 +79,7 @@ def compiled_disturbance(disturbance) -> tuple[np.ndarray, np.ndarray, np.ndarra
     )
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def disturbance_at(sines, step_times, step_values, t_s):
     """d̄(t) (5,) of `compiled_disturbance`'s arrays."""
     d = np.zeros(5)
@@ -93,7 +93,7 @@ def disturbance_at(sines, step_times, step_values, t_s):
     return d
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def friction_reduced(kind, params, dq1, half_r_cos, r_over_R):
     """F̄ (5,) of `bridge.friction`'s models (see there), from q̇1 and S(q)'s entries."""
     F = np.zeros(5)
@@ -130,7 +130,7 @@ def state_derivative(model, x, tau_Nm, d_Nm, friction_kind, friction_params, hal
     return xdot
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def rk4_period(
     model, x, tau_Nm, t_s, dt_s, substeps, friction_kind, friction_params,
     sines, step_times, step_values, half_r, r_over_R,

@@ -22,6 +22,7 @@ from controller.rbf import NetworkStack, RBFNetwork
 from robot_description.compiled import (
     CompiledModel,
     UnsupportedModel,
+    cholesky_factor,
     compiled_model,
     reduced_terms,
 )
@@ -107,7 +108,7 @@ def pack_gains(gains: Gains) -> tuple:
     )
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def features(law, u):
     """σ(u) (k,) of the stacked Gaussian RBF networks (`controller.rbf.RBFNetwork.features`)."""
     k, m = law.centres.shape
@@ -121,24 +122,12 @@ def features(law, u):
     return sigma
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _spd_inverse(A):
-    """A⁻¹ of a symmetric positive definite (n, n) matrix by Cholesky, in loops (LAPACK through
-    Numba costs more than the arithmetic at n = 5). Raises ValueError if A is not SPD."""
+    """A⁻¹ of a symmetric positive definite (n, n) matrix by Cholesky, in loops. Raises
+    ValueError if A is not SPD."""
     n = A.shape[0]
-    L = np.zeros((n, n))
-    for j in range(n):
-        d = A[j, j]
-        for k in range(j):
-            d -= L[j, k] * L[j, k]
-        if d <= 0.0:
-            raise ValueError("matrix not positive definite")
-        L[j, j] = np.sqrt(d)
-        for i in range(j + 1, n):
-            t = A[i, j]
-            for k in range(j):
-                t -= L[i, k] * L[j, k]
-            L[i, j] = t / L[j, j]
+    L = cholesky_factor(A, np.zeros((n, n)))
     L_inv = np.zeros((n, n))  # forward substitution on the identity
     for c in range(n):
         for i in range(c, n):
@@ -157,7 +146,7 @@ def _spd_inverse(A):
     return out
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def largest_eigenvalue(A):
     """λ_max of a symmetric (n, n) matrix by cyclic Jacobi rotations to machine precision."""
     n = A.shape[0]
@@ -197,7 +186,7 @@ def largest_eigenvalue(A):
     return best
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _largest_gain(M_inv, scale, K_v, dt_s):
     k = np.sqrt(scale * K_v)
     G = np.empty((5, 5))
@@ -207,7 +196,7 @@ def _largest_gain(M_inv, scale, K_v, dt_s):
     return dt_s * largest_eigenvalue(G)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def gain_limited_scaling(M_bar, K_v, K_e, dt_s, step_gain_limit):
     """`controller.law.gain_limited_scaling`: (scale, horizon [s], m), each (5,)."""
     M_inv = _spd_inverse(M_bar)
@@ -236,7 +225,7 @@ def gain_limited_scaling(M_bar, K_v, K_e, dt_s, step_gain_limit):
     return scale, horizon, m
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def law_step(law, gains, q, q1, dq1, q1d, dq1d, ddq1d, W_hat, integral_x2, adapt):
     """One period of `AdaptiveRobustController.step` (see `controller.law` for the equations).
 

@@ -6,8 +6,11 @@ the same algorithms — the composite-rigid-body algorithm for M and a recursive
 for the rest — as Numba functions that other compiled code (the control law, the plant's RK4,
 the batch headless loop) calls without going back to Python: a Pinocchio call from Python costs
 more in call overhead than the computation does compiled (q̈1: ≈ 2.8 µs compiled against ≈ 9 µs
-through Pinocchio's Python binding here). Every function is inlined into its caller
-(`inline="always"`): passing the model's arrays across a call boundary cost 20–40 % here.
+through Pinocchio's Python binding here). The passes (`kinematics`, `mass_matrix`, `rnea`) and
+`forward_dynamics` are inlined into their callers (`inline="always"`): passing the model's tuple
+of arrays across a call costs ≈ 10–20 % here. Inlining everything (the helpers, the law and the
+plant period into the headless loop) gained a little more and made the first compile take
+≈ 170 s instead of ≈ 50 s: not worth it.
 
 The model is read from the Pinocchio model `DuctRobot` builds from the URDF (joint tree, joint
 placements, joint types and axes, body inertias, including a payload or mass scale it carries),
@@ -82,8 +85,10 @@ class CompiledModel(NamedTuple):
     idx_v (nj,) int, first velocity index; mass (nj,) [kg]; lever (nj, 3) [m] centre of mass in
     the joint frame; I_com (nj, 3, 3) [kg·m²] rotational inertia about it; S_v (nv, 5) the
     constant map q̇1 → Pinocchio velocity; arm_joint (3,) int: the joints that carry θ1, θ2, θ3;
-    gravity_mps2; massless (nj,) bool: bodies with zero mass and inertia (the wheels), skipped;
-    work: the `Workspace`.
+    gravity_mps2; massless (nj,) bool: bodies with zero mass and inertia; inert (nj,) bool:
+    joints whose body and every descendant are massless (the wheels): they add nothing to M̄, C̄,
+    Ḡ (their rows of M and of the RNEA are zero), so every pass skips them; work: the
+    `Workspace`.
     """
 
     parent: np.ndarray
@@ -99,6 +104,7 @@ class CompiledModel(NamedTuple):
     arm_joint: np.ndarray
     gravity_mps2: float
     massless: np.ndarray
+    inert: np.ndarray
     work: Workspace
 
 
@@ -140,13 +146,20 @@ def compiled_model(robot) -> CompiledModel:
         idx_v[i] = joint.idx_v
         inertia = model.inertias[i]
         mass[i], lever[i], I_com[i] = inertia.mass, inertia.lever, inertia.inertia
+    massless = (mass == 0.0) & np.all(I_com == 0.0, axis=(1, 2)) & np.all(lever == 0.0, axis=1)
+    inert = massless.copy()
+    for i in range(nj - 1, 0, -1):  # children come after their parents
+        if not inert[i]:
+            inert[parent[i]] = False
+    inert[0] = False
     arm_joint = np.array(
         [model.getJointId(n) for n in ("arm_joint1", "arm_joint2", "arm_joint3")], dtype=np.int64
     )
     return CompiledModel(
         parent, joint_type, axis, R_place, p_place, idx_v, mass, lever, I_com,
         np.ascontiguousarray(robot.S_v), arm_joint, float(-model.gravity.linear[2]),
-        (mass == 0.0) & np.all(I_com == 0.0, axis=(1, 2)) & np.all(lever == 0.0, axis=1),
+        massless,
+        inert,
         _workspace(nj, model.nv),
     )  # fmt: skip
 
@@ -154,7 +167,7 @@ def compiled_model(robot) -> CompiledModel:
 # ------------------------------------------------------------------------------- spatial algebra
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _mat6_vec(A, x, out):
     for r in range(6):
         acc = 0.0
@@ -163,12 +176,12 @@ def _mat6_vec(A, x, out):
         out[r] = acc
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _dot6(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3] + a[4] * b[4] + a[5] * b[5]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _motion_cross(m1, m2, out):
     """m1 × m2 for motions (linear, angular): (w1 × v2 + v1 × w2, w1 × w2)."""
     v1x, v1y, v1z, w1x, w1y, w1z = m1[0], m1[1], m1[2], m1[3], m1[4], m1[5]
@@ -181,7 +194,7 @@ def _motion_cross(m1, m2, out):
     out[5] = w1x * w2y - w1y * w2x
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _force_cross(m, f, out):
     """m ×* f for a motion m = (v, w) and a force f = (f, n): (w × f, w × n + v × f)."""
     vx, vy, vz, wx, wy, wz = m[0], m[1], m[2], m[3], m[4], m[5]
@@ -217,6 +230,8 @@ def kinematics(model, x_m, y_m, cos_theta, sin_theta, arm_rad):
     Rj, Rl, RI, Ic = work.three[0], work.three[1], work.three[2], work.three[3]
     pj, pl, c = work.vec3[0], work.vec3[1], work.vec3[2]
     for i in range(1, nj):
+        if model.inert[i]:
+            continue
         if joint_type[i] == PLANAR:
             Rj[0, 0], Rj[0, 1], Rj[0, 2] = cos_theta, -sin_theta, 0.0
             Rj[1, 0], Rj[1, 1], Rj[1, 2] = sin_theta, cos_theta, 0.0
@@ -315,10 +330,11 @@ def kinematics(model, x_m, y_m, cos_theta, sin_theta, arm_rad):
     return R, p, S, inertia
 
 
-@njit(cache=True, inline="always")
-def _joint_columns(model, i):
-    """(first velocity index, count) of joint i."""
-    return model.idx_v[i], 3 if model.joint_type[i] == PLANAR else 1
+@njit(cache=True)
+def _joint_columns(idx_v, joint_type, i):
+    """(first velocity index, count) of joint i (arrays, not the model: passing the model's
+    tuple of arrays into a function costs more than this does)."""
+    return idx_v[i], 3 if joint_type[i] == PLANAR else 1
 
 
 @njit(cache=True, inline="always")
@@ -330,19 +346,21 @@ def mass_matrix(model, S, inertia):
     composite[:] = inertia
     for i in range(nj - 1, 0, -1):
         a = parent[i]
-        if a > 0:
+        if a > 0 and not model.inert[i]:
             for r in range(6):
                 for col in range(6):
                     composite[a, r, col] += composite[i, r, col]
     M = model.work.M  # entries of unrelated joints (no ancestor relation) stay zero
     F = model.work.six[0]
     for i in range(1, nj):
-        k0, n = _joint_columns(model, i)
+        if model.inert[i]:
+            continue  # its rows and columns of M stay zero
+        k0, n = _joint_columns(model.idx_v, model.joint_type, i)
         for ka in range(k0, k0 + n):
             _mat6_vec(composite[i], S[ka], F)
             j = i
             while j > 0:
-                kb0, nb = _joint_columns(model, j)
+                kb0, nb = _joint_columns(model.idx_v, model.joint_type, j)
                 for kb in range(kb0, kb0 + nb):
                     value = _dot6(S[kb], F)
                     M[kb, ka] = value
@@ -364,8 +382,10 @@ def rnea(model, S, inertia, v, v_ref, a_ref, gravity):
     acc[0, 2] = model.gravity_mps2 if gravity else 0.0  # a₀ = −g: gravity as the world's lift
     Svr, tmp, Iu, Iv, f = work.six[1], work.six[2], work.six[3], work.six[4], work.six[5]
     for i in range(1, nj):
+        if model.inert[i]:
+            continue
         a = parent[i]
-        k0, n = _joint_columns(model, i)
+        k0, n = _joint_columns(model.idx_v, model.joint_type, i)
         for r in range(6):
             Svr[r] = 0.0
             vel[i, r] = vel[a, r]
@@ -399,9 +419,11 @@ def rnea(model, S, inertia, v, v_ref, a_ref, gravity):
         _mat6_vec(I6, tmp, Iu)
         for r in range(6):
             force[i, r] = f[r] - 0.5 * Iu[r]
-    tau = np.zeros(nv)
+    tau = np.zeros(nv)  # inert joints' entries stay zero
     for i in range(nj - 1, 0, -1):
-        k0, n = _joint_columns(model, i)
+        if model.inert[i]:
+            continue
+        k0, n = _joint_columns(model.idx_v, model.joint_type, i)
         for k in range(k0, k0 + n):
             tau[k] = _dot6(S[k], force[i])
         a = parent[i]
@@ -411,7 +433,7 @@ def rnea(model, S, inertia, v, v_ref, a_ref, gravity):
     return tau
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _times(A, x):
     """A x for a small dense matrix, in loops."""
     rows, cols = A.shape
@@ -424,7 +446,7 @@ def _times(A, x):
     return out
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _transpose_times(A, y):
     """Aᵀ y for a small dense matrix, in loops."""
     rows, cols = A.shape
@@ -437,7 +459,7 @@ def _transpose_times(A, y):
     return out
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _project(S_v, M, MS, out):
     """S_vᵀ M S_v (5, 5) into out, using S_v's sparsity (most entries are zero); MS scratch."""
     nv, n = S_v.shape
@@ -458,24 +480,33 @@ def _project(S_v, M, MS, out):
     return out
 
 
-@njit(cache=True, inline="always")
-def cholesky_solve(A, b, L):
-    """x with A x = b for a symmetric positive definite A (n, n), by Cholesky in loops (L: an
-    (n, n) scratch array). Raises ValueError if A is not positive definite (a singular mass
-    matrix)."""
+@njit(cache=True)
+def cholesky_factor(A, L):
+    """L (in place, lower triangle) with L Lᵀ = A for a symmetric positive definite A (n, n), in
+    loops (LAPACK through Numba costs more than the arithmetic at n = 5). Raises ValueError if A
+    is not positive definite (a NaN passes on as NaN, for the caller's finiteness check)."""
     n = A.shape[0]
     for j in range(n):
         d = A[j, j]
         for k in range(j):
             d -= L[j, k] * L[j, k]
-        if d <= 0.0:  # (a NaN state passes on as NaN, for the caller's finiteness check)
-            raise ValueError("mass matrix not positive definite")
+        if d <= 0.0:
+            raise ValueError("matrix not positive definite")
         L[j, j] = np.sqrt(d)
         for i in range(j + 1, n):
             s = A[i, j]
             for k in range(j):
                 s -= L[i, k] * L[j, k]
             L[i, j] = s / L[j, j]
+    return L
+
+
+@njit(cache=True)
+def cholesky_solve(A, b, L):
+    """x with A x = b for a symmetric positive definite A (n, n) (L: an (n, n) scratch array).
+    Raises ValueError if A is not positive definite (a singular mass matrix)."""
+    n = A.shape[0]
+    cholesky_factor(A, L)
     y = np.empty(n)
     for i in range(n):
         s = b[i]
@@ -491,7 +522,7 @@ def cholesky_solve(A, b, L):
     return x
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def reduced_terms(model, q, dq1, dq1_ref, ddq1_ref):
     """(M̄ (5, 5), M̄ ddq1_ref + C̄ dq1_ref + Ḡ (5,)) at q (6,), q̇1 (5,) — eq. (5) and the
     model term of the control law's eq. (8), S_vᵀ-projected; one CRBA and one RNEA pass."""

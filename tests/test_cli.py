@@ -76,10 +76,13 @@ def test_bench_quick_writes_the_figures(tmp_path):
         "closed-loop step",
         "link round trip, median",
         "link round trip, p99",
+        "paper scenario over Zenoh in real time",
         "live loop p99 period error",
         "live loop missed periods",
         "console GUI-side CPU share",
-        "plot updates applied in the browser",
+        "plot updates applied in the browser (slowest plot, 3D view on",
+        "plot updates applied in the browser (slowest plot, 3D view off",
+        "idle 1 kHz loop beside it",
     ):
         assert any(name.startswith(family) for name in names), (family, names)
     for figure in report["figures"]:

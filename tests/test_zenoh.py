@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -16,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from app.link_bench import free_port
 from bridge.interface import LinkLostError
 from bridge.wire import (
     FLOAT64_MULTI_ARRAY,
@@ -32,12 +32,6 @@ from robot_description import Q1_JOINT_NAMES, DuctRobot
 
 pytestmark = pytest.mark.zenoh
 REPO = Path(__file__).resolve().parents[1]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def ductbot() -> list[str]:
