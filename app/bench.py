@@ -371,8 +371,8 @@ def closed_loop_figures(quick: bool) -> list[Figure]:
     from app.link_bench import closed_loop_over_wire
 
     figures = []
-    for answer_wait in (0.6, 0.9):
-        result = closed_loop_over_wire(8.0 if quick else 20.0, answer_wait)
+    for answer_wait in (0.6,) if quick else (0.6, 0.9):
+        result = closed_loop_over_wire(6.0 if quick else 20.0, answer_wait)
         j = int(np.argmax(result["ratio"]))  # the joint the link hurts most
         worst = result["ratio"][j]
         figures.append(
