@@ -379,7 +379,9 @@ def closed_loop_figures(quick: bool) -> list[Figure]:
             _goal(
                 Figure(
                     f"paper scenario over Zenoh in real time, answer wait {answer_wait:g} "
-                    f"period: RMS error of {Q1_JOINT_NAMES[j]} (baseline: in-process)",
+                    f"period: RMS error of {Q1_JOINT_NAMES[j]} (baseline: in-process; robot: "
+                    f"{result['robot'].get('zero_torque_periods', '?')} zero-torque periods of "
+                    f"{result['robot'].get('states_published', '?')})",
                     result["rms_remote"][j],
                     "rad",
                     result["rms_local"][j],
