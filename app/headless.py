@@ -192,7 +192,8 @@ def warm_up_compiled(scenario: Scenario) -> float:
     """Compile — or load from Numba's disk cache — the compiled control law and plant period
     that the scenario's period-by-period loop calls, so that a real-time loop (the console's,
     `ductbot robot --sim`, a controller on the wire) does not stall on its first period.
-    Returns the seconds it took (≈ 20–40 s the first time on a machine, ≈ 1–2 s from the cache).
+    Returns the seconds it took (≈ 30–60 s the first time on a machine, 0.1–0.5 s from the
+    disk cache).
     """
     started = time.perf_counter()
     nominal = DuctRobot.load()
