@@ -268,26 +268,11 @@ class SimulatedPlant:
         if not (math.isfinite(dt_s) and 0.0 < dt_s <= 0.1):
             raise ValueError(f"dt_s must be in (0, 0.1] s, got {dt_s}")
         model = self._compiled_model()
-        if model is not None:
-            return self._step_compiled(model, dt_s)
-        h = dt_s / self.substeps
-        t, x, tau = self._t_s, self._x, self._tau_cmd_Nm
         with np.errstate(all="ignore"):
-            try:
-                try:
-                    x, t = self._rk4_fast(t, x, tau, h)
-                except ValueError:  # math.sin/cos of ±inf: redo the period the plain way
-                    t, x = self._t_s, self._x
-                    f = self._derivative_reference
-                    for _ in range(self.substeps):
-                        k1 = f(t, x, tau)
-                        k2 = f(t + h / 2, x + h / 2 * k1, tau)
-                        k3 = f(t + h / 2, x + h / 2 * k2, tau)
-                        k4 = f(t + h, x + h * k3, tau)
-                        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-                        t = t + h
-            except np.linalg.LinAlgError as error:
-                raise PlantDivergedError(f"singular mass matrix at t = {t:.6f} s") from error
+            if model is not None:
+                x, t = self._period_compiled(model, dt_s)
+            else:
+                x, t = self._period_python(dt_s)
             finite = math.isfinite(x @ x) or bool(np.all(np.isfinite(x)))  # x·x: one call
         if not finite:
             raise PlantDivergedError(
@@ -297,8 +282,31 @@ class SimulatedPlant:
         self._x, self._t_s = x, self._t_s + dt_s
         return self.read_state()
 
-    def _step_compiled(self, model, dt_s: float) -> RobotState:
-        """`step` by `bridge.plant_compiled.rk4_period`."""
+    def _period_python(self, dt_s: float):
+        """One period by `_rk4_fast` (or the plain RK4 loop where math.sin/cos meet ±inf):
+        (x, t at its end). Raises PlantDivergedError if M̄ is singular."""
+        h = dt_s / self.substeps
+        t, x, tau = self._t_s, self._x, self._tau_cmd_Nm
+        try:
+            try:
+                x, t = self._rk4_fast(t, x, tau, h)
+            except ValueError:  # math.sin/cos of ±inf: redo the period the plain way
+                t, x = self._t_s, self._x
+                f = self._derivative_reference
+                for _ in range(self.substeps):
+                    k1 = f(t, x, tau)
+                    k2 = f(t + h / 2, x + h / 2 * k1, tau)
+                    k3 = f(t + h / 2, x + h / 2 * k2, tau)
+                    k4 = f(t + h, x + h * k3, tau)
+                    x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                    t = t + h
+        except np.linalg.LinAlgError as error:
+            raise PlantDivergedError(f"singular mass matrix at t = {t:.6f} s") from error
+        return x, t
+
+    def _period_compiled(self, model, dt_s: float):
+        """One period by `bridge.plant_compiled.rk4_period`: (x, t at its end). Raises
+        PlantDivergedError if M̄ is singular."""
         kind, params = self._friction_compiled
         sines, step_times, step_values = self._disturbance_compiled
         robot = self.robot
@@ -309,13 +317,7 @@ class SimulatedPlant:
             )  # fmt: skip
         except ValueError as error:
             raise PlantDivergedError(f"singular mass matrix at t = {self._t_s:.6f} s") from error
-        if not (math.isfinite(x @ x) or bool(np.all(np.isfinite(x)))):
-            raise PlantDivergedError(
-                f"state became non-finite between t = {self._t_s:.6f} s and "
-                f"{self._t_s + dt_s:.6f} s; kept the last finite state"
-            )
-        self._x, self._t_s = x, self._t_s + dt_s
-        return self.read_state()
+        return x, self._t_s + dt_s
 
     def _rk4_fast(self, t: float, x: np.ndarray, tau: np.ndarray, h: float):
         """`substeps` classical RK4 steps from (t, x): the arithmetic of the plain loop in `step`

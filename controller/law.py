@@ -46,9 +46,11 @@ from scipy.linalg.lapack import dsyevd as _dsyevd
 
 from controller.exceptions import InvalidGain
 from controller.gains import Gains
+from controller.law_compiled import law_step, pack_gains, pack_law
 from controller.rbf import Network, network_input
 from controller.reference import ReferenceSample
 from robot_description import DuctRobot
+from robot_description.model import is_plain_finite_state
 
 Discretisation = Literal["gain-limited", "explicit"]
 DISCRETISATIONS = ("gain-limited", "explicit")
@@ -96,20 +98,6 @@ class ControlOutput:
     d_hat_Nm: np.ndarray  # K_d x2 / (‖x2‖ + δ), at the evaluation point
     tau_bar_Nm: np.ndarray  # τ̄ of eq. (15)
     weight_norm: float  # ‖Ŵ‖ (Frobenius) after the update
-
-
-def _finite_state(q: np.ndarray, dq1: np.ndarray) -> bool:
-    """Whether q, q̇1 are float arrays of shapes (6,), (5,) with finite entries (else the Python
-    path runs, whose checks say what is wrong)."""
-    return (
-        type(q) is np.ndarray
-        and type(dq1) is np.ndarray
-        and q.shape == (6,)
-        and dq1.shape == (5,)
-        and q.dtype == np.float64
-        and dq1.dtype == np.float64
-        and math.isfinite(sum(q.tolist()) + sum(dq1.tolist()))
-    )
 
 
 def tracking_errors(ref: ReferenceSample, q1, dq1, alpha: float):
@@ -283,8 +271,6 @@ class AdaptiveRobustController:
             raise InvalidGain(f"engine must be one of {list(ENGINES)}, got {engine!r}")
         # "compiled": `step` runs `controller.law_compiled.law_step` (the same law in Numba) when
         # the network and model have a compiled form; "python" always runs the code below.
-        from controller.law_compiled import pack_law  # (imports this module's names)
-
         self._compiled = pack_law(self) if engine == "compiled" else None
         self.engine = "compiled" if self._compiled is not None else "python"
         self._packed_gains: tuple | None = None  # (gains, pack_gains(gains)) last used
@@ -310,7 +296,7 @@ class AdaptiveRobustController:
         adapt=False freezes Ŵ and ∫x2 (used when the link to the robot is lost).
         """
         q, dq1 = measured.q, measured.dq1
-        if self._compiled is not None and _finite_state(q, dq1):
+        if self._compiled is not None and is_plain_finite_state(q, dq1):
             return self._step_compiled(state, gains, measured, ref, adapt)
         e, de, x2 = tracking_errors(ref, measured.q1, dq1, gains.alpha)
         M_bar, C_bar, G_bar = self.nominal._reduced_dynamics_fast(q, dq1)
@@ -365,8 +351,6 @@ class AdaptiveRobustController:
 
     def _step_compiled(self, state, gains, measured, ref, adapt):
         """`step` by `controller.law_compiled.law_step`."""
-        from controller.law_compiled import law_step, pack_gains
-
         packed = self._packed_gains
         if packed is None or packed[0] is not gains:
             packed = self._packed_gains = (gains, pack_gains(gains))

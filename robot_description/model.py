@@ -74,6 +74,22 @@ class JointLimits:
     effort_Nm: np.ndarray
 
 
+def is_plain_finite_state(q, dq1) -> bool:
+    """Whether q, q̇1 are float64 arrays of shapes (6,), (5,) with finite entries: the inner
+    loops' common case, checked in a few Python operations (anything else takes the full
+    checks, which say what is wrong)."""
+    return (
+        type(q) is np.ndarray
+        and type(dq1) is np.ndarray
+        and q.shape == (6,)
+        and dq1.shape == (5,)
+        and q.dtype == np.float64
+        and dq1.dtype == np.float64
+        # a non-finite entry makes the sum non-finite (an overflow only takes the full path)
+        and math.isfinite(sum(q.tolist()) + sum(dq1.tolist()))
+    )
+
+
 def _check_vector(name: str, value, size: int) -> np.ndarray:
     array = np.asarray(value, dtype=float)
     if array.shape != (size,):
@@ -295,24 +311,14 @@ class DuctRobot:
         """`reduced_dynamics` for the controller's inner loop: the same checks, results and
         errors, with the common case (float64 arrays of the right shapes, finite) checked in
         a few Python operations."""
-        if (
-            type(q) is np.ndarray
-            and type(dq1) is np.ndarray
-            and q.shape == (6,)
-            and dq1.shape == (5,)
-            and q.dtype == np.float64
-            and dq1.dtype == np.float64
-        ):
-            q_list = q.tolist()
-            # A non-finite entry makes the sum non-finite (an overflow only takes the full path).
-            if math.isfinite(sum(q_list) + sum(dq1.tolist())):
-                return self._reduced_dynamics_unchecked(q, dq1, q_list)
+        if is_plain_finite_state(q, dq1):
+            return self._reduced_dynamics_unchecked(q, dq1)
         return self.reduced_dynamics(q, dq1)
 
-    def _reduced_dynamics_unchecked(self, q, dq1, q_list=None):
-        """`reduced_dynamics` without the argument checks: q a float (6,) array (and optionally
-        its `tolist()`), dq1 a float (5,) array. The same arithmetic, so the same numbers."""
-        x_m, y_m, theta, arm1, arm2, arm3 = q.tolist() if q_list is None else q_list
+    def _reduced_dynamics_unchecked(self, q, dq1):
+        """`reduced_dynamics` without the argument checks: q a float (6,) array, dq1 a float
+        (5,) array. The same arithmetic, so the same numbers."""
+        x_m, y_m, theta, arm1, arm2, arm3 = q.tolist()
         q_pin = self._dynamics_configuration(
             x_m, y_m, math.cos(theta), math.sin(theta), arm1, arm2, arm3
         )

@@ -293,8 +293,8 @@ def test_the_paper_scenario_over_zenoh_stays_within_1_2x_the_in_process_error(
 ):
     """Lockstep: the simulated robot steps once per answered state, so this checks the wire
     (encoding, name mapping, time alignment, safety logic) against in-process — measured: the
-    same RMS to 3 digits. In real time the ratio is 11–40× here (README: a Python tick plus the
-    round trip exceed the 1 ms period on this machine)."""
+    same RMS to 3 digits. In real time the ratio is 4–42× here (README: the 0.6–0.9 ms round
+    trip puts about a period of delay into the 1 kHz loop on this machine)."""
     in_process = tmp_path / "in-process"
     over_zenoh = tmp_path / "zenoh"
     subprocess.run(
