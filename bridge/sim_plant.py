@@ -268,13 +268,12 @@ class SimulatedPlant:
         if not (math.isfinite(dt_s) and 0.0 < dt_s <= 0.1):
             raise ValueError(f"dt_s must be in (0, 0.1] s, got {dt_s}")
         model = self._compiled_model()
-        with np.errstate(all="ignore"):
-            if model is not None:
-                x, t = self._period_compiled(model, dt_s)
-            else:
+        if model is not None:
+            x, t = self._period_compiled(model, dt_s)
+        else:
+            with np.errstate(all="ignore"):  # (≈ 8 µs: not on the compiled path)
                 x, t = self._period_python(dt_s)
-            finite = math.isfinite(x @ x) or bool(np.all(np.isfinite(x)))  # x·x: one call
-        if not finite:
+        if not np.isfinite(x).all():  # no overflow warning, unlike x·x
             raise PlantDivergedError(
                 f"state became non-finite between t = {self._t_s:.6f} s and {t:.6f} s; "
                 "kept the last finite state"
