@@ -517,7 +517,10 @@ class Console:
             lines.append(
                 f"link **{link['link_state']}** (last state {ms(1e3 * link['last_state_age_s'])}"
                 f" ms ago) · round trip p50 {ms(robot.get('rtt_ms_p50'))} / "
-                f"p99 {ms(robot.get('rtt_ms_p99'))} ms · robot: stale {robot.get('stale', '–')}, "
+                f"p99 {ms(robot.get('rtt_ms_p99'))} ms, oldest answer "
+                f"{ms(robot.get('worst_command_age_ms'))} ms (slowest here "
+                f"{ms(link.get('slowest_answer_ms'))} ms) · robot: stale "
+                f"{robot.get('stale', '–')}, "
                 f"out of order {robot.get('out_of_order', '–')}, malformed "
                 f"{robot.get('malformed', '–')}, zero-torque periods "
                 f"{robot.get('zero_torque_periods', '–')} · here: malformed states "

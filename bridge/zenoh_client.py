@@ -71,6 +71,9 @@ class ZenohRobot:
         self._last_stamp_used = None
         self.malformed = 0
         self.states = 0
+        # the longest time from a joint state's arrival here to the command answering it going
+        # out (this side's share of a late answer: polling, decoding, the control law, encoding)
+        self.slowest_answer_ms = 0.0
         self.armed = True
         self.link_state = "waiting"  # waiting | up | lost | disarmed
         self.lost_reason = ""
@@ -210,6 +213,7 @@ class ZenohRobot:
             "lost_reason": self.lost_reason,
             "states_received": self.states,
             "malformed_states": self.malformed,
+            "slowest_answer_ms": self.slowest_answer_ms,
             "robot_alive": self.robot_alive,
             "robot": dict(self.robot_link),
         }
@@ -245,6 +249,8 @@ class ZenohRobot:
             attachment=attachment,
         )
         self.applied_torque_Nm = tau
+        answer_ms = (time.monotonic() - self._joint_arrived) * 1e3
+        self.slowest_answer_ms = max(self.slowest_answer_ms, answer_ms)
 
     def rearm(self) -> None:
         """The operator's go-ahead after a lost link: command again from the next state."""

@@ -55,6 +55,8 @@ class LinkCounters:
     malformed: int = 0
     refused: int = 0  # well-formed but the plant refused it (e.g. a limit)
     zero_torque_periods: int = 0
+    worst_command_age_ms: float = 0.0  # the oldest answer that arrived (stale ones included)
+    last_stale: str = ""  # when the last stale command came, and how late
     last_error: str = ""
     rtt_s: collections.deque = field(default_factory=lambda: collections.deque(maxlen=2000))
 
@@ -174,9 +176,14 @@ class RobotNode:
                 c.stale += 1  # answers a state this node never published, or long ago
                 return
             age_ns = now - published_ns
+            c.worst_command_age_ms = max(c.worst_command_age_ms, age_ns * 1e-6)
             valid_until = published_ns + min(command.valid_ns, self.command_timeout_ns)
             if now > valid_until:
                 c.stale += 1
+                c.last_stale = (
+                    f"seq {command.seq} answered a state published {age_ns * 1e-6:.1f} ms before "
+                    f"it arrived, {(now - self._epoch_ns) * 1e-9:.3f} s after this node started"
+                )
                 return
             self._last_seq = command.seq
             self._command = (command.tau_Nm, now, command.state_stamp_ns, valid_until)

@@ -22,6 +22,7 @@ from bridge.wire import (
     JOINT_STATE,
     ODOMETRY,
     Wire,
+    decode_joint_state,
     encode_command,
     parse_rmw_attachment,
     typestore,
@@ -126,23 +127,32 @@ def test_rmw_zenoh_keys_and_attachment_match_the_jazzy_layout(robot_process):
     with session_to(robot.endpoint) as session:
         sub = session.declare_subscriber(
             "3/duct1/joint_states/**",
-            lambda s: samples.append((str(s.key_expr), bytes(s.attachment.to_bytes()))),
+            lambda s: samples.append(
+                (str(s.key_expr), bytes(s.attachment.to_bytes()), bytes(s.payload.to_bytes()))
+            ),
         )
         deadline = time.monotonic() + 10
         while len(samples) < 20 and time.monotonic() < deadline:
             time.sleep(0.05)
         sub.undeclare()
     assert len(samples) >= 20
-    key, _ = samples[0]
+    key = samples[0][0]
     assert key == f"3/duct1/joint_states/sensor_msgs::msg::dds_::JointState_/{hash_js}"
     assert key == wire.joint_states()
-    sequences = []
-    for _, attachment in samples:
+    sequences, message_stamps = [], []
+    for _, attachment, payload in samples:
         assert len(attachment) == 33 and attachment[16] == 0x10
         sequence, stamp_ns, gid = parse_rmw_attachment(attachment)
         assert abs(stamp_ns - time.time_ns()) < 60e9 and len(gid) == 16
         sequences.append(sequence)
-    assert np.all(np.diff(sequences) == 1)  # consecutive, from the robot's one publisher
+        message_stamps.append(decode_joint_state(payload, Q1_JOINT_NAMES).stamp_ns)
+    # One sequence number per publication: a robot held until commanded stamps each joint state
+    # 1 ns after the one before, so the numbers step exactly as the stamps do — by one, or by
+    # more where the subscriber lost samples (the robot publishes with CongestionControl.DROP;
+    # seen once on a loaded run).
+    steps = np.diff(sequences)
+    assert np.all(steps >= 1) and np.array_equal(steps, np.diff(message_stamps)), steps
+    assert np.mean(steps == 1) >= 0.9, steps
     assert wire.commands().endswith(typestore().hash_rihs01(FLOAT64_MULTI_ARRAY))
 
 
@@ -329,7 +339,16 @@ def test_the_paper_scenario_over_zenoh_stays_within_1_2x_the_in_process_error(
     )
     print("over Zenoh / in-process RMS:", np.round(ratio, 3).tolist(), remote["link"])
     assert np.all(ratio <= 1.2), ratio
-    assert remote["link"]["robot"]["stale"] == 0
+    # Every answer in time: a wire that misaligned stamps or clocks would make most of them
+    # stale. Not "none": a process on this 2-core VM is now and then held > 50 ms (seen: one
+    # in ≈ 20 000 in about a third of full-suite runs); the robot then refuses that answer and
+    # applies zero torque for the period, as it must.
+    robot = remote["link"]["robot"]
+    assert robot["commands_applied"] >= 19_000, robot
+    assert robot["stale"] <= 0.001 * robot["commands_received"], (
+        robot,
+        remote["link"]["controller"]["slowest_answer_ms"],
+    )
 
 
 def test_the_console_loop_drives_the_robot_over_zenoh_and_re_arms_after_a_lost_link(
