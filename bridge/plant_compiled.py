@@ -94,9 +94,10 @@ def disturbance_at(sines, step_times, step_values, t_s):
 
 
 @njit(cache=True)
-def friction_reduced(kind, params, dq1, half_r_cos, r_over_R):
-    """F̄ (5,) of `bridge.friction`'s models (see there), from q̇1 and S(q)'s entries."""
-    F = np.zeros(5)
+def friction_reduced(kind, params, dq1, half_r_cos, r_over_R, F):
+    """F̄ (5,) of `bridge.friction`'s models (see there) into F, from q̇1 and S(q)'s entries."""
+    for j in range(5):
+        F[j] = 0.0
     if kind == FRICTION_PAPER:
         m0, m1, m2, m3, g = params[0], params[1], params[2], params[3], params[4]
         theta_dot = -r_over_R * dq1[0] + r_over_R * dq1[1]
@@ -114,19 +115,23 @@ def friction_reduced(kind, params, dq1, half_r_cos, r_over_R):
 
 
 @njit(cache=True, inline="always")
-def state_derivative(model, x, tau_Nm, d_Nm, friction_kind, friction_params, half_r, r_over_R):
-    """ẋ (13,) of the state x = (x, y, θ, θL, θR, θ1, θ2, θ3, q̇1) under τ, with d̄ given."""
+def state_derivative(
+    model, x, tau_Nm, d_Nm, friction_kind, friction_params, half_r, r_over_R, xdot
+):  # fmt: skip
+    """ẋ (13,) into xdot of the state x = (x, y, θ, θL, θR, θ1, θ2, θ3, q̇1) under τ, d̄ given."""
     cos_theta, sin_theta = np.cos(x[2]), np.sin(x[2])
     dq1 = x[8:13]
-    F = friction_reduced(friction_kind, friction_params, dq1, half_r * cos_theta, r_over_R)
-    ddq1 = forward_dynamics(model, x[0], x[1], cos_theta, sin_theta, x[5:8], dq1, tau_Nm - F - d_Nm)
-    xdot = np.empty(13)
+    force = xdot[8:13]  # τ − F̄ − d̄, then q̈1 in its place
+    friction_reduced(friction_kind, friction_params, dq1, half_r * cos_theta, r_over_R, force)
+    for j in range(5):
+        force[j] = tau_Nm[j] - force[j] - d_Nm[j]
+    forward_dynamics(model, x[0], x[1], cos_theta, sin_theta, x[5:8], dq1, force, force)
     forward = half_r * dq1[0] + half_r * dq1[1]
     xdot[0] = forward * cos_theta
     xdot[1] = forward * sin_theta
     xdot[2] = -r_over_R * dq1[0] + r_over_R * dq1[1]
-    xdot[3:8] = dq1
-    xdot[8:13] = ddq1
+    for j in range(5):
+        xdot[3 + j] = dq1[j]
     return xdot
 
 
@@ -135,27 +140,35 @@ def rk4_period(
     model, x, tau_Nm, t_s, dt_s, substeps, friction_kind, friction_params,
     sines, step_times, step_values, half_r, r_over_R,
 ):  # fmt: skip
-    """x after one control period dt_s of `substeps` classical RK4 steps, τ held. Raises
-    ValueError if the reduced mass matrix stops being positive definite. The four stages run
-    through one call site of `state_derivative` (inlined once, with the dynamics)."""
+    """x after one control period dt_s of `substeps` classical RK4 steps, τ held (a new array).
+    Raises ValueError if the reduced mass matrix stops being positive definite. The four stages
+    run through one call site of `state_derivative` (inlined once, with the dynamics)."""
     h = dt_s / substeps
     t = t_s
+    x = x.copy()
+    x_stage = np.empty(13)
     d_start = disturbance_at(sines, step_times, step_values, t)
     k = np.empty((4, 13))
     for _ in range(substeps):
         d_mid = disturbance_at(sines, step_times, step_values, t + 0.5 * h)
         d_end = disturbance_at(sines, step_times, step_values, t + h)
         for stage in range(4):
+            d = d_mid
             if stage == 0:
-                x_stage, d = x, d_start
+                d = d_start
             elif stage == 3:
-                x_stage, d = x + h * k[2], d_end
+                d = d_end
+                for i in range(13):
+                    x_stage[i] = x[i] + h * k[2, i]
             else:
-                x_stage, d = x + 0.5 * h * k[stage - 1], d_mid
-            k[stage] = state_derivative(
-                model, x_stage, tau_Nm, d, friction_kind, friction_params, half_r, r_over_R
-            )
-        x = x + (h / 6.0) * (k[0] + 2.0 * k[1] + 2.0 * k[2] + k[3])
+                for i in range(13):
+                    x_stage[i] = x[i] + 0.5 * h * k[stage - 1, i]
+            state_derivative(
+                model, x if stage == 0 else x_stage, tau_Nm, d, friction_kind, friction_params,
+                half_r, r_over_R, k[stage],
+            )  # fmt: skip
+        for i in range(13):
+            x[i] = x[i] + (h / 6.0) * (k[0, i] + 2.0 * k[1, i] + 2.0 * k[2, i] + k[3, i])
         t = t + h
         d_start = d_end
     return x

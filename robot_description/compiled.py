@@ -61,10 +61,12 @@ class Workspace(NamedTuple):
     three: np.ndarray  # (4, 3, 3): four 3 × 3 matrices
     vec3: np.ndarray  # (3, 3): three 3-vectors
     angle: np.ndarray  # (nj,)
-    nv_vectors: np.ndarray  # (4, nv)
-    MS: np.ndarray  # (nv, 5)
+    S_bar: np.ndarray  # (5, 6): the reduced coordinates' motion subspaces
     M_bar: np.ndarray  # (5, 5)
     L: np.ndarray  # (5, 5)
+    tau_bar: np.ndarray  # (5,)
+    rhs: np.ndarray  # (5,)
+    zero5: np.ndarray  # (5,), never written
 
 
 def _workspace(nj: int, nv: int) -> Workspace:
@@ -72,8 +74,8 @@ def _workspace(nj: int, nv: int) -> Workspace:
         np.zeros((nj, 3, 3)), np.zeros((nj, 3)), np.zeros((nv, 6)), np.zeros((nj, 6, 6)),
         np.zeros((nj, 6, 6)), np.zeros((nv, nv)), np.zeros((nj, 6)), np.zeros((nj, 6)),
         np.zeros((nj, 6)), np.zeros((nj, 6)), np.zeros((6, 6)), np.zeros((4, 3, 3)),
-        np.zeros((3, 3)), np.zeros(nj), np.zeros((4, nv)), np.zeros((nv, 5)), np.zeros((5, 5)),
-        np.zeros((5, 5)),
+        np.zeros((3, 3)), np.zeros(nj), np.zeros((5, 6)), np.zeros((5, 5)),
+        np.zeros((5, 5)), np.zeros(5), np.zeros(5), np.zeros(5),
     )  # fmt: skip
 
 
@@ -87,8 +89,13 @@ class CompiledModel(NamedTuple):
     constant map q̇1 → Pinocchio velocity; arm_joint (3,) int: the joints that carry θ1, θ2, θ3;
     gravity_mps2; massless (nj,) bool: bodies with zero mass and inertia; inert (nj,) bool:
     joints whose body and every descendant are massless (the wheels): they add nothing to M̄, C̄,
-    Ḡ (their rows of M and of the RNEA are zero), so every pass skips them; work: the
-    `Workspace`.
+    Ḡ (their rows of M and of the RNEA are zero), so every pass skips them.
+
+    The reduced coordinates q̇1 (the columns of S_v), each moving one joint that is not inert:
+    column c's motion subspace is S̄_c = Σ_r col_weights[c, r] S[col_rows[c, r]] (col_rows (5, 3)
+    int, −1 past the last; the weights are S_v's entries), and joint i moves columns col_start[i]
+    … col_start[i] + col_count[i] − 1 (nj,) int. The passes run on these five columns directly:
+    S̄ᵀ M S̄ = M̄ and S̄ᵀ(…) = τ̄ with no (nv, nv) M and no projection. work: the `Workspace`.
     """
 
     parent: np.ndarray
@@ -105,6 +112,10 @@ class CompiledModel(NamedTuple):
     gravity_mps2: float
     massless: np.ndarray
     inert: np.ndarray
+    col_rows: np.ndarray
+    col_weights: np.ndarray
+    col_start: np.ndarray
+    col_count: np.ndarray
     work: Workspace
 
 
@@ -155,13 +166,46 @@ def compiled_model(robot) -> CompiledModel:
     arm_joint = np.array(
         [model.getJointId(n) for n in ("arm_joint1", "arm_joint2", "arm_joint3")], dtype=np.int64
     )
+    S_v = np.ascontiguousarray(robot.S_v)
+    col_rows, col_weights, col_start, col_count = _reduced_columns(
+        S_v, idx_v, joint_type, inert, [model.names[i] for i in range(nj)]
+    )
     return CompiledModel(
         parent, joint_type, axis, R_place, p_place, idx_v, mass, lever, I_com,
-        np.ascontiguousarray(robot.S_v), arm_joint, float(-model.gravity.linear[2]),
-        massless,
-        inert,
-        _workspace(nj, model.nv),
+        S_v, arm_joint, float(-model.gravity.linear[2]), massless, inert,
+        col_rows, col_weights, col_start, col_count, _workspace(nj, model.nv),
     )  # fmt: skip
+
+
+def _reduced_columns(S_v, idx_v, joint_type, inert, names):
+    """(col_rows, col_weights, col_start, col_count) of `CompiledModel` from S_v (nv, 5).
+    Raises UnsupportedModel unless every column moves exactly one joint that is not inert and
+    each joint's columns are consecutive."""
+    nj, n_cols = len(idx_v), S_v.shape[1]
+    col_rows = np.full((n_cols, 3), -1, dtype=np.int64)
+    col_weights = np.zeros((n_cols, 3))
+    col_joint = np.full(n_cols, -1, dtype=np.int64)
+    for c in range(n_cols):
+        for i in range(1, nj):
+            width = 3 if joint_type[i] == PLANAR else 1
+            rows = [k for k in range(idx_v[i], idx_v[i] + width) if S_v[k, c] != 0.0]
+            if not rows or inert[i]:
+                continue
+            if col_joint[c] != -1:
+                raise UnsupportedModel(f"reduced coordinate {c} moves two joints")
+            col_joint[c] = i
+            col_rows[c, : len(rows)] = rows
+            col_weights[c, : len(rows)] = S_v[rows, c]
+        if col_joint[c] == -1:
+            raise UnsupportedModel(f"reduced coordinate {c} moves no joint with mass")
+    col_start = np.zeros(nj, dtype=np.int64)
+    col_count = np.zeros(nj, dtype=np.int64)
+    for i in range(1, nj):
+        cols = np.flatnonzero(col_joint == i)
+        if len(cols) and not np.array_equal(cols, np.arange(cols[0], cols[0] + len(cols))):
+            raise UnsupportedModel(f"the reduced coordinates of {names[i]!r} are not consecutive")
+        col_start[i], col_count[i] = (cols[0], len(cols)) if len(cols) else (0, 0)
+    return col_rows, col_weights, col_start, col_count
 
 
 # ------------------------------------------------------------------------------- spatial algebra
@@ -211,8 +255,9 @@ def _force_cross(m, f, out):
 def kinematics(model, x_m, y_m, cos_theta, sin_theta, arm_rad):
     """World placements and joint subspaces at the configuration (wheel angles zero).
 
-    Returns R (nj, 3, 3), p (nj, 3) (T_world_joint), S (nv, 6) the joint motion subspaces in the
-    world frame (column of velocity index k in row k), I (nj, 6, 6) spatial inertias in the world.
+    Returns R (nj, 3, 3), p (nj, 3) (T_world_joint), S̄ (5, 6) the motion subspaces of the reduced
+    coordinates q̇1 in the world frame (row c for q̇1[c]: S_v's column c through the joints'
+    subspaces), I (nj, 6, 6) spatial inertias in the world.
     Written in scalar loops: NumPy operations on 3-vectors allocate, and would cost more here
     than the arithmetic.
     """
@@ -327,56 +372,67 @@ def kinematics(model, x_m, y_m, cos_theta, sin_theta, arm_rad):
         for r in range(3):
             for col in range(3):
                 I6[3 + r, 3 + col] = Ic[r, col] + m * ((c2 if r == col else 0.0) - c[r] * c[col])
-    return R, p, S, inertia
-
-
-@njit(cache=True)
-def _joint_columns(idx_v, joint_type, i):
-    """(first velocity index, count) of joint i (arrays, not the model: passing the model's
-    tuple of arrays into a function costs more than this does)."""
-    return idx_v[i], 3 if joint_type[i] == PLANAR else 1
+    S_bar = work.S_bar  # the reduced coordinates' subspaces: S_v's columns through S
+    for c in range(S_bar.shape[0]):
+        for r in range(6):
+            acc = 0.0
+            for j in range(3):
+                k = model.col_rows[c, j]
+                if k < 0:
+                    break
+                acc += model.col_weights[c, j] * S[k, r]
+            S_bar[c, r] = acc
+    return R, p, S_bar, inertia
 
 
 @njit(cache=True, inline="always")
-def mass_matrix(model, S, inertia):
-    """M (nv, nv), Pinocchio's joint-space inertia, by the composite-rigid-body algorithm."""
+def mass_matrix(model, S_bar, inertia):
+    """M̄ = S_vᵀ M S_v (5, 5), by the composite-rigid-body algorithm on the reduced coordinates'
+    subspaces S̄ (5, 6): M̄[c, d] = S̄_dᵀ I^c_i S̄_c for column c of joint i and d of i or an
+    ancestor of it (zero otherwise), I^c_i the composite inertia of i's subtree."""
     parent = model.parent
     nj = parent.shape[0]
     composite = model.work.composite
-    composite[:] = inertia
+    for i in range(1, nj):
+        if not model.inert[i]:
+            for r in range(6):
+                for col in range(6):
+                    composite[i, r, col] = inertia[i, r, col]
     for i in range(nj - 1, 0, -1):
         a = parent[i]
         if a > 0 and not model.inert[i]:
             for r in range(6):
                 for col in range(6):
                     composite[a, r, col] += composite[i, r, col]
-    M = model.work.M  # entries of unrelated joints (no ancestor relation) stay zero
+    M_bar = model.work.M_bar
+    M_bar[:] = 0.0  # columns of unrelated joints (no ancestor relation) stay zero
     F = model.work.six[0]
     for i in range(1, nj):
         if model.inert[i]:
-            continue  # its rows and columns of M stay zero
-        k0, n = _joint_columns(model.idx_v, model.joint_type, i)
-        for ka in range(k0, k0 + n):
-            _mat6_vec(composite[i], S[ka], F)
+            continue
+        c0 = model.col_start[i]
+        for c in range(c0, c0 + model.col_count[i]):
+            _mat6_vec(composite[i], S_bar[c], F)
             j = i
             while j > 0:
-                kb0, nb = _joint_columns(model.idx_v, model.joint_type, j)
-                for kb in range(kb0, kb0 + nb):
-                    value = _dot6(S[kb], F)
-                    M[kb, ka] = value
-                    M[ka, kb] = value
+                d0 = model.col_start[j]
+                for d in range(d0, d0 + model.col_count[j]):
+                    value = _dot6(S_bar[d], F)
+                    M_bar[d, c] = value
+                    M_bar[c, d] = value
                 j = parent[j]
-    return M
+    return M_bar
 
 
 @njit(cache=True, inline="always")
-def rnea(model, S, inertia, v, v_ref, a_ref, gravity):
-    """M a_ref + C(q, v) v_ref (+ G if gravity) (nv,), one recursive Newton–Euler pass with the
-    Coriolis factorisation of the module docstring. v_ref = v, a_ref = 0, gravity: Pinocchio's
-    nonLinearEffects; v = v_ref = a_ref = 0, gravity: G. Scalar loops (see `kinematics`)."""
+def rnea(model, S_bar, inertia, dq1, dq1_ref, ddq1_ref, gravity):
+    """S_vᵀ (M S_v ddq1_ref + C(q, S_v dq1) S_v dq1_ref (+ G if gravity)) (5,) into the
+    workspace's tau_bar: one recursive Newton–Euler pass on the reduced coordinates' subspaces
+    S̄ (5, 6), with the Coriolis factorisation of the module docstring (Ṡ̄ = v × S̄, S_v being
+    constant). dq1_ref = dq1, ddq1_ref = 0, gravity: S_vᵀ nonLinearEffects; all zero, gravity:
+    Ḡ. Scalar loops (see `kinematics`)."""
     parent = model.parent
     nj = parent.shape[0]
-    nv = S.shape[0]
     work = model.work
     vel, vel_ref, acc, force = work.vel, work.vel_ref, work.acc, work.force  # row 0 stays zero
     acc[0, 2] = model.gravity_mps2 if gravity else 0.0  # a₀ = −g: gravity as the world's lift
@@ -385,20 +441,20 @@ def rnea(model, S, inertia, v, v_ref, a_ref, gravity):
         if model.inert[i]:
             continue
         a = parent[i]
-        k0, n = _joint_columns(model.idx_v, model.joint_type, i)
+        c0, n = model.col_start[i], model.col_count[i]
         for r in range(6):
             Svr[r] = 0.0
             vel[i, r] = vel[a, r]
             acc[i, r] = acc[a, r]
-        for k in range(k0, k0 + n):
+        for c in range(c0, c0 + n):
             for r in range(6):
-                s = S[k, r]
-                vel[i, r] += s * v[k]
-                Svr[r] += s * v_ref[k]
-                acc[i, r] += s * a_ref[k]
+                s = S_bar[c, r]
+                vel[i, r] += s * dq1[c]
+                Svr[r] += s * dq1_ref[c]
+                acc[i, r] += s * ddq1_ref[c]
         for r in range(6):
             vel_ref[i, r] = vel_ref[a, r] + Svr[r]
-        _motion_cross(vel[i], Svr, tmp)  # Ṡ q̇r with Ṡ = v × S
+        _motion_cross(vel[i], Svr, tmp)  # Ṡ̄ q̇r with Ṡ̄ = v × S̄
         for r in range(6):
             acc[i, r] += tmp[r]
         if model.massless[i]:
@@ -419,65 +475,18 @@ def rnea(model, S, inertia, v, v_ref, a_ref, gravity):
         _mat6_vec(I6, tmp, Iu)
         for r in range(6):
             force[i, r] = f[r] - 0.5 * Iu[r]
-    tau = np.zeros(nv)  # inert joints' entries stay zero
+    tau_bar = work.tau_bar
     for i in range(nj - 1, 0, -1):
         if model.inert[i]:
             continue
-        k0, n = _joint_columns(model.idx_v, model.joint_type, i)
-        for k in range(k0, k0 + n):
-            tau[k] = _dot6(S[k], force[i])
+        c0 = model.col_start[i]
+        for c in range(c0, c0 + model.col_count[i]):
+            tau_bar[c] = _dot6(S_bar[c], force[i])
         a = parent[i]
         if a > 0:
             for r in range(6):
                 force[a, r] += force[i, r]
-    return tau
-
-
-@njit(cache=True)
-def _times(A, x):
-    """A x for a small dense matrix, in loops."""
-    rows, cols = A.shape
-    out = np.zeros(rows)
-    for r in range(rows):
-        acc = 0.0
-        for c in range(cols):
-            acc += A[r, c] * x[c]
-        out[r] = acc
-    return out
-
-
-@njit(cache=True)
-def _transpose_times(A, y):
-    """Aᵀ y for a small dense matrix, in loops."""
-    rows, cols = A.shape
-    out = np.zeros(cols)
-    for c in range(cols):
-        acc = 0.0
-        for r in range(rows):
-            acc += A[r, c] * y[r]
-        out[c] = acc
-    return out
-
-
-@njit(cache=True)
-def _project(S_v, M, MS, out):
-    """S_vᵀ M S_v (5, 5) into out, using S_v's sparsity (most entries are zero); MS scratch."""
-    nv, n = S_v.shape
-    MS[:] = 0.0
-    for r in range(nv):
-        for k in range(nv):
-            m = M[r, k]
-            if m != 0.0:
-                for c in range(n):
-                    MS[r, c] += m * S_v[k, c]
-    out[:] = 0.0
-    for k in range(nv):
-        for r in range(n):
-            s = S_v[k, r]
-            if s != 0.0:
-                for c in range(n):
-                    out[r, c] += s * MS[k, c]
-    return out
+    return tau_bar
 
 
 @njit(cache=True)
@@ -502,20 +511,19 @@ def cholesky_factor(A, L):
 
 
 @njit(cache=True)
-def cholesky_solve(A, b, L):
-    """x with A x = b for a symmetric positive definite A (n, n) (L: an (n, n) scratch array).
-    Raises ValueError if A is not positive definite (a singular mass matrix)."""
+def cholesky_solve(A, b, L, x):
+    """x (in place) with A x = b for a symmetric positive definite A (n, n) (L: an (n, n)
+    scratch array; b may be x). Raises ValueError if A is not positive definite (a singular mass
+    matrix)."""
     n = A.shape[0]
     cholesky_factor(A, L)
-    y = np.empty(n)
-    for i in range(n):
+    for i in range(n):  # L y = b, y in x
         s = b[i]
         for k in range(i):
-            s -= L[i, k] * y[k]
-        y[i] = s / L[i, i]
-    x = np.empty(n)
-    for i in range(n - 1, -1, -1):
-        s = y[i]
+            s -= L[i, k] * x[k]
+        x[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):  # Lᵀ x = y
+        s = x[i]
         for k in range(i + 1, n):
             s -= L[k, i] * x[k]
         x[i] = s / L[i, i]
@@ -525,27 +533,20 @@ def cholesky_solve(A, b, L):
 @njit(cache=True)
 def reduced_terms(model, q, dq1, dq1_ref, ddq1_ref):
     """(M̄ (5, 5), M̄ ddq1_ref + C̄ dq1_ref + Ḡ (5,)) at q (6,), q̇1 (5,) — eq. (5) and the
-    model term of the control law's eq. (8), S_vᵀ-projected; one CRBA and one RNEA pass."""
-    S_v = model.S_v
-    _, _, S, inertia = kinematics(model, q[0], q[1], np.cos(q[2]), np.sin(q[2]), q[3:6])
-    M = mass_matrix(model, S, inertia)
-    tau = rnea(
-        model, S, inertia, _times(S_v, dq1), _times(S_v, dq1_ref), _times(S_v, ddq1_ref), True
-    )
-    M_bar = np.empty((5, 5))
-    _project(S_v, M, model.work.MS, M_bar)
-    return M_bar, _transpose_times(S_v, tau)
+    model term of the control law's eq. (8); one CRBA and one RNEA pass. Fresh arrays."""
+    _, _, S_bar, inertia = kinematics(model, q[0], q[1], np.cos(q[2]), np.sin(q[2]), q[3:6])
+    M_bar = mass_matrix(model, S_bar, inertia).copy()
+    return M_bar, rnea(model, S_bar, inertia, dq1, dq1_ref, ddq1_ref, True).copy()
 
 
 @njit(cache=True, inline="always")
-def forward_dynamics(model, x_m, y_m, cos_theta, sin_theta, arm_rad, dq1, tau_Nm):
-    """q̈1 (5,) solving M̄ q̈1 = τ − C̄ q̇1 − Ḡ (eq. 5, B̄ = I); τ the total generalised force.
-    Raises ValueError if M̄ is not positive definite."""
-    S_v = model.S_v
-    _, _, S, inertia = kinematics(model, x_m, y_m, cos_theta, sin_theta, arm_rad)
-    M = mass_matrix(model, S, inertia)
-    v = _times(S_v, dq1)
-    h = rnea(model, S, inertia, v, v, np.zeros(v.shape[0]), True)
+def forward_dynamics(model, x_m, y_m, cos_theta, sin_theta, arm_rad, dq1, tau_Nm, out):
+    """q̈1 (5,) into out, solving M̄ q̈1 = τ − C̄ q̇1 − Ḡ (eq. 5, B̄ = I); τ the total generalised
+    force. Raises ValueError if M̄ is not positive definite."""
+    _, _, S_bar, inertia = kinematics(model, x_m, y_m, cos_theta, sin_theta, arm_rad)
+    M_bar = mass_matrix(model, S_bar, inertia)
     work = model.work
-    _project(S_v, M, work.MS, work.M_bar)
-    return cholesky_solve(work.M_bar, tau_Nm - _transpose_times(S_v, h), work.L)
+    h = rnea(model, S_bar, inertia, dq1, dq1, work.zero5, True)
+    for c in range(5):
+        out[c] = tau_Nm[c] - h[c]
+    return cholesky_solve(M_bar, out, work.L, out)
