@@ -19,7 +19,9 @@ from numba import njit
 
 from bridge.plant_compiled import rk4_period
 from controller.law_compiled import law_step
+from robot_description.numba_cache import configure as configure_numba_cache
 
+configure_numba_cache()  # before any njit(cache=True): see robot_description.numba_cache
 STATUS_OK, STATUS_BOUND, STATUS_NONFINITE, STATUS_SINGULAR = 0, 1, 2, 3
 
 

@@ -25,7 +25,9 @@ from bridge.disturbance import (
 )
 from bridge.friction import CoulombViscousFriction, NoFriction, PaperFriction
 from robot_description.compiled import forward_dynamics
+from robot_description.numba_cache import configure as configure_numba_cache
 
+configure_numba_cache()  # before any njit(cache=True): see robot_description.numba_cache
 FRICTION_NONE, FRICTION_PAPER, FRICTION_COULOMB_VISCOUS = 0, 1, 2
 
 
@@ -79,23 +81,32 @@ def compiled_disturbance(disturbance) -> tuple[np.ndarray, np.ndarray, np.ndarra
     )
 
 
-@njit(cache=True)
-def disturbance_at(sines, step_times, step_values, t_s):
-    """d̄(t) (5,) of `compiled_disturbance`'s arrays."""
-    d = np.zeros(5)
+@njit(cache=True, inline="always")
+def disturbance_into(sines, step_times, step_values, t_s, d, row):
+    """d̄(t) (5,) of `compiled_disturbance`'s arrays into d[row] (returns nothing)."""
+    for j in range(5):
+        d[row, j] = 0.0
     for k in range(sines.shape[0]):
         for j in range(5):
-            d[j] += sines[k, 0, j] * np.sin(sines[k, 1, j] * t_s + sines[k, 2, j])
+            d[row, j] += sines[k, 0, j] * np.sin(sines[k, 1, j] * t_s + sines[k, 2, j])
     for k in range(step_times.shape[0]):
         if step_times[k] <= t_s:
             for j in range(5):
-                d[j] += step_values[k, j]
-    return d
+                d[row, j] += step_values[k, j]
 
 
 @njit(cache=True)
+def disturbance_at(sines, step_times, step_values, t_s):
+    """d̄(t) (5,) of `compiled_disturbance`'s arrays."""
+    d = np.empty((1, 5))
+    disturbance_into(sines, step_times, step_values, t_s, d, 0)
+    return d[0]
+
+
+@njit(cache=True, inline="always")
 def friction_reduced(kind, params, dq1, half_r_cos, r_over_R, F):
-    """F̄ (5,) of `bridge.friction`'s models (see there) into F, from q̇1 and S(q)'s entries."""
+    """F̄ (5,) of `bridge.friction`'s models (see there) into F (returns nothing), from q̇1 and
+    S(q)'s entries."""
     for j in range(5):
         F[j] = 0.0
     if kind == FRICTION_PAPER:
@@ -111,28 +122,69 @@ def friction_reduced(kind, params, dq1, half_r_cos, r_over_R, F):
         v_s = params[10]
         for j in range(5):
             F[j] = params[j] * np.tanh(dq1[j] / v_s) + params[5 + j] * dq1[j]
-    return F
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", _nrt=False)
 def state_derivative(
-    model, x, tau_Nm, d_Nm, friction_kind, friction_params, half_r, r_over_R, xdot
+    model, x, tau_Nm, d_Nm, d_row, friction_kind, friction_params, half_r, r_over_R, xdot, row
 ):  # fmt: skip
-    """ẋ (13,) into xdot of the state x = (x, y, θ, θL, θR, θ1, θ2, θ3, q̇1) under τ, d̄ given."""
+    """ẋ (13,) into xdot[row] (returns nothing) of the state x (13,) = (x, y, θ, θL, θR, θ1,
+    θ2, θ3, q̇1) under τ, with d̄ = d_Nm[d_row] given."""
     cos_theta, sin_theta = np.cos(x[2]), np.sin(x[2])
     dq1 = x[8:13]
-    force = xdot[8:13]  # τ − F̄ − d̄, then q̈1 in its place
+    force = xdot[row, 8:13]  # τ − F̄ − d̄, then q̈1 in its place
     friction_reduced(friction_kind, friction_params, dq1, half_r * cos_theta, r_over_R, force)
     for j in range(5):
-        force[j] = tau_Nm[j] - force[j] - d_Nm[j]
+        force[j] = tau_Nm[j] - force[j] - d_Nm[d_row, j]
     forward_dynamics(model, x[0], x[1], cos_theta, sin_theta, x[5:8], dq1, force, force)
     forward = half_r * dq1[0] + half_r * dq1[1]
-    xdot[0] = forward * cos_theta
-    xdot[1] = forward * sin_theta
-    xdot[2] = -r_over_R * dq1[0] + r_over_R * dq1[1]
+    xdot[row, 0] = forward * cos_theta
+    xdot[row, 1] = forward * sin_theta
+    xdot[row, 2] = -r_over_R * dq1[0] + r_over_R * dq1[1]
     for j in range(5):
-        xdot[3 + j] = dq1[j]
-    return xdot
+        xdot[row, 3 + j] = dq1[j]
+
+
+@njit(cache=True, _nrt=False)
+def rk4_period_into(
+    model, x, tau_Nm, t_s, dt_s, substeps, friction_kind, friction_params,
+    sines, step_times, step_values, half_r, r_over_R, x_out,
+):  # fmt: skip
+    """x after one control period dt_s of `substeps` classical RK4 steps, τ held, into x_out
+    (13,) (returns nothing; x_out may be x). Raises ValueError if the reduced mass matrix stops
+    being positive definite.
+
+    Compiled without Numba's reference counting (`_nrt=False`; its scratch is the model's
+    `work_rk4`, `work_stage`, `work_d`): with it, every stage took and released a reference to
+    each of the model's arrays, atomically — two thirds of a period's time (perf: NRT_incref /
+    NRT_decref), as slow as the arithmetic was fast."""
+    h = dt_s / substeps
+    t = t_s
+    k, x_stage, d = model.work_rk4, model.work_stage, model.work_d  # d rows: start, mid, end
+    for i in range(13):
+        x_out[i] = x[i]
+    disturbance_into(sines, step_times, step_values, t, d, 0)
+    for _ in range(substeps):
+        disturbance_into(sines, step_times, step_values, t + 0.5 * h, d, 1)
+        disturbance_into(sines, step_times, step_values, t + h, d, 2)
+        for i in range(13):
+            x_stage[i] = x_out[i]
+        state_derivative(
+            model, x_stage, tau_Nm, d, 0, friction_kind, friction_params, half_r, r_over_R, k, 0
+        )  # fmt: skip
+        for stage in range(1, 4):
+            weight = h if stage == 3 else 0.5 * h
+            for i in range(13):
+                x_stage[i] = x_out[i] + weight * k[stage - 1, i]
+            state_derivative(
+                model, x_stage, tau_Nm, d, 2 if stage == 3 else 1, friction_kind,
+                friction_params, half_r, r_over_R, k, stage,
+            )  # fmt: skip
+        for i in range(13):
+            x_out[i] = x_out[i] + (h / 6.0) * (k[0, i] + 2.0 * k[1, i] + 2.0 * k[2, i] + k[3, i])
+        t = t + h
+        for j in range(5):
+            d[0, j] = d[2, j]
 
 
 @njit(cache=True)
@@ -140,35 +192,10 @@ def rk4_period(
     model, x, tau_Nm, t_s, dt_s, substeps, friction_kind, friction_params,
     sines, step_times, step_values, half_r, r_over_R,
 ):  # fmt: skip
-    """x after one control period dt_s of `substeps` classical RK4 steps, τ held (a new array).
-    Raises ValueError if the reduced mass matrix stops being positive definite. The four stages
-    run through one call site of `state_derivative` (inlined once, with the dynamics)."""
-    h = dt_s / substeps
-    t = t_s
-    x = x.copy()
-    x_stage = np.empty(13)
-    d_start = disturbance_at(sines, step_times, step_values, t)
-    k = np.empty((4, 13))
-    for _ in range(substeps):
-        d_mid = disturbance_at(sines, step_times, step_values, t + 0.5 * h)
-        d_end = disturbance_at(sines, step_times, step_values, t + h)
-        for stage in range(4):
-            d = d_mid
-            if stage == 0:
-                d = d_start
-            elif stage == 3:
-                d = d_end
-                for i in range(13):
-                    x_stage[i] = x[i] + h * k[2, i]
-            else:
-                for i in range(13):
-                    x_stage[i] = x[i] + 0.5 * h * k[stage - 1, i]
-            state_derivative(
-                model, x if stage == 0 else x_stage, tau_Nm, d, friction_kind, friction_params,
-                half_r, r_over_R, k[stage],
-            )  # fmt: skip
-        for i in range(13):
-            x[i] = x[i] + (h / 6.0) * (k[0, i] + 2.0 * k[1, i] + 2.0 * k[2, i] + k[3, i])
-        t = t + h
-        d_start = d_end
-    return x
+    """`rk4_period_into` as a new array (13,)."""
+    x_out = np.empty(13)
+    rk4_period_into(
+        model, x, tau_Nm, t_s, dt_s, substeps, friction_kind, friction_params,
+        sines, step_times, step_values, half_r, r_over_R, x_out,
+    )  # fmt: skip
+    return x_out

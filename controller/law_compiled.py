@@ -26,7 +26,9 @@ from robot_description.compiled import (
     compiled_model,
     reduced_terms,
 )
+from robot_description.numba_cache import configure as configure_numba_cache
 
+configure_numba_cache()  # before any njit(cache=True): see robot_description.numba_cache
 INPUTS_REFERENCE, INPUTS_PAPER = 0, 1
 
 
@@ -148,42 +150,87 @@ def _spd_inverse(A):
 
 @njit(cache=True)
 def largest_eigenvalue(A):
-    """λ_max of a symmetric (n, n) matrix by cyclic Jacobi rotations to machine precision."""
+    """λ_max of a symmetric (n, n) matrix, to ≈ 1e-15 relative.
+
+    Householder reflections reduce A (scaled to unit size) to a tridiagonal T with the same
+    eigenvalues; then Newton's method on det(T − λI), evaluated with its derivative by the
+    three-term recurrence, from Gershgorin's upper bound. det(T − λI) has only real roots, so
+    Newton from above the largest one decreases monotonically to it: quadratically at a simple
+    root, halving the gap at a double one. ≈ 5× faster here than cyclic Jacobi at n = 5.
+    """
     n = A.shape[0]
-    a = A.copy()
-    for _ in range(50):
-        off = 0.0
-        for p in range(n):
-            for q in range(p + 1, n):
-                off += a[p, q] * a[p, q]
-        scale = 0.0
-        for p in range(n):
-            scale += a[p, p] * a[p, p]
-        if off <= 1e-30 * scale:  # off-diagonal ≤ 1e-15 relative: λ to ≈ 1e-30 relative
+    size = 0.0
+    for r in range(n):
+        for c in range(n):
+            if not np.isfinite(A[r, c]):
+                return np.nan
+            size = max(size, np.abs(A[r, c]))
+    if size == 0.0:
+        return 0.0
+    work = np.empty((n + 4, n))  # a (n rows), then d, e, v, p
+    a, d, e, v, p = work[:n], work[n], work[n + 1], work[n + 2], work[n + 3]
+    for r in range(n):
+        for c in range(n):
+            a[r, c] = A[r, c] / size
+    for k in range(n - 2):  # zero column k below the subdiagonal: a ← H a H, H = I − 2vvᵀ/vᵀv
+        x2 = 0.0
+        for i in range(k + 2, n):
+            x2 += a[i, k] * a[i, k]
+        if x2 == 0.0:
+            continue
+        alpha = np.sqrt(x2 + a[k + 1, k] * a[k + 1, k])
+        if a[k + 1, k] > 0.0:
+            alpha = -alpha
+        for i in range(n):
+            v[i] = a[i, k] if i > k else 0.0
+        v[k + 1] -= alpha
+        vv = 0.0
+        for i in range(k + 1, n):
+            vv += v[i] * v[i]
+        for i in range(k + 1, n):  # p = 2 a v / vᵀv
+            t = 0.0
+            for j in range(k + 1, n):
+                t += a[i, j] * v[j]
+            p[i] = 2.0 * t / vv
+        K = 0.0
+        for i in range(k + 1, n):
+            K += v[i] * p[i]
+        K /= vv
+        for i in range(k + 1, n):  # q = p − K v, a ← a − v qᵀ − q vᵀ
+            p[i] -= K * v[i]
+        for i in range(k + 1, n):
+            for j in range(k + 1, n):
+                a[i, j] -= v[i] * p[j] + p[i] * v[j]
+        a[k + 1, k] = a[k, k + 1] = alpha
+        for i in range(k + 2, n):
+            a[i, k] = a[k, i] = 0.0
+    for i in range(n):
+        d[i] = a[i, i]
+        e[i] = a[i + 1, i] if i + 1 < n else 0.0
+    lower, lam = d[0], d[0] + np.abs(e[0])
+    for i in range(1, n):
+        lower = max(lower, d[i])  # λ_max ≥ every diagonal entry
+        lam = max(lam, d[i] + np.abs(e[i - 1]) + np.abs(e[i]))  # Gershgorin
+    for _ in range(200):
+        p0, p1, dp0, dp1 = 1.0, d[0] - lam, 0.0, -1.0
+        for i in range(1, n):
+            e2 = e[i - 1] * e[i - 1]
+            p2 = (d[i] - lam) * p1 - e2 * p0
+            dp2 = (d[i] - lam) * dp1 - p1 - e2 * dp0
+            p0, p1, dp0, dp1 = p1, p2, dp1, dp2
+        if p1 == 0.0 or dp1 == 0.0:
             break
-        for p in range(n):
-            for q in range(p + 1, n):
-                apq = a[p, q]
-                if apq == 0.0:
-                    continue
-                theta = (a[q, q] - a[p, p]) / (2.0 * apq)
-                t = np.sign(theta) / (np.abs(theta) + np.sqrt(theta * theta + 1.0))
-                if theta == 0.0:
-                    t = 1.0
-                c = 1.0 / np.sqrt(t * t + 1.0)
-                s = t * c
-                for k in range(n):  # columns p, q
-                    akp, akq = a[k, p], a[k, q]
-                    a[k, p] = c * akp - s * akq
-                    a[k, q] = s * akp + c * akq
-                for k in range(n):  # rows p, q
-                    apk, aqk = a[p, k], a[q, k]
-                    a[p, k] = c * apk - s * aqk
-                    a[q, k] = s * apk + c * aqk
-    best = a[0, 0]
-    for p in range(1, n):
-        best = max(best, a[p, p])
-    return best
+        step = p1 / dp1
+        new = lam - step
+        if not new < lam:  # no progress left in floating point
+            break
+        if new <= lower:
+            lam = lower
+            break
+        lam = new
+        if step <= 1e-16 * np.abs(lam):
+            break
+    return lam * size
 
 
 @njit(cache=True)

@@ -35,6 +35,9 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from robot_description.numba_cache import configure as configure_numba_cache
+
+configure_numba_cache()  # before any njit(cache=True): see robot_description.numba_cache
 PLANAR, REVOLUTE = 0, 1
 _AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
 
@@ -43,39 +46,15 @@ class UnsupportedModel(ValueError):
     """The Pinocchio model has a joint type this module does not implement."""
 
 
-class Workspace(NamedTuple):
-    """Scratch arrays the compiled functions reuse (allocating them per call would cost as much
-    as the arithmetic). One per `CompiledModel`: not for concurrent use, like `pinocchio.Data`."""
-
-    R: np.ndarray  # (nj, 3, 3)
-    p: np.ndarray  # (nj, 3)
-    S: np.ndarray  # (nv, 6)
-    inertia: np.ndarray  # (nj, 6, 6)
-    composite: np.ndarray  # (nj, 6, 6)
-    M: np.ndarray  # (nv, nv)
-    vel: np.ndarray  # (nj, 6)
-    vel_ref: np.ndarray
-    acc: np.ndarray
-    force: np.ndarray
-    six: np.ndarray  # (6, 6): six 6-vectors
-    three: np.ndarray  # (4, 3, 3): four 3 × 3 matrices
-    vec3: np.ndarray  # (3, 3): three 3-vectors
-    angle: np.ndarray  # (nj,)
-    S_bar: np.ndarray  # (5, 6): the reduced coordinates' motion subspaces
-    M_bar: np.ndarray  # (5, 5)
-    L: np.ndarray  # (5, 5)
-    tau_bar: np.ndarray  # (5,)
-    rhs: np.ndarray  # (5,)
-    zero5: np.ndarray  # (5,), never written
-
-
-def _workspace(nj: int, nv: int) -> Workspace:
-    return Workspace(
-        np.zeros((nj, 3, 3)), np.zeros((nj, 3)), np.zeros((nv, 6)), np.zeros((nj, 6, 6)),
-        np.zeros((nj, 6, 6)), np.zeros((nv, nv)), np.zeros((nj, 6)), np.zeros((nj, 6)),
+def _workspace(nj: int, nv: int) -> tuple:
+    """The `work_` arrays of a `CompiledModel`, in its field order."""
+    return (
+        np.zeros((nj, 3, 3)), np.zeros((nj, 3)), np.zeros((nv, 6)), np.zeros((nj, 13)),
+        np.zeros((nj, 13)), np.zeros((nj, 6)), np.zeros((nj, 6)),
         np.zeros((nj, 6)), np.zeros((nj, 6)), np.zeros((6, 6)), np.zeros((4, 3, 3)),
         np.zeros((3, 3)), np.zeros(nj), np.zeros((5, 6)), np.zeros((5, 5)),
-        np.zeros((5, 5)), np.zeros(5), np.zeros(5), np.zeros(5),
+        np.zeros((5, 5)), np.zeros(5), np.zeros(5), np.zeros(5), np.zeros((4, 13)), np.zeros(13),
+        np.zeros((3, 5)),
     )  # fmt: skip
 
 
@@ -95,7 +74,7 @@ class CompiledModel(NamedTuple):
     column c's motion subspace is S̄_c = Σ_r col_weights[c, r] S[col_rows[c, r]] (col_rows (5, 3)
     int, −1 past the last; the weights are S_v's entries), and joint i moves columns col_start[i]
     … col_start[i] + col_count[i] − 1 (nj,) int. The passes run on these five columns directly:
-    S̄ᵀ M S̄ = M̄ and S̄ᵀ(…) = τ̄ with no (nv, nv) M and no projection. work: the `Workspace`.
+    S̄ᵀ M S̄ = M̄ and S̄ᵀ(…) = τ̄ with no (nv, nv) M and no projection. work_…: scratch.
     """
 
     parent: np.ndarray
@@ -116,7 +95,32 @@ class CompiledModel(NamedTuple):
     col_weights: np.ndarray
     col_start: np.ndarray
     col_count: np.ndarray
-    work: Workspace
+    # Scratch arrays the compiled functions reuse (allocating them per call would cost as much
+    # as the arithmetic); not for concurrent use, like `pinocchio.Data`. Fields of the model
+    # itself, not a nested tuple: taking a tuple out of a tuple costs an atomic reference count
+    # for each of its arrays (perf: two thirds of a plant period went to NRT_incref/decref).
+    work_R: np.ndarray  # (nj, 3, 3)
+    work_p: np.ndarray  # (nj, 3)
+    work_S: np.ndarray  # (nv, 6)
+    work_inertia: np.ndarray  # (nj, 13): m, h (3), Ī (9)
+    work_composite: np.ndarray  # (nj, 13)
+    work_vel: np.ndarray  # (nj, 6)
+    work_vel_ref: np.ndarray
+    work_acc: np.ndarray
+    work_force: np.ndarray
+    work_six: np.ndarray  # (6, 6): six 6-vectors
+    work_three: np.ndarray  # (4, 3, 3): four 3 × 3 matrices
+    work_vec3: np.ndarray  # (3, 3): three 3-vectors
+    work_angle: np.ndarray  # (nj,)
+    work_S_bar: np.ndarray  # (5, 6): the reduced coordinates' motion subspaces
+    work_M_bar: np.ndarray  # (5, 5)
+    work_L: np.ndarray  # (5, 5)
+    work_tau_bar: np.ndarray  # (5,)
+    work_rhs: np.ndarray  # (5,)
+    work_zero5: np.ndarray  # (5,), never written
+    work_rk4: np.ndarray  # (4, 13): the plant period's RK4 stages (bridge.plant_compiled)
+    work_stage: np.ndarray  # (13,): a stage's state
+    work_d: np.ndarray  # (3, 5): d̄ at a step's start, middle and end
 
 
 def compiled_model(robot) -> CompiledModel:
@@ -173,7 +177,7 @@ def compiled_model(robot) -> CompiledModel:
     return CompiledModel(
         parent, joint_type, axis, R_place, p_place, idx_v, mass, lever, I_com,
         S_v, arm_joint, float(-model.gravity.linear[2]), massless, inert,
-        col_rows, col_weights, col_start, col_count, _workspace(nj, model.nv),
+        col_rows, col_weights, col_start, col_count, *_workspace(nj, model.nv),
     )  # fmt: skip
 
 
@@ -211,44 +215,58 @@ def _reduced_columns(S_v, idx_v, joint_type, inert, names):
 # ------------------------------------------------------------------------------- spatial algebra
 
 
-@njit(cache=True)
-def _mat6_vec(A, x, out):
-    for r in range(6):
-        acc = 0.0
-        for c in range(6):
-            acc += A[r, c] * x[c]
-        out[r] = acc
+# Rows are passed as (2-D array, row index), never as row views: a view costs an atomic
+# reference-count increment and decrement, and those were two thirds of a plant period's time
+# (perf: NRT_incref / NRT_decref) before these passes were written this way.
 
 
-@njit(cache=True)
-def _dot6(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3] + a[4] * b[4] + a[5] * b[5]
+@njit(cache=True, inline="always")
+def _inertia_times(J, j, x, xi, out, oi):
+    """out[oi] = I x[xi] for the spatial inertia J[j] = (m, h, Ī) (13,) and a motion (v, ω):
+    (m v − h × ω, h × v + Ī ω) — [[m E, −[h]×], [[h]×, Ī]] x in half a 6 × 6 product's work."""
+    m, hx, hy, hz = J[j, 0], J[j, 1], J[j, 2], J[j, 3]
+    vx, vy, vz, wx, wy, wz = x[xi, 0], x[xi, 1], x[xi, 2], x[xi, 3], x[xi, 4], x[xi, 5]
+    out[oi, 0] = m * vx - (hy * wz - hz * wy)
+    out[oi, 1] = m * vy - (hz * wx - hx * wz)
+    out[oi, 2] = m * vz - (hx * wy - hy * wx)
+    out[oi, 3] = (hy * vz - hz * vy) + (J[j, 4] * wx + J[j, 5] * wy + J[j, 6] * wz)
+    out[oi, 4] = (hz * vx - hx * vz) + (J[j, 7] * wx + J[j, 8] * wy + J[j, 9] * wz)
+    out[oi, 5] = (hx * vy - hy * vx) + (J[j, 10] * wx + J[j, 11] * wy + J[j, 12] * wz)
 
 
-@njit(cache=True)
-def _motion_cross(m1, m2, out):
-    """m1 × m2 for motions (linear, angular): (w1 × v2 + v1 × w2, w1 × w2)."""
-    v1x, v1y, v1z, w1x, w1y, w1z = m1[0], m1[1], m1[2], m1[3], m1[4], m1[5]
-    v2x, v2y, v2z, w2x, w2y, w2z = m2[0], m2[1], m2[2], m2[3], m2[4], m2[5]
-    out[0] = (w1y * v2z - w1z * v2y) + (v1y * w2z - v1z * w2y)
-    out[1] = (w1z * v2x - w1x * v2z) + (v1z * w2x - v1x * w2z)
-    out[2] = (w1x * v2y - w1y * v2x) + (v1x * w2y - v1y * w2x)
-    out[3] = w1y * w2z - w1z * w2y
-    out[4] = w1z * w2x - w1x * w2z
-    out[5] = w1x * w2y - w1y * w2x
+@njit(cache=True, inline="always")
+def _dot6(a, ai, b, bi):
+    """a[ai] · b[bi] (6-vectors)."""
+    return (
+        a[ai, 0] * b[bi, 0] + a[ai, 1] * b[bi, 1] + a[ai, 2] * b[bi, 2]
+        + a[ai, 3] * b[bi, 3] + a[ai, 4] * b[bi, 4] + a[ai, 5] * b[bi, 5]
+    )  # fmt: skip
 
 
-@njit(cache=True)
-def _force_cross(m, f, out):
-    """m ×* f for a motion m = (v, w) and a force f = (f, n): (w × f, w × n + v × f)."""
-    vx, vy, vz, wx, wy, wz = m[0], m[1], m[2], m[3], m[4], m[5]
-    fx, fy, fz, nx, ny, nz = f[0], f[1], f[2], f[3], f[4], f[5]
-    out[0] = wy * fz - wz * fy
-    out[1] = wz * fx - wx * fz
-    out[2] = wx * fy - wy * fx
-    out[3] = (wy * nz - wz * ny) + (vy * fz - vz * fy)
-    out[4] = (wz * nx - wx * nz) + (vz * fx - vx * fz)
-    out[5] = (wx * ny - wy * nx) + (vx * fy - vy * fx)
+@njit(cache=True, inline="always")
+def _motion_cross(m1, i1, m2, i2, out, oi):
+    """out[oi] = m1[i1] × m2[i2] for motions (v, w): (w1 × v2 + v1 × w2, w1 × w2)."""
+    v1x, v1y, v1z, w1x, w1y, w1z = m1[i1, 0], m1[i1, 1], m1[i1, 2], m1[i1, 3], m1[i1, 4], m1[i1, 5]
+    v2x, v2y, v2z, w2x, w2y, w2z = m2[i2, 0], m2[i2, 1], m2[i2, 2], m2[i2, 3], m2[i2, 4], m2[i2, 5]
+    out[oi, 0] = (w1y * v2z - w1z * v2y) + (v1y * w2z - v1z * w2y)
+    out[oi, 1] = (w1z * v2x - w1x * v2z) + (v1z * w2x - v1x * w2z)
+    out[oi, 2] = (w1x * v2y - w1y * v2x) + (v1x * w2y - v1y * w2x)
+    out[oi, 3] = w1y * w2z - w1z * w2y
+    out[oi, 4] = w1z * w2x - w1x * w2z
+    out[oi, 5] = w1x * w2y - w1y * w2x
+
+
+@njit(cache=True, inline="always")
+def _force_cross(m, mi, f, fi, out, oi):
+    """out[oi] = m[mi] ×* f[fi] for a motion (v, w) and a force (f, n): (w × f, w × n + v × f)."""
+    vx, vy, vz, wx, wy, wz = m[mi, 0], m[mi, 1], m[mi, 2], m[mi, 3], m[mi, 4], m[mi, 5]
+    fx, fy, fz, nx, ny, nz = f[fi, 0], f[fi, 1], f[fi, 2], f[fi, 3], f[fi, 4], f[fi, 5]
+    out[oi, 0] = wy * fz - wz * fy
+    out[oi, 1] = wz * fx - wx * fz
+    out[oi, 2] = wx * fy - wy * fx
+    out[oi, 3] = (wy * nz - wz * ny) + (vy * fz - vz * fy)
+    out[oi, 4] = (wz * nx - wx * nz) + (vz * fx - vx * fz)
+    out[oi, 5] = (wx * ny - wy * nx) + (vx * fy - vy * fx)
 
 
 @njit(cache=True, inline="always")
@@ -257,25 +275,28 @@ def kinematics(model, x_m, y_m, cos_theta, sin_theta, arm_rad):
 
     Returns R (nj, 3, 3), p (nj, 3) (T_world_joint), S̄ (5, 6) the motion subspaces of the reduced
     coordinates q̇1 in the world frame (row c for q̇1[c]: S_v's column c through the joints'
-    subspaces), I (nj, 6, 6) spatial inertias in the world.
+    subspaces), I (nj, 13) spatial inertias in the world at its origin, each as (m, h, Ī) — mass,
+    first moment m c, rotational inertia about the origin (3 × 3, row-major).
     Written in scalar loops: NumPy operations on 3-vectors allocate, and would cost more here
     than the arithmetic.
     """
     parent, joint_type, axis = model.parent, model.joint_type, model.axis
     R_place, p_place, lever, I_com = model.R_place, model.p_place, model.lever, model.I_com
+    inert, massless, idx_v, mass = model.inert, model.massless, model.idx_v, model.mass
+    col_rows, col_weights, arm_joint = model.col_rows, model.col_weights, model.arm_joint
     nj = parent.shape[0]
     # The workspace's arrays: entries this function never writes stay zero (the model's
     # structure is fixed), the rest it overwrites on every call.
-    work = model.work
-    angle = work.angle
+    angle = model.work_angle
     for k in range(3):
-        angle[model.arm_joint[k]] = arm_rad[k]
-    R, p, S, inertia = work.R, work.p, work.S, work.inertia
+        angle[arm_joint[k]] = arm_rad[k]
+    R, p, S, inertia = model.work_R, model.work_p, model.work_S, model.work_inertia
     R[0, 0, 0] = R[0, 1, 1] = R[0, 2, 2] = 1.0
-    Rj, Rl, RI, Ic = work.three[0], work.three[1], work.three[2], work.three[3]
-    pj, pl, c = work.vec3[0], work.vec3[1], work.vec3[2]
+    three, vec3 = model.work_three, model.work_vec3
+    Rj, Rl, RI, Ic = three[0], three[1], three[2], three[3]
+    pj, pl, c = vec3[0], vec3[1], vec3[2]
     for i in range(1, nj):
-        if model.inert[i]:
+        if inert[i]:
             continue
         if joint_type[i] == PLANAR:
             Rj[0, 0], Rj[0, 1], Rj[0, 2] = cos_theta, -sin_theta, 0.0
@@ -321,7 +342,7 @@ def kinematics(model, x_m, y_m, cos_theta, sin_theta, arm_rad):
                 )
             p[i, r] = p[a, r] + (R[a, r, 0] * pl[0] + R[a, r, 1] * pl[1] + R[a, r, 2] * pl[2])
         px, py, pz = p[i, 0], p[i, 1], p[i, 2]
-        k = model.idx_v[i]
+        k = idx_v[i]
         if joint_type[i] == PLANAR:
             for r in range(3):  # vₓ, v_y along the platform's axes
                 S[k, r] = R[i, r, 0]
@@ -337,11 +358,9 @@ def kinematics(model, x_m, y_m, cos_theta, sin_theta, arm_rad):
         S[k_rot, 1] = pz * wx - px * wz
         S[k_rot, 2] = px * wy - py * wx
         S[k_rot, 3], S[k_rot, 4], S[k_rot, 5] = wx, wy, wz
-        if model.massless[i]:
+        if massless[i]:
             continue
-        # spatial inertia at the world origin from m, c, I_c (world):
-        # [[m E, −m [c]×], [m [c]×, I_c − m [c]×[c]×]]
-        m = model.mass[i]
+        m = mass[i]  # centre of mass c and I_c in the world
         for r in range(3):
             c[r] = p[i, r] + (
                 R[i, r, 0] * lever[i, 0] + R[i, r, 1] * lever[i, 1] + R[i, r, 2] * lever[i, 2]
@@ -357,31 +376,26 @@ def kinematics(model, x_m, y_m, cos_theta, sin_theta, arm_rad):
                 Ic[r, col] = (
                     RI[r, 0] * R[i, col, 0] + RI[r, 1] * R[i, col, 1] + RI[r, 2] * R[i, col, 2]
                 )
-        cx, cy, cz = c[0], c[1], c[2]
-        I6 = inertia[i]
-        I6[0, 0] = I6[1, 1] = I6[2, 2] = m
-        # −m [c]× (upper right) and m [c]× (lower left)
-        I6[0, 4], I6[0, 5] = m * cz, -m * cy
-        I6[1, 3], I6[1, 5] = -m * cz, m * cx
-        I6[2, 3], I6[2, 4] = m * cy, -m * cx
-        I6[4, 0], I6[5, 0] = m * cz, -m * cy
-        I6[3, 1], I6[5, 1] = -m * cz, m * cx
-        I6[3, 2], I6[4, 2] = m * cy, -m * cx
-        # −m [c]×[c]× = m (|c|² E − c cᵀ)
-        c2 = cx * cx + cy * cy + cz * cz
+        # spatial inertia at the world origin, as (m, h = m c, Ī = I_c − m [c]×[c]×):
+        # [[m E, −[h]×], [[h]×, Ī]] (`_inertia_times`); −m [c]×[c]× = m (|c|² E − c cᵀ)
+        inertia[i, 0] = m
+        inertia[i, 1], inertia[i, 2], inertia[i, 3] = m * c[0], m * c[1], m * c[2]
+        c2 = c[0] * c[0] + c[1] * c[1] + c[2] * c[2]
         for r in range(3):
             for col in range(3):
-                I6[3 + r, 3 + col] = Ic[r, col] + m * ((c2 if r == col else 0.0) - c[r] * c[col])
-    S_bar = work.S_bar  # the reduced coordinates' subspaces: S_v's columns through S
-    for c in range(S_bar.shape[0]):
+                inertia[i, 4 + 3 * r + col] = Ic[r, col] + m * (
+                    (c2 if r == col else 0.0) - c[r] * c[col]
+                )
+    S_bar = model.work_S_bar  # the reduced coordinates' subspaces: S_v's columns through S
+    for column in range(S_bar.shape[0]):
         for r in range(6):
             acc = 0.0
             for j in range(3):
-                k = model.col_rows[c, j]
+                k = col_rows[column, j]
                 if k < 0:
                     break
-                acc += model.col_weights[c, j] * S[k, r]
-            S_bar[c, r] = acc
+                acc += col_weights[column, j] * S[k, r]
+            S_bar[column, r] = acc
     return R, p, S_bar, inertia
 
 
@@ -390,34 +404,31 @@ def mass_matrix(model, S_bar, inertia):
     """M̄ = S_vᵀ M S_v (5, 5), by the composite-rigid-body algorithm on the reduced coordinates'
     subspaces S̄ (5, 6): M̄[c, d] = S̄_dᵀ I^c_i S̄_c for column c of joint i and d of i or an
     ancestor of it (zero otherwise), I^c_i the composite inertia of i's subtree."""
-    parent = model.parent
+    parent, inert = model.parent, model.inert
+    col_start, col_count = model.col_start, model.col_count
     nj = parent.shape[0]
-    composite = model.work.composite
+    composite, M_bar, F = model.work_composite, model.work_M_bar, model.work_six
     for i in range(1, nj):
-        if not model.inert[i]:
-            for r in range(6):
-                for col in range(6):
-                    composite[i, r, col] = inertia[i, r, col]
+        if not inert[i]:
+            for r in range(13):
+                composite[i, r] = inertia[i, r]
     for i in range(nj - 1, 0, -1):
         a = parent[i]
-        if a > 0 and not model.inert[i]:
-            for r in range(6):
-                for col in range(6):
-                    composite[a, r, col] += composite[i, r, col]
-    M_bar = model.work.M_bar
-    M_bar[:] = 0.0  # columns of unrelated joints (no ancestor relation) stay zero
-    F = model.work.six[0]
+        if a > 0 and not inert[i]:
+            for r in range(13):
+                composite[a, r] += composite[i, r]
+    for r in range(5):  # columns of unrelated joints (no ancestor relation) stay zero
+        for col in range(5):
+            M_bar[r, col] = 0.0
     for i in range(1, nj):
-        if model.inert[i]:
+        if inert[i]:
             continue
-        c0 = model.col_start[i]
-        for c in range(c0, c0 + model.col_count[i]):
-            _mat6_vec(composite[i], S_bar[c], F)
+        for c in range(col_start[i], col_start[i] + col_count[i]):
+            _inertia_times(composite, i, S_bar, c, F, 0)
             j = i
             while j > 0:
-                d0 = model.col_start[j]
-                for d in range(d0, d0 + model.col_count[j]):
-                    value = _dot6(S_bar[d], F)
+                for d in range(col_start[j], col_start[j] + col_count[j]):
+                    value = _dot6(S_bar, d, F, 0)
                     M_bar[d, c] = value
                     M_bar[c, d] = value
                 j = parent[j]
@@ -431,57 +442,55 @@ def rnea(model, S_bar, inertia, dq1, dq1_ref, ddq1_ref, gravity):
     S̄ (5, 6), with the Coriolis factorisation of the module docstring (Ṡ̄ = v × S̄, S_v being
     constant). dq1_ref = dq1, ddq1_ref = 0, gravity: S_vᵀ nonLinearEffects; all zero, gravity:
     Ḡ. Scalar loops (see `kinematics`)."""
-    parent = model.parent
+    parent, inert, massless = model.parent, model.inert, model.massless
+    col_start, col_count = model.col_start, model.col_count
     nj = parent.shape[0]
-    work = model.work
-    vel, vel_ref, acc, force = work.vel, work.vel_ref, work.acc, work.force  # row 0 stays zero
+    vel, vel_ref = model.work_vel, model.work_vel_ref  # row 0 stays zero
+    acc, force = model.work_acc, model.work_force
     acc[0, 2] = model.gravity_mps2 if gravity else 0.0  # a₀ = −g: gravity as the world's lift
-    Svr, tmp, Iu, Iv, f = work.six[1], work.six[2], work.six[3], work.six[4], work.six[5]
+    six = model.work_six  # rows: 1 S̄ q̇r of this joint, 2 a temporary, 3 I u, 4 I v, 5 f
     for i in range(1, nj):
-        if model.inert[i]:
+        if inert[i]:
             continue
         a = parent[i]
-        c0, n = model.col_start[i], model.col_count[i]
         for r in range(6):
-            Svr[r] = 0.0
+            six[1, r] = 0.0
             vel[i, r] = vel[a, r]
             acc[i, r] = acc[a, r]
-        for c in range(c0, c0 + n):
+        for c in range(col_start[i], col_start[i] + col_count[i]):
             for r in range(6):
                 s = S_bar[c, r]
                 vel[i, r] += s * dq1[c]
-                Svr[r] += s * dq1_ref[c]
+                six[1, r] += s * dq1_ref[c]
                 acc[i, r] += s * ddq1_ref[c]
         for r in range(6):
-            vel_ref[i, r] = vel_ref[a, r] + Svr[r]
-        _motion_cross(vel[i], Svr, tmp)  # Ṡ̄ q̇r with Ṡ̄ = v × S̄
+            vel_ref[i, r] = vel_ref[a, r] + six[1, r]
+        _motion_cross(vel, i, six, 1, six, 2)  # Ṡ̄ q̇r with Ṡ̄ = v × S̄
         for r in range(6):
-            acc[i, r] += tmp[r]
-        if model.massless[i]:
+            acc[i, r] += six[2, r]
+        if massless[i]:
             for r in range(6):  # no force of its own
                 force[i, r] = 0.0
             continue
-        I6 = inertia[i]
-        _mat6_vec(I6, acc[i], f)
-        _mat6_vec(I6, vel_ref[i], Iu)
-        _mat6_vec(I6, vel[i], Iv)
-        _force_cross(vel[i], Iu, tmp)
+        _inertia_times(inertia, i, acc, i, six, 5)
+        _inertia_times(inertia, i, vel_ref, i, six, 3)
+        _inertia_times(inertia, i, vel, i, six, 4)
+        _force_cross(vel, i, six, 3, six, 2)
         for r in range(6):
-            f[r] += 0.5 * tmp[r]
-        _force_cross(vel_ref[i], Iv, tmp)
+            six[5, r] += 0.5 * six[2, r]
+        _force_cross(vel_ref, i, six, 4, six, 2)
         for r in range(6):
-            f[r] += 0.5 * tmp[r]
-        _motion_cross(vel[i], vel_ref[i], tmp)
-        _mat6_vec(I6, tmp, Iu)
+            six[5, r] += 0.5 * six[2, r]
+        _motion_cross(vel, i, vel_ref, i, six, 2)
+        _inertia_times(inertia, i, six, 2, six, 3)
         for r in range(6):
-            force[i, r] = f[r] - 0.5 * Iu[r]
-    tau_bar = work.tau_bar
+            force[i, r] = six[5, r] - 0.5 * six[3, r]
+    tau_bar = model.work_tau_bar
     for i in range(nj - 1, 0, -1):
-        if model.inert[i]:
+        if inert[i]:
             continue
-        c0 = model.col_start[i]
-        for c in range(c0, c0 + model.col_count[i]):
-            tau_bar[c] = _dot6(S_bar[c], force[i])
+        for c in range(col_start[i], col_start[i] + col_count[i]):
+            tau_bar[c] = _dot6(S_bar, c, force, i)
         a = parent[i]
         if a > 0:
             for r in range(6):
@@ -489,11 +498,10 @@ def rnea(model, S_bar, inertia, dq1, dq1_ref, ddq1_ref, gravity):
     return tau_bar
 
 
-@njit(cache=True)
-def cholesky_factor(A, L):
-    """L (in place, lower triangle) with L Lᵀ = A for a symmetric positive definite A (n, n), in
-    loops (LAPACK through Numba costs more than the arithmetic at n = 5). Raises ValueError if A
-    is not positive definite (a NaN passes on as NaN, for the caller's finiteness check)."""
+@njit(cache=True, inline="always")
+def _factor_in_place(A, L):
+    """L (lower triangle) with L Lᵀ = A, returning nothing (so functions compiled without
+    reference counting can inline it). Raises ValueError if A is not positive definite."""
     n = A.shape[0]
     for j in range(n):
         d = A[j, j]
@@ -507,18 +515,23 @@ def cholesky_factor(A, L):
             for k in range(j):
                 s -= L[i, k] * L[j, k]
             L[i, j] = s / L[j, j]
-    return L
 
 
 @njit(cache=True)
-def cholesky_solve(A, b, L, x):
-    """x (in place) with A x = b for a symmetric positive definite A (n, n) (L: an (n, n)
-    scratch array; b may be x). Raises ValueError if A is not positive definite (a singular mass
-    matrix)."""
-    n = A.shape[0]
-    cholesky_factor(A, L)
-    for i in range(n):  # L y = b, y in x
-        s = b[i]
+def cholesky_factor(A, L):
+    """L (in place, lower triangle) with L Lᵀ = A for a symmetric positive definite A (n, n), in
+    loops (LAPACK through Numba costs more than the arithmetic at n = 5). Raises ValueError if A
+    is not positive definite (a NaN passes on as NaN, for the caller's finiteness check)."""
+    _factor_in_place(A, L)
+    return L
+
+
+@njit(cache=True, inline="always")
+def _solve_factored(L, x):
+    """x ← A⁻¹ x in place, L Lᵀ = A from `_factor_in_place`."""
+    n = L.shape[0]
+    for i in range(n):  # L y = x, y in x
+        s = x[i]
         for k in range(i):
             s -= L[i, k] * x[k]
         x[i] = s / L[i, i]
@@ -527,26 +540,43 @@ def cholesky_solve(A, b, L, x):
         for k in range(i + 1, n):
             s -= L[k, i] * x[k]
         x[i] = s / L[i, i]
-    return x
+
+
+@njit(cache=True, _nrt=False)
+def reduced_terms_into(model, q, dq1, dq1_ref, ddq1_ref, M_bar_out, term_out):
+    """M̄ (5, 5) into M_bar_out and M̄ ddq1_ref + C̄ dq1_ref + Ḡ (5,) into term_out at q (6,),
+    q̇1 (5,) — eq. (5) and the model term of the control law's eq. (8); one CRBA and one RNEA
+    pass. Returns nothing; compiled without reference counting, like `forward_dynamics`."""
+    _, _, S_bar, inertia = kinematics(model, q[0], q[1], np.cos(q[2]), np.sin(q[2]), q[3:6])
+    M_bar = mass_matrix(model, S_bar, inertia)
+    for r in range(5):
+        for c in range(5):
+            M_bar_out[r, c] = M_bar[r, c]
+    term = rnea(model, S_bar, inertia, dq1, dq1_ref, ddq1_ref, True)
+    for c in range(5):
+        term_out[c] = term[c]
 
 
 @njit(cache=True)
 def reduced_terms(model, q, dq1, dq1_ref, ddq1_ref):
-    """(M̄ (5, 5), M̄ ddq1_ref + C̄ dq1_ref + Ḡ (5,)) at q (6,), q̇1 (5,) — eq. (5) and the
-    model term of the control law's eq. (8); one CRBA and one RNEA pass. Fresh arrays."""
-    _, _, S_bar, inertia = kinematics(model, q[0], q[1], np.cos(q[2]), np.sin(q[2]), q[3:6])
-    M_bar = mass_matrix(model, S_bar, inertia).copy()
-    return M_bar, rnea(model, S_bar, inertia, dq1, dq1_ref, ddq1_ref, True).copy()
+    """`reduced_terms_into` as fresh arrays: (M̄ (5, 5), M̄ ddq1_ref + C̄ dq1_ref + Ḡ (5,))."""
+    M_bar, term = np.empty((5, 5)), np.empty(5)
+    reduced_terms_into(model, q, dq1, dq1_ref, ddq1_ref, M_bar, term)
+    return M_bar, term
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", _nrt=False)
 def forward_dynamics(model, x_m, y_m, cos_theta, sin_theta, arm_rad, dq1, tau_Nm, out):
-    """q̈1 (5,) into out, solving M̄ q̈1 = τ − C̄ q̇1 − Ḡ (eq. 5, B̄ = I); τ the total generalised
-    force. Raises ValueError if M̄ is not positive definite."""
+    """q̈1 (5,) into out (returns nothing), solving M̄ q̈1 = τ − C̄ q̇1 − Ḡ (eq. 5, B̄ = I); τ the
+    total generalised force (out may be tau_Nm). Raises ValueError if M̄ is not positive definite.
+
+    Compiled without Numba's reference counting (`_nrt=False`: it allocates nothing): with it,
+    every pass inlined here took and released a reference to each of the model's ≈ 37 arrays,
+    atomically — two thirds of a plant period's time (perf: NRT_incref / NRT_decref)."""
     _, _, S_bar, inertia = kinematics(model, x_m, y_m, cos_theta, sin_theta, arm_rad)
     M_bar = mass_matrix(model, S_bar, inertia)
-    work = model.work
-    h = rnea(model, S_bar, inertia, dq1, dq1, work.zero5, True)
+    h = rnea(model, S_bar, inertia, dq1, dq1, model.work_zero5, True)
     for c in range(5):
         out[c] = tau_Nm[c] - h[c]
-    return cholesky_solve(M_bar, out, work.L, out)
+    _factor_in_place(M_bar, model.work_L)
+    _solve_factored(model.work_L, out)

@@ -33,9 +33,8 @@ def test_reduced_dynamics_match_pinocchio(payload_kg, mass_scale):
         np.testing.assert_allclose(
             term, M_bar @ ddq1_ref + C_bar @ dq1_ref + G_bar, rtol=0, atol=1e-11
         )
-        ddq1 = forward_dynamics(
-            model, q[0], q[1], np.cos(q[2]), np.sin(q[2]), q[3:6], dq1, tau, np.empty(5)
-        )
+        ddq1 = np.empty(5)
+        forward_dynamics(model, q[0], q[1], np.cos(q[2]), np.sin(q[2]), q[3:6], dq1, tau, ddq1)
         expected = robot.forward_dynamics(q, dq1, tau)
         np.testing.assert_allclose(ddq1, expected, rtol=1e-9, atol=1e-9)
 
