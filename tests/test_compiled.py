@@ -183,3 +183,47 @@ def test_compiled_headless_run_draws_the_plants_measurement_noise():
         compiled, python = simulate(noisy), simulate(noisy, engine="python")
         np.testing.assert_allclose(compiled.signals["q1"], python.signals["q1"], atol=1e-12)
         np.testing.assert_allclose(compiled.signals["dq1"], python.signals["dq1"], atol=1e-10)
+
+
+def test_largest_eigenvalue_matches_lapack_on_hard_matrices():
+    """Householder + Newton from Gershgorin's bound (controller.law_compiled): simple, double
+    and nearly double top eigenvalues, diagonal and negative definite matrices, tiny and huge
+    scales, to ≈ 1e-14 relative of LAPACK's dsyevd; a NaN gives NaN."""
+    from controller.law_compiled import largest_eigenvalue
+
+    rng = np.random.default_rng(7)
+    cases = [np.diag([1.0, 2, 3, 4, 5]), np.eye(5), -3 * np.eye(5), np.zeros((5, 5))]
+    for _ in range(300):
+        B = rng.normal(size=(5, 5))
+        cases += [B @ B.T, (B + B.T) * 10.0 ** rng.integers(-8, 8)]
+        Q, _ = np.linalg.qr(rng.normal(size=(5, 5)))
+        lam = rng.uniform(0.1, 10, 5)
+        lam[1] = lam[0] = lam.max()
+        cases.append(Q @ np.diag(lam) @ Q.T)
+        lam[1] = lam[0] * (1 + 1e-9)
+        cases.append(Q @ np.diag(lam) @ Q.T)
+    for A in cases:
+        expected = np.linalg.eigvalsh(A)[-1]
+        assert abs(largest_eigenvalue(A) - expected) <= 1e-14 * max(np.abs(A).max(), 1e-300)
+    assert np.isnan(largest_eigenvalue(np.full((5, 5), np.nan)))
+
+
+def test_the_numba_cache_is_keyed_by_the_compiled_sources(tmp_path):
+    """A change to any compiled module moves the cache (Numba alone would keep a caller's
+    stale inlined copy of a changed callee); NUMBA_CACHE_DIR is honoured, and a child process
+    that inherits ductbot's choice keeps it."""
+    from robot_description import numba_cache
+
+    digest = numba_cache.sources_digest()
+    assert len(digest) == 12
+    home = numba_cache.cache_dir({"XDG_CACHE_HOME": str(tmp_path)})
+    assert home == tmp_path / "ductbot" / f"numba-{digest}"
+    user = numba_cache.cache_dir({"NUMBA_CACHE_DIR": str(tmp_path / "mine")})
+    assert user == tmp_path / "mine" / f"ductbot-{digest}"
+    assert numba_cache.cache_dir({"NUMBA_CACHE_DIR": str(user)}) == user
+    assert numba_cache.cache_dir({"NUMBA_CACHE_DIR": str(home)}) == home
+    assert numba_cache.configure() == numba_cache.cache_dir()  # what this process uses
+
+    import numba.core.config
+
+    assert numba.core.config.CACHE_DIR == str(numba_cache.configure())
