@@ -17,8 +17,16 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from bridge.plant_compiled import rk4_period
-from controller.law_compiled import law_step
+from bridge.plant_compiled import rk4_period_into
+from controller.law_compiled import (
+    OUT_D_HAT,
+    OUT_E,
+    OUT_F_HAT,
+    OUT_INTEGRAL,
+    OUT_TAU_CMD,
+    OUT_X2,
+    law_step_into,
+)
 from robot_description.numba_cache import configure as configure_numba_cache
 
 configure_numba_cache()  # before any njit(cache=True): see robot_description.numba_cache
@@ -39,33 +47,47 @@ def run_periods(
     Returns (k, status, joint, x, W_hat, integral_x2): k the first period not completed
     (k_stop when all were), status STATUS_*, joint the one past the bound.
     """
-    q = np.empty(6)
+    x, x_next = x.copy(), np.empty(13)  # the state, and the next one (swapped each period)
+    q, q1, dq1 = np.empty(6), np.empty(5), np.empty(5)
+    out = np.empty((9, 5))  # law_step_into's rows
+    saturated = np.empty(5, dtype=np.bool_)
+    W_a, W_b = W_hat.copy(), np.empty_like(W_hat)  # this period's Ŵ and Ŵ⁺, swapped each period
+    integral = integral_x2.copy()
     for k in range(k_start, k_stop):
-        q1 = x[3:8] + noise_q[k]
-        dq1 = x[8:13] + noise_dq[k]
-        q[0:3] = x[0:3]
-        q[3:6] = q1[2:5]
-        (tau_cmd, _, saturated, e, _, x2, f_hat, d_hat, _, W_hat, integral_x2, norm) = (
-            law_step(law, gains, q, q1, dq1, q1d[k], dq1d[k], ddq1d[k], W_hat, integral_x2, True)
+        for j in range(5):
+            q1[j] = x[3 + j] + noise_q[k, j]
+            dq1[j] = x[8 + j] + noise_dq[k, j]
+        q[0], q[1], q[2] = x[0], x[1], x[2]
+        q[3], q[4], q[5] = q1[2], q1[3], q1[4]
+        norm = law_step_into(
+            law, gains, q, q1, dq1, q1d[k], dq1d[k], ddq1d[k], W_a, integral, True, out,
+            saturated, W_b,
         )  # fmt: skip
+        W_a, W_b = W_b, W_a
+        for j in range(5):
+            integral[j] = out[OUT_INTEGRAL, j]
         forward = half_r * (dq1[0] + dq1[1])
-        out_q[k] = q
+        for j in range(6):
+            out_q[k, j] = q[j]
         out_dq[k, 0] = forward * np.cos(q[2])
         out_dq[k, 1] = forward * np.sin(q[2])
         out_dq[k, 2] = r_over_R * (dq1[1] - dq1[0])
-        out_dq[k, 3:6] = dq1[2:5]
-        out_signals[0, k] = q1
-        out_signals[1, k] = dq1
-        out_signals[2, k] = q1d[k]
-        out_signals[3, k] = dq1d[k]
-        out_signals[4, k] = ddq1d[k]
-        out_signals[5, k] = e
-        out_signals[6, k] = x2
-        out_signals[7, k] = tau_cmd
-        out_signals[8, k] = f_hat
-        out_signals[9, k] = d_hat
+        for j in range(5):
+            if j >= 2:
+                out_dq[k, 1 + j] = dq1[j]
+            out_signals[0, k, j] = q1[j]
+            out_signals[1, k, j] = dq1[j]
+            out_signals[2, k, j] = q1d[k, j]
+            out_signals[3, k, j] = dq1d[k, j]
+            out_signals[4, k, j] = ddq1d[k, j]
+            out_signals[5, k, j] = out[OUT_E, j]
+            out_signals[6, k, j] = out[OUT_X2, j]
+            out_signals[7, k, j] = out[OUT_TAU_CMD, j]
+            out_signals[8, k, j] = out[OUT_F_HAT, j]
+            out_signals[9, k, j] = out[OUT_D_HAT, j]
+            out_saturated[k, j] = saturated[j]
         out_weight_norm[k] = norm
-        out_saturated[k] = saturated
+        e = out[OUT_E]
         for j in range(5):
             if not np.abs(e[j]) <= bound_rad:
                 joint = 0
@@ -75,18 +97,19 @@ def run_periods(
                         break
                     if np.abs(e[i]) > np.abs(e[joint]):
                         joint = i
-                return k, STATUS_BOUND, joint, x, W_hat, integral_x2
+                return k, STATUS_BOUND, joint, x, W_a, integral
         for j in range(5):
-            if not np.isfinite(tau_cmd[j]):
-                return k, STATUS_NONFINITE, j, x, W_hat, integral_x2
+            if not np.isfinite(out[OUT_TAU_CMD, j]):
+                return k, STATUS_NONFINITE, j, x, W_a, integral
         try:
-            x_next = rk4_period(
-                plant_model, x, tau_cmd, t_s[k], dt_s, substeps, friction_kind, friction_params,
-                sines, step_times, step_values, half_r, r_over_R,
+            rk4_period_into(
+                plant_model, x, out[OUT_TAU_CMD], t_s[k], dt_s, substeps, friction_kind,
+                friction_params, sines, step_times, step_values, half_r, r_over_R, x_next,
             )  # fmt: skip
         except Exception:  # Numba raises the ValueError of a singular M̄ as an Exception
-            return k, STATUS_SINGULAR, 0, x, W_hat, integral_x2
-        if not np.all(np.isfinite(x_next)):
-            return k, STATUS_NONFINITE, 0, x, W_hat, integral_x2
-        x = x_next
-    return k_stop, STATUS_OK, 0, x, W_hat, integral_x2
+            return k, STATUS_SINGULAR, 0, x, W_a, integral
+        for j in range(13):
+            if not np.isfinite(x_next[j]):
+                return k, STATUS_NONFINITE, 0, x, W_a, integral
+        x, x_next = x_next, x
+    return k_stop, STATUS_OK, 0, x, W_a, integral

@@ -499,7 +499,7 @@ def rnea(model, S_bar, inertia, dq1, dq1_ref, ddq1_ref, gravity):
 
 
 @njit(cache=True, inline="always")
-def _factor_in_place(A, L):
+def factor_in_place(A, L):
     """L (lower triangle) with L Lᵀ = A, returning nothing (so functions compiled without
     reference counting can inline it). Raises ValueError if A is not positive definite."""
     n = A.shape[0]
@@ -522,13 +522,13 @@ def cholesky_factor(A, L):
     """L (in place, lower triangle) with L Lᵀ = A for a symmetric positive definite A (n, n), in
     loops (LAPACK through Numba costs more than the arithmetic at n = 5). Raises ValueError if A
     is not positive definite (a NaN passes on as NaN, for the caller's finiteness check)."""
-    _factor_in_place(A, L)
+    factor_in_place(A, L)
     return L
 
 
 @njit(cache=True, inline="always")
 def _solve_factored(L, x):
-    """x ← A⁻¹ x in place, L Lᵀ = A from `_factor_in_place`."""
+    """x ← A⁻¹ x in place, L Lᵀ = A from `factor_in_place`."""
     n = L.shape[0]
     for i in range(n):  # L y = x, y in x
         s = x[i]
@@ -578,5 +578,5 @@ def forward_dynamics(model, x_m, y_m, cos_theta, sin_theta, arm_rad, dq1, tau_Nm
     h = rnea(model, S_bar, inertia, dq1, dq1, model.work_zero5, True)
     for c in range(5):
         out[c] = tau_Nm[c] - h[c]
-    _factor_in_place(M_bar, model.work_L)
+    factor_in_place(M_bar, model.work_L)
     _solve_factored(model.work_L, out)
