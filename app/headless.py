@@ -192,7 +192,7 @@ def warm_up_compiled(scenario: Scenario) -> float:
     """Compile — or load from Numba's disk cache — the compiled control law and plant period
     that the scenario's period-by-period loop calls, so that a real-time loop (the console's,
     `ductbot robot --sim`, a controller on the wire) does not stall on its first period.
-    Returns the seconds it took (≈ 30–60 s the first time on a machine, 0.1–0.5 s from the
+    Returns the seconds it took (≈ 100 s the first time on a machine, 0.1–0.5 s from the
     disk cache).
     """
     started = time.perf_counter()
@@ -210,7 +210,7 @@ def warm_up_compiled(scenario: Scenario) -> float:
 
 def compile_ahead(scenario: Scenario, who: str, *, batch: bool = False) -> float:
     """`warm_up_compiled` (and with batch=True the headless loop's kernel too), telling the
-    user on stderr when it is the first compile on this machine (≈ 1 min, once: Numba caches
+    user on stderr when it is the first compile on this machine (≈ 1–2 min, once: Numba caches
     it on disk). Returns the seconds it took."""
     import threading
 
@@ -220,7 +220,7 @@ def compile_ahead(scenario: Scenario, who: str, *, batch: bool = False) -> float
         if not done.wait(2.0):
             print(
                 f"{who}: compiling the dynamics, plant and control law (first run on this "
-                "machine, ≈ 1 min; cached afterwards)…",
+                "machine, ≈ 1–2 min; cached afterwards)…",
                 file=sys.stderr,
                 flush=True,
             )

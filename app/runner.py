@@ -658,7 +658,7 @@ class ProcessRunner(_RunnerApi):
             target=self._receive, name="ductbot-loop-status", daemon=True
         )
         self._receiver.start()
-        deadline = time.monotonic() + 300.0  # a first compile (no disk cache yet) takes ≈ 1 min
+        deadline = time.monotonic() + 300.0  # a first compile (no disk cache yet) takes ≈ 1–2 min
         with self._updated:
             while self._snapshot is None:
                 if not self._process.is_alive():

@@ -8,7 +8,7 @@ old dynamics — found while changing them (the timings did not move), and a `gi
 upgrade would meet the same. (A removed type named in an old cache index even raises at load.)
 
 So `configure()` points Numba's cache at a directory named by a hash of every module with
-compiled code (`COMPILED_MODULES`): changed sources, a fresh directory, a first compile (≈ 1 min);
+compiled code (`COMPILED_MODULES`): changed sources, a fresh directory, a first compile (≈ 1–2 min);
 the same sources, the same directory, a load in 0.1–0.5 s. The directory is
 `$NUMBA_CACHE_DIR/ductbot-<hash>` if the user set NUMBA_CACHE_DIR, else
 `$XDG_CACHE_HOME/ductbot/numba-<hash>` (default `~/.cache/ductbot/…`), so an install directory
