@@ -6,7 +6,9 @@ with its friction and disturbance, without going back to Python between sub-step
 `bridge.disturbance`) and the robot's model is one `robot_description.compiled` supports; the
 plain Python/Pinocchio period stays as the reference (`engine="pinocchio"`), and the tests hold
 the two to each other. The arithmetic is the same classical RK4 with the torque held over the
-period (zero-order hold), d̄(t) evaluated at each stage's time.
+period (zero-order hold), d̄(t) evaluated at each stage's time. `rk4_period_into` is the period,
+compiled without reference counting (see `robot_description.compiled`); `rk4_period` wraps it
+with a fresh array for Python.
 """
 
 from __future__ import annotations

@@ -3,7 +3,9 @@ departures and discretisations, as one function of explicit state for loops that
 
 `controller.law.AdaptiveRobustController.step` is the reference and stays what the code reads
 first; `CompiledLaw` packs a controller's constant parts (network centres, widths, input scaling,
-nominal model) into arrays once, and `law_step` computes one period from them. The tests hold the
+nominal model) into arrays once, and `law_step_into` computes one period from them into
+preallocated rows (compiled without reference counting, allocating nothing: see
+`robot_description.compiled`); `law_step` wraps it with fresh arrays for Python. The tests hold the
 two to each other (τ to ≈ 1e-12 along closed-loop runs, both discretisations, with and without
 network and robust term). Networks with a compiled form: `RBFNetwork` and `NetworkStack`s of them
 (the paper's sigmoid network, kept only to show it cannot learn, is not compiled: `pack_law`

@@ -5,12 +5,16 @@ this module against it (M̄, C̄ q̇r, Ḡ, q̈1 to ≈ 1e-12 at random states).
 the same algorithms — the composite-rigid-body algorithm for M and a recursive Newton–Euler pass
 for the rest — as Numba functions that other compiled code (the control law, the plant's RK4,
 the batch headless loop) calls without going back to Python: a Pinocchio call from Python costs
-more in call overhead than the computation does compiled (q̈1: ≈ 2.8 µs compiled against ≈ 9 µs
-through Pinocchio's Python binding here). The passes (`kinematics`, `mass_matrix`, `rnea`) and
-`forward_dynamics` are inlined into their callers (`inline="always"`): passing the model's tuple
-of arrays across a call costs ≈ 10–20 % here. Inlining everything (the helpers, the law and the
-plant period into the headless loop) gained a little more and made the first compile take
-≈ 170 s instead of ≈ 50 s: not worth it.
+more in call overhead than the computation does compiled (q̈1 ≈ 9 µs through Pinocchio's Python
+binding here; a whole plant period of 8 evaluations ≈ 7.5 µs compiled).
+
+How it is made fast (measured with perf, see README "Compiled code"): the passes (`kinematics`,
+`mass_matrix`, `rnea`) are inlined into `forward_dynamics` and `reduced_terms_into`, which are
+compiled without Numba's reference counting (`_nrt=False`: they allocate nothing; their scratch
+is the model's `work_` arrays) — with it, each inlined pass took and released a reference to
+every one of the model's arrays, atomically, and that was two thirds of a plant period. Rows are
+passed as (array, index), never as views, for the same reason. The passes run on the five
+reduced coordinates' subspaces S̄ = S S_v directly, and spatial inertias are kept as (m, h, Ī).
 
 The model is read from the Pinocchio model `DuctRobot` builds from the URDF (joint tree, joint
 placements, joint types and axes, body inertias, including a payload or mass scale it carries),
