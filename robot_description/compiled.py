@@ -521,15 +521,6 @@ def factor_in_place(A, L):
             L[i, j] = s / L[j, j]
 
 
-@njit(cache=True)
-def cholesky_factor(A, L):
-    """L (in place, lower triangle) with L Lᵀ = A for a symmetric positive definite A (n, n), in
-    loops (LAPACK through Numba costs more than the arithmetic at n = 5). Raises ValueError if A
-    is not positive definite (a NaN passes on as NaN, for the caller's finiteness check)."""
-    factor_in_place(A, L)
-    return L
-
-
 @njit(cache=True, inline="always")
 def _solve_factored(L, x):
     """x ← A⁻¹ x in place, L Lᵀ = A from `factor_in_place`."""
