@@ -12,6 +12,7 @@ itself runs in its own process by default (`--loop thread` keeps it in this one)
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -586,16 +587,25 @@ def serve(
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM cleans up like Ctrl-C
     from app.headless import compile_ahead
 
-    compile_ahead(scenario, "ductbot serve")  # here, before the loop process must keep time
-    server = viser.ViserServer(host=host, port=port, label="ductbot", verbose=False)
-    console = Console(server, scenario, DuctScene.build(layout), loop_mode=loop_mode, link=link)
-    print(f"ductbot console: http://{host}:{server.get_port()}  (Ctrl-C to stop)", flush=True)
-    try:
+    server = console = None
+    try:  # Ctrl-C or SIGTERM at any point, start-up included, ends it cleanly
+        compile_ahead(scenario, "ductbot serve")  # here, before the loop process keeps time
+        server = viser.ViserServer(host=host, port=port, label="ductbot", verbose=False)
+        try:
+            console = Console(
+                server, scenario, DuctScene.build(layout), loop_mode=loop_mode, link=link
+            )
+        except RuntimeError as error:  # the loop process did not start
+            print(f"ductbot serve: {error}", file=sys.stderr)
+            return 1
+        print(f"ductbot console: http://{host}:{server.get_port()}  (Ctrl-C to stop)", flush=True)
         while True:
             time.sleep(1.0)
     except KeyboardInterrupt:
         pass
     finally:
-        console.close()
-        server.stop()
+        if console is not None:
+            console.close()
+        if server is not None:
+            server.stop()
     return 0
