@@ -192,10 +192,24 @@ class ZenohRobot:
         self._t0_stamp = None
 
     def true_state(self) -> RobotState:
-        """The last state read (what the console shows); the robot's, as it reported it."""
-        if self._last_state is None:
+        """The newest state received, as the robot reported it: what the console shows and
+        where a Reset blends from — also while the loop is paused or the link disarmed, when
+        `read_state` is not taking states. (After a robot came back, the last state *read* was
+        the old robot's, and a Reset blended the reference from there: the re-arm test saw
+        arm_joint3 0.054 rad off half a second later in 1 of 4 runs; 6 of 6 passed after.)
+        Does not consume the state for `read_state`."""
+        joint, last = self._joint, self._last_state
+        if joint is None:
             return RobotState(0.0, np.zeros(3), np.zeros(5), np.zeros(5))
-        return self._last_state
+        if last is not None and joint.stamp_ns == self._returned_stamp:
+            return last
+        odom = self._odom
+        if odom is not None and time.monotonic() - self._odom_arrived < 0.1:
+            pose = odom.pose
+        else:  # wheel odometry is integrated by read_state only
+            pose = last.base_pose if last is not None else np.zeros(3)
+        t_s = 0.0 if self._t0_stamp is None else (joint.stamp_ns - self._t0_stamp) * 1e-9
+        return RobotState(t_s, pose, joint.position, joint.velocity)
 
     def step(self, dt_s: float) -> None:
         """Nothing to do: a remote robot runs by itself (the loop is paced by its states)."""
