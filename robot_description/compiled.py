@@ -57,7 +57,7 @@ def _workspace(nj: int, nv: int) -> tuple:
         np.zeros((nj, 13)), np.zeros((nj, 6)), np.zeros((nj, 6)),
         np.zeros((nj, 6)), np.zeros((nj, 6)), np.zeros((6, 6)), np.zeros((4, 3, 3)),
         np.zeros((3, 3)), np.zeros(nj), np.zeros((5, 6)), np.zeros((5, 5)),
-        np.zeros((5, 5)), np.zeros(5), np.zeros(5), np.zeros(5), np.zeros((4, 13)), np.zeros(13),
+        np.zeros((5, 5)), np.zeros(5), np.zeros(5), np.zeros((4, 13)), np.zeros(13),
         np.zeros((3, 5)),
     )  # fmt: skip
 
@@ -68,17 +68,18 @@ class CompiledModel(NamedTuple):
     parent (nj,) int; joint_type (nj,) int (PLANAR / REVOLUTE); axis (nj, 3) revolute axes in the
     joint frame; R_place (nj, 3, 3), p_place (nj, 3) joint placements in the parent's frame;
     idx_v (nj,) int, first velocity index; mass (nj,) [kg]; lever (nj, 3) [m] centre of mass in
-    the joint frame; I_com (nj, 3, 3) [kg·m²] rotational inertia about it; S_v (nv, 5) the
-    constant map q̇1 → Pinocchio velocity; arm_joint (3,) int: the joints that carry θ1, θ2, θ3;
-    gravity_mps2; massless (nj,) bool: bodies with zero mass and inertia; inert (nj,) bool:
-    joints whose body and every descendant are massless (the wheels): they add nothing to M̄, C̄,
-    Ḡ (their rows of M and of the RNEA are zero), so every pass skips them.
+    the joint frame; I_com (nj, 3, 3) [kg·m²] rotational inertia about it; arm_joint (3,) int:
+    the joints that carry θ1, θ2, θ3; gravity_mps2; massless (nj,) bool: bodies with zero mass
+    and inertia; inert (nj,) bool: joints whose body and every descendant are massless (the
+    wheels): they add nothing to M̄, C̄, Ḡ (their rows of M and of the RNEA are zero), so every
+    pass skips them.
 
-    The reduced coordinates q̇1 (the columns of S_v), each moving one joint that is not inert:
-    column c's motion subspace is S̄_c = Σ_r col_weights[c, r] S[col_rows[c, r]] (col_rows (5, 3)
-    int, −1 past the last; the weights are S_v's entries), and joint i moves columns col_start[i]
-    … col_start[i] + col_count[i] − 1 (nj,) int. The passes run on these five columns directly:
-    S̄ᵀ M S̄ = M̄ and S̄ᵀ(…) = τ̄ with no (nv, nv) M and no projection. work_…: scratch.
+    The reduced coordinates q̇1 (the columns of `DuctRobot.S_v`, the constant map q̇1 → Pinocchio
+    velocity), each moving one joint that is not inert: column c's motion subspace is
+    S̄_c = Σ_r col_weights[c, r] S[col_rows[c, r]] (col_rows (5, 3) int, −1 past the last; the
+    weights are S_v's entries), and joint i moves columns col_start[i] … col_start[i] +
+    col_count[i] − 1 (nj,) int. The passes run on these five columns directly: S̄ᵀ M S̄ = M̄ and
+    S̄ᵀ(…) = τ̄ with no (nv, nv) M and no projection. work_…: scratch.
     """
 
     parent: np.ndarray
@@ -90,7 +91,6 @@ class CompiledModel(NamedTuple):
     mass: np.ndarray
     lever: np.ndarray
     I_com: np.ndarray
-    S_v: np.ndarray
     arm_joint: np.ndarray
     gravity_mps2: float
     massless: np.ndarray
@@ -120,7 +120,6 @@ class CompiledModel(NamedTuple):
     work_M_bar: np.ndarray  # (5, 5)
     work_L: np.ndarray  # (5, 5)
     work_tau_bar: np.ndarray  # (5,)
-    work_rhs: np.ndarray  # (5,)
     work_zero5: np.ndarray  # (5,), never written
     work_rk4: np.ndarray  # (4, 13): the plant period's RK4 stages (bridge.plant_compiled)
     work_stage: np.ndarray  # (13,): a stage's state
@@ -180,7 +179,7 @@ def compiled_model(robot) -> CompiledModel:
     )
     return CompiledModel(
         parent, joint_type, axis, R_place, p_place, idx_v, mass, lever, I_com,
-        S_v, arm_joint, float(-model.gravity.linear[2]), massless, inert,
+        arm_joint, float(-model.gravity.linear[2]), massless, inert,
         col_rows, col_weights, col_start, col_count, *_workspace(nj, model.nv),
     )  # fmt: skip
 
