@@ -169,23 +169,29 @@ class ZenohRobot:
                 self._lose(f"no joint state for {self.state_timeout_s * 1e3:.0f} ms")
                 raise LinkLostError(self.lost_reason)
             time.sleep(POLL_S)
-        joint, odom = self._joint, self._odom
+        joint = self._joint
         self._returned_stamp = joint.stamp_ns
         if not self.armed:
             self.link_state = "disarmed"
             raise LinkLostError(f"states are back after: {self.lost_reason}; re-arm to command")
-        # the robot publishes its odometry just before the joint state of the same stamp
-        odom_fresh = odom is not None and time.monotonic() - self._odom_arrived < 0.1
+        odom = self._fresh_odometry()
         self.link_state = "up"
         if self._t0_stamp is None:
             self._t0_stamp = joint.stamp_ns
         t_s = (joint.stamp_ns - self._t0_stamp) * 1e-9
-        if odom_fresh:
+        if odom is not None:
             pose = odom.pose
         else:
             pose = self._integrate_wheels(joint)
         self._last_state = RobotState(t_s, pose, joint.position, joint.velocity)
         return self._last_state
+
+    def _fresh_odometry(self):
+        """The latest odometry if it arrived within 0.1 s, else None (the robot publishes it
+        just before the joint state of the same stamp; without it, wheel odometry)."""
+        if self._odom is not None and time.monotonic() - self._odom_arrived < 0.1:
+            return self._odom
+        return None
 
     def restart_clock(self) -> None:
         """The next state's t_s is 0 (a Reset of the loop; the robot itself runs on)."""
@@ -203,8 +209,8 @@ class ZenohRobot:
             return RobotState(0.0, np.zeros(3), np.zeros(5), np.zeros(5))
         if last is not None and joint.stamp_ns == self._returned_stamp:
             return last
-        odom = self._odom
-        if odom is not None and time.monotonic() - self._odom_arrived < 0.1:
+        odom = self._fresh_odometry()
+        if odom is not None:
             pose = odom.pose
         else:  # wheel odometry is integrated by read_state only
             pose = last.base_pose if last is not None else np.zeros(3)
