@@ -154,12 +154,9 @@ def rk4_period_into(
 ):  # fmt: skip
     """x after one control period dt_s of `substeps` classical RK4 steps, τ held, into x_out
     (13,) (returns nothing; x_out may be x). Raises ValueError if the reduced mass matrix stops
-    being positive definite.
-
-    Compiled without Numba's reference counting (`_nrt=False`; its scratch is the model's
-    `work_rk4`, `work_stage`, `work_d`): with it, every stage took and released a reference to
-    each of the model's arrays, atomically — two thirds of a period's time (perf: NRT_incref /
-    NRT_decref), as slow as the arithmetic was fast."""
+    being positive definite. Compiled without reference counting (`_nrt=False`, as
+    `robot_description.compiled.forward_dynamics`); its scratch is the model's `work_rk4`,
+    `work_stage`, `work_d`."""
     h = dt_s / substeps
     t = t_s
     k, x_stage, d = model.work_rk4, model.work_stage, model.work_d  # d rows: start, mid, end

@@ -319,8 +319,7 @@ def law_step_into(
     q (6,), q1, dq1 (5,) measured; q1d, dq1d, ddq1d (5,) the reference sample; W_hat (k, 5),
     integral_x2 (5,) the controller state; gains from `pack_gains`; adapt False freezes both.
     Compiled without reference counting and allocates nothing (its scratch is the law's
-    work_… arrays): as `robot_description.compiled.forward_dynamics` — reference counts and
-    small temporaries were most of a period's time.
+    work_… arrays), as `robot_description.compiled.forward_dynamics`.
     """
     alpha, Lambda, P, K_d, delta, mu, K1 = gains
     dt_s = law.dt_s

@@ -101,8 +101,8 @@ class CompiledModel(NamedTuple):
     col_count: np.ndarray
     # Scratch arrays the compiled functions reuse (allocating them per call would cost as much
     # as the arithmetic); not for concurrent use, like `pinocchio.Data`. Fields of the model
-    # itself, not a nested tuple: taking a tuple out of a tuple costs an atomic reference count
-    # for each of its arrays (perf: two thirds of a plant period went to NRT_incref/decref).
+    # itself, not a nested tuple: taking a tuple out of a tuple takes a reference to each of
+    # its arrays (see the module docstring).
     work_R: np.ndarray  # (nj, 3, 3)
     work_p: np.ndarray  # (nj, 3)
     work_S: np.ndarray  # (nv, 6)
@@ -218,9 +218,7 @@ def _reduced_columns(S_v, idx_v, joint_type, inert, names):
 # ------------------------------------------------------------------------------- spatial algebra
 
 
-# Rows are passed as (2-D array, row index), never as row views: a view costs an atomic
-# reference-count increment and decrement, and those were two thirds of a plant period's time
-# (perf: NRT_incref / NRT_decref) before these passes were written this way.
+# Rows are passed as (2-D array, row index), never as row views (see the module docstring).
 
 
 @njit(cache=True, inline="always")
@@ -564,9 +562,7 @@ def forward_dynamics(model, x_m, y_m, cos_theta, sin_theta, arm_rad, dq1, tau_Nm
     """q̈1 (5,) into out (returns nothing), solving M̄ q̈1 = τ − C̄ q̇1 − Ḡ (eq. 5, B̄ = I); τ the
     total generalised force (out may be tau_Nm). Raises ValueError if M̄ is not positive definite.
 
-    Compiled without Numba's reference counting (`_nrt=False`: it allocates nothing): with it,
-    every pass inlined here took and released a reference to each of the model's ≈ 37 arrays,
-    atomically — two thirds of a plant period's time (perf: NRT_incref / NRT_decref)."""
+    Compiled without reference counting and allocating nothing (see the module docstring)."""
     _, _, S_bar, inertia = kinematics(model, x_m, y_m, cos_theta, sin_theta, arm_rad)
     M_bar = mass_matrix(model, S_bar, inertia)
     h = rnea(model, S_bar, inertia, dq1, dq1, model.work_zero5, True)
