@@ -113,12 +113,16 @@ def pack_law(controller) -> CompiledLaw | None:
 
 
 def pack_gains(gains: Gains) -> tuple:
-    """(α, Λ (5,), P (5,), K_d (5,), δ, μ, K1) as `law_step` takes them."""
+    """(α, Λ (5,), P (5,), K_d (5,), δ, μ, K1) as `law_step` takes them.
+
+    The vectors are copied: a `Gains` built in this process holds read-only arrays, one that
+    came through a pipe (pickled: the console's loop process) writable ones, and Numba compiles
+    a separate `law_step` for each (≈ 12 s found in the loop process's start-up)."""
     return (
         float(gains.alpha),
-        np.asarray(gains.Lambda, dtype=float),
-        np.asarray(gains.P, dtype=float),
-        np.asarray(gains.K_d, dtype=float),
+        np.array(gains.Lambda, dtype=float),
+        np.array(gains.P, dtype=float),
+        np.array(gains.K_d, dtype=float),
         float(gains.delta),
         float(gains.mu),
         float(gains.K1),
