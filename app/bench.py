@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import datetime as _dt
 import json
+import math
 import os
 import platform
 import statistics
@@ -394,6 +395,111 @@ def closed_loop_figures(quick: bool) -> list[Figure]:
     return figures
 
 
+def measure_start_up(quick: bool, browser_reason: str | None) -> list[Figure]:
+    """Time to controls (console) and to state on the wire (robot), cold and warm, and the
+    engine swap (`app.bench_start`). With Chromium the console's figure is to Start moving the
+    robot in a page; without, to the console's own ready line."""
+    from app.bench_start import console_start, engine_swap, robot_start
+    from app.headless import compile_ahead
+    from app.scenario import load_scenario
+
+    compile_ahead(load_scenario("paper"), "ductbot bench")  # "warm" is this machine's cache
+    figures = []
+    playwright = browser = None
+    if browser_reason is None:
+        from playwright.sync_api import sync_playwright
+
+        from app.bench_live import LAUNCH_ARGS, chromium_path
+
+        playwright = sync_playwright().start()
+        browser = playwright.chromium.launch(executable_path=chromium_path(), args=LAUNCH_ARGS)
+    try:
+        for cold, goal_s in ((True, 15.0), (False, 5.0)):
+            cache = "cold (empty) compile cache" if cold else "warm compile cache"
+            result = console_start(
+                cold, browser=browser, wait_swap_s=0 if quick or not cold else 300
+            )
+            if "error" in result:
+                figures.append(Figure(f"console start, {cache}: {result['error']}", math.nan, ""))
+                continue
+            figures.append(Figure(f"console start, {cache}: port open", result["port_s"], "s"))
+            ready = Figure(
+                f"console start, {cache}: ready line (loop running, panels built)",
+                result["ready_s"],
+                "s",
+            )
+            if "controls_s" in result:
+                figures.append(ready)
+                figures.append(
+                    Figure(
+                        f"console start, {cache}: the page's first status text",
+                        result["page_status_s"],
+                        "s",
+                    )
+                )
+                controls = Figure(
+                    f"time to controls, {cache} (command → Start clicked in Chromium moved the "
+                    "robot)",
+                    result["controls_s"],
+                    "s",
+                )
+                figures.append(_goal(controls, controls.value <= goal_s, f"≤ {goal_s:g} s"))
+            else:
+                ready.name = f"time to controls, {cache} (the console's ready line; no Chromium)"
+                figures.append(_goal(ready, ready.value <= goal_s, f"≤ {goal_s:g} s"))
+            if result.get("swap_s") is not None:
+                figures.append(
+                    Figure(
+                        f"console start, {cache}: on the compiled engine (background compile)",
+                        result["swap_s"],
+                        "s",
+                    )
+                )
+    finally:
+        if browser is not None:
+            browser.close()
+            playwright.stop()
+    for cold, goal_s in ((True, 15.0), (False, 5.0)):
+        cache = "cold (empty) compile cache" if cold else "warm compile cache"
+        result = robot_start(cold)
+        if "error" in result:
+            figures.append(Figure(f"robot --sim start, {cache}: {result['error']}", math.nan, ""))
+            continue
+        state = Figure(
+            f"robot --sim, {cache}: command → first state on the wire", result["state_s"], "s"
+        )
+        figures.append(_goal(state, state.value <= goal_s, f"≤ {goal_s:g} s"))
+    swap = engine_swap()
+    if "error" in swap:
+        figures.append(Figure(f"engine swap: {swap['error']}", math.nan, ""))
+        return figures
+    diff = Figure(
+        "engine swap in the running console loop: largest τ change it makes (compiled vs "
+        "Python law, same state)",
+        swap["tau_engine_diff_Nm"],
+        "N·m",
+    )
+    figures += [
+        _goal(diff, diff.value <= 1e-9, "≤ 1e-9 N·m"),
+        Figure(
+            "engine swap: torque step of that period (the trajectory's own)",
+            swap["tau_step_Nm"],
+            "N·m",
+        ),
+        Figure(
+            "engine swap: loading the cached compiled code in the loop process", swap["load_s"], "s"
+        ),
+        Figure("engine swap: the swap itself, between two periods", swap["swap_ms"], "ms"),
+        Figure(
+            "engine swap: missed periods, start to 1 s after the swap (baseline: as long after)",
+            swap["missed_to_swap"],
+            "periods",
+            swap["missed_after"],
+        ),
+    ]
+    return figures
+
+
 def machine() -> dict[str, object]:
     return {
         "node": platform.node(),
@@ -429,16 +535,33 @@ def format_table(figures: list[Figure]) -> str:
 
 
 def run_bench(*, quick: bool, json_path: str | None, soak_s: float = 0.0) -> int:
+    from app.bench_live import browser_unavailable_reason
+
     started = time.perf_counter()
+    browser_reason = browser_unavailable_reason()
+    skipped = []
     figures = measure(quick)
     figures += measure_headless(quick)
     figures += measure_link(quick)
-    figures += measure_live(quick, soak_s)
+    figures += measure_start_up(quick, browser_reason)
+    if browser_reason is None:
+        figures += measure_live(quick, soak_s)
+    else:
+        skipped.append(
+            {
+                "figures": "live loop with Chromium clients, plots in the browser, GUI CPU "
+                "share, RSS soak; time to controls by a click in Chromium",
+                "reason": browser_reason,
+            }
+        )
     print(format_table(figures))
+    for skip in skipped:
+        print(f"\nskipped: {skip['figures']} — {skip['reason']}")
     print(f"\n({'quick' if quick else 'full'} bench, {time.perf_counter() - started:.1f} s)")
     if json_path:
         report = {
             "figures": [asdict(f) for f in figures],
+            "skipped": skipped,
             "machine": machine(),
             "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         }

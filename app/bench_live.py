@@ -58,6 +58,17 @@ def chromium_path() -> str | None:
     return shutil.which("chromium") or shutil.which("chromium-browser")
 
 
+def browser_unavailable_reason() -> str | None:
+    """Why the browser figures and tests cannot run here, or None if they can."""
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        return "playwright is not installed (pip install -e '.[test]')"
+    if chromium_path() is None:
+        return "no Chromium on this machine (apt-get install -y chromium)"
+    return None
+
+
 def idle_loop(seconds: float, rate_hz: float = 1000.0) -> dict:
     """The bare sleep loop's period errors [ms] and missed periods."""
     clock = FixedRateClock(1.0 / rate_hz)

@@ -13,6 +13,9 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
+
+STARTED_S = time.monotonic()  # the command's start, before the heavy imports (time to controls)
 
 NOT_YET: dict[str, tuple[str, str]] = {}  # sub-command: (issue, what it brings)
 
@@ -223,6 +226,7 @@ def main(argv: list[str] | None = None) -> int:
             scenario_name=args.scenario,
             loop_mode=args.loop,
             link=link,
+            command_started_s=STARTED_S,
         )
     if args.command == "robot":
         from app.robot_node import main as robot_main

@@ -12,6 +12,7 @@ itself runs in its own process by default (`--loop thread` keeps it in this one)
 
 from __future__ import annotations
 
+import logging
 import sys
 import threading
 import time
@@ -26,6 +27,7 @@ from viser.extras import ViserUrdf
 from app.runner import make_runner
 from app.scenario import Scenario, ScenarioError, load_scenario
 from app.sketch_ui import SketchPanel, TeleopPanel
+from bridge.zenoh_client import ms_text as ms
 from controller.exceptions import ControllerError
 from controller.gains import PRESETS, Gains
 from robot_description import Q1_JOINT_NAMES, DuctRobot
@@ -90,11 +92,17 @@ class Console:
         loop_mode: str = "process",
         record_dir: Path = Path("runs/recordings"),
         link=None,
+        engine: str = "auto",
     ):
+        """Builds the console in the order a page sees it: a status line at once (what the
+        console is doing, never an empty page), the loop's process started, the scene built
+        while it starts, then — once the loop runs — the panels. engine: `LoopCore`'s."""
         self.server, self.scenario, self.duct = server, scenario, duct
+        started = time.monotonic()
+        self.status = server.gui.add_markdown("**ductbot** — starting the console…")
         self.robot = DuctRobot.load()
         self.link = link  # app.runner.LinkSpec: the robot over Zenoh; None: simulated here
-        self.runner = make_runner(scenario, loop_mode, link=link)
+        self.runner = make_runner(scenario, loop_mode, link=link, engine=engine, wait=False)
         self._zenoh = self._console_token = None
         if link is not None:  # the console's own liveliness token (the loop declares its own)
             self._zenoh = link.session(listen=False)
@@ -107,9 +115,12 @@ class Console:
         self._stop = threading.Event()
         self._trails = {k: [] for k in ("brush", "brush_desired", "base", "base_desired")}
         self._next_x_range = 0.0  # _update_plots: when the x ranges are re-sent
+        self._engine_seen: str | None = None  # _update_status: the engine last reported
         self.plot_updates_sent = 0  # plot updates sent since start (the bench's baseline)
         self._build_scene()
+        self.runner.wait_started(progress=lambda elapsed_s: self._starting(started, elapsed_s))
         self._build_gui()
+        self.ready_s = time.monotonic() - started  # from the constructor to live controls
         self._display = threading.Thread(
             target=self._display_loop, name="ductbot-display", daemon=True
         )
@@ -203,7 +214,6 @@ class Console:
             main_panel.dock_right()
         else:
             gui.configure_theme(control_layout="fixed", control_width="large")
-        self.status = gui.add_markdown("starting…")
         with gui.add_folder("Run"):
             self.start_button = gui.add_button("Start", icon=viser.Icon.PLAYER_PLAY)
             self.pause_button = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
@@ -357,6 +367,12 @@ class Console:
             )
         return plots
 
+    def _starting(self, started: float, _elapsed_s: float) -> None:
+        self.status.content = (
+            "**ductbot** — starting the control loop "
+            f"({time.monotonic() - started:.1f} s); the controls appear when it runs"
+        )
+
     # ----------------------------------------------------------------------------- actions
     def reset(self) -> None:
         """The Reset button: the robot back to the scenario's start on the paper reference,
@@ -482,6 +498,10 @@ class Console:
                 self._next_x_range = now + 1.0 / X_RANGE_HZ
 
     def _update_status(self, snapshot) -> None:
+        if snapshot.engine != self._engine_seen:  # tell the terminal too
+            if self._engine_seen is not None:
+                print(f"ductbot console: {engine_line(snapshot).replace('**', '')}", flush=True)
+            self._engine_seen = snapshot.engine
         timing = self.runner.timing()
         if snapshot.estopped:
             state = "🛑 **E-STOPPED** — zero torque, latched: press Reset"
@@ -501,6 +521,7 @@ class Console:
             + ", ".join(f"{SHORT_NAMES[j]} {abs(snapshot.e[j]):.1e}" for j in range(5))
             + f" · ‖Ŵ‖ {snapshot.weight_norm:.1f}",
         ]
+        lines.append(engine_line(snapshot))
         reference = snapshot.reference_kind
         if reference == "path":
             reference += f" {100 * snapshot.path_progress:.0f} %"
@@ -511,9 +532,6 @@ class Console:
         )
         if snapshot.link is not None:
             link, robot = snapshot.link, snapshot.link.get("robot", {})
-
-            def ms(value):
-                return f"{value:.2f}" if isinstance(value, int | float) else "–"
 
             lines.append(
                 f"link **{link['link_state']}** (last state {ms(1e3 * link['last_state_age_s'])}"
@@ -567,6 +585,54 @@ class Console:
             self._zenoh.close()
 
 
+class _HandshakeFailures(logging.Filter):
+    """websockets logs a connection to the console's port that does not speak HTTP (a port
+    probe, a load balancer's health check) as "opening handshake failed" with three chained
+    tracebacks. This turns it into one line, and at most one a minute (with the count)."""
+
+    def __init__(self):
+        super().__init__()
+        self._next_s, self._quiet = 0.0, 0
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.getMessage() != "opening handshake failed":
+            return True
+        now = time.monotonic()
+        if now < self._next_s:
+            self._quiet += 1
+            return False
+        reason = record.exc_info[1] if record.exc_info else None
+        record.msg = "ductbot console: a connection that was not a browser was refused" + (
+            f" ({reason})" if reason else ""
+        )
+        if self._quiet:
+            record.msg += f"; {self._quiet} more since the last such line"
+        record.args, record.exc_info, record.exc_text = (), None, None
+        record.levelno, record.levelname = logging.WARNING, "WARNING"
+        self._next_s, self._quiet = now + 60.0, 0
+        return True
+
+
+def quiet_handshake_failures() -> None:
+    """Install `_HandshakeFailures` on websockets' server logger (once)."""
+    logger = logging.getLogger("websockets.server")
+    if not any(isinstance(f, _HandshakeFailures) for f in logger.filters):
+        logger.addFilter(_HandshakeFailures())
+
+
+def engine_line(snapshot) -> str:
+    """What runs the loop, for the status panel (`app.runner.LoopCore`'s engines)."""
+    if snapshot.engine != "compiled":
+        return f"engine **Python** · {snapshot.engine_status or 'the reference implementation'}"
+    swap = snapshot.engine_swap
+    if swap is None:
+        return "engine **compiled**"
+    text = f"engine **compiled** since {swap['wall_s']:.0f} s (started on Python"
+    if swap.get("tau_engine_diff_Nm") is not None:
+        text += f"; τ changed by {swap['tau_engine_diff_Nm']:.1e} N·m at the swap"
+    return text + ")"
+
+
 def serve(
     *,
     host: str,
@@ -575,7 +641,11 @@ def serve(
     scenario_name: str = "paper",
     loop_mode: str = "process",
     link=None,
+    command_started_s: float | None = None,
 ) -> int:
+    """`ductbot serve`. command_started_s: time.monotonic() when the command started, for the
+    "ready in … s" line (default: now)."""
+    started_s = time.monotonic() if command_started_s is None else command_started_s
     try:
         layout = load_layout(layout_path) if layout_path else default_layout()
         scenario = load_scenario(scenario_name)
@@ -585,12 +655,12 @@ def serve(
     import signal
 
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM cleans up like Ctrl-C
-    from app.headless import compile_ahead
-
+    quiet_handshake_failures()
     server = console = None
     try:  # Ctrl-C or SIGTERM at any point, start-up included, ends it cleanly
-        compile_ahead(scenario, "ductbot serve")  # here, before the loop process keeps time
         server = viser.ViserServer(host=host, port=port, label="ductbot", verbose=False)
+        url = f"http://{host}:{server.get_port()}"
+        print(f"ductbot console: {url}  starting… (Ctrl-C to stop)", flush=True)
         try:
             console = Console(
                 server, scenario, DuctScene.build(layout), loop_mode=loop_mode, link=link
@@ -598,7 +668,13 @@ def serve(
         except RuntimeError as error:  # the loop process did not start
             print(f"ductbot serve: {error}", file=sys.stderr)
             return 1
-        print(f"ductbot console: http://{host}:{server.get_port()}  (Ctrl-C to stop)", flush=True)
+        snapshot = console.runner.snapshot()
+        print(
+            f"ductbot console: {url}  ready {time.monotonic() - started_s:.1f} s after the "
+            "command "
+            f"({engine_line(snapshot).replace('**', '')})",
+            flush=True,
+        )
         while True:
             time.sleep(1.0)
     except KeyboardInterrupt:

@@ -191,51 +191,85 @@ def build_plant(
 def warm_up_compiled(scenario: Scenario) -> float:
     """Compile — or load from Numba's disk cache — the compiled control law and plant period
     that the scenario's period-by-period loop calls, so that a real-time loop (the console's,
-    `ductbot robot --sim`, a controller on the wire) does not stall on its first period.
-    Returns the seconds it took (≈ 100 s the first time on a machine, 0.1–0.5 s from the
-    disk cache).
+    `ductbot robot --sim`, a controller on the wire) does not stall on its first period; then
+    mark them cached (`app.compiled_code`). Both controllers (arc, baseline) and the plant run
+    a few periods, so every argument type the loop meets is compiled. Returns the seconds it
+    took (≈ 80 s the first time on a machine, 0.1–0.5 s from the disk cache).
     """
+    from app.compiled_code import LOOP, mark_cached
+
     started = time.perf_counter()
     nominal = DuctRobot.load()
-    controller = build_controller(scenario, nominal)
     plant = build_plant(scenario)
-    state = plant.read_state()
-    controller.step(
-        controller.initial_state(), scenario.gains, state, scenario.reference.sample(0.0)
-    )
+    for name in ("arc", "baseline"):
+        controller = build_controller(scenario.with_overrides(controller=name), nominal)
+        state = controller.initial_state()
+        for k in range(2):
+            state, _ = controller.step(
+                state, scenario.gains, plant.read_state(), scenario.reference.sample(k * 1e-3)
+            )
     plant.send_torque(np.zeros(5))
     plant.step(1.0 / scenario.rate_hz)
+    mark_cached(LOOP)
     return time.perf_counter() - started
 
 
-def compile_ahead(scenario: Scenario, who: str, *, batch: bool = False) -> float:
+def compile_ahead(scenario: Scenario, who: str, *, batch: bool = False, hint: str = "") -> float:
     """`warm_up_compiled` (and with batch=True the headless loop's kernel too), telling the
     user on stderr when it is the first compile on this machine (≈ 1–2 min, once: Numba caches
-    it on disk). Returns the seconds it took."""
-    import threading
+    it on disk), with the seconds elapsed on a terminal; `hint` is added to that line. Returns
+    the seconds it took."""
+    from app.compiled_code import BATCH, LOOP, is_cached, mark_cached
 
-    done = threading.Event()
-
-    def announce():
-        if not done.wait(2.0):
-            print(
-                f"{who}: compiling the dynamics, plant and control law (first run on this "
-                "machine, ≈ 1–2 min; cached afterwards)…",
-                file=sys.stderr,
-                flush=True,
-            )
-
-    threading.Thread(target=announce, daemon=True).start()
+    cold = not is_cached(LOOP) or (batch and not is_cached(BATCH))
     started = time.perf_counter()
-    try:
+    with _compile_notice(who, enabled=cold, hint=hint):
         warm_up_compiled(scenario)
         if batch:
             import dataclasses
 
             simulate(dataclasses.replace(scenario, duration_s=2.0 / scenario.rate_hz))
-    finally:
-        done.set()
+            mark_cached(BATCH)
     return time.perf_counter() - started
+
+
+class _compile_notice:
+    """While a first compile runs: a line on stderr after 2 s, then (on a terminal) the seconds
+    elapsed, every second."""
+
+    def __init__(self, who: str, *, enabled: bool, hint: str = ""):
+        import threading
+
+        self.who, self.enabled, self.hint = who, enabled, hint
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._show, daemon=True)
+
+    def __enter__(self):
+        if self.enabled:
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._done.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+        return False
+
+    def _show(self) -> None:
+        if self._done.wait(2.0):
+            return
+        started = time.monotonic() - 2.0
+        message = (
+            f"{self.who}: compiling the dynamics, plant and control law (first run on this "
+            f"machine, ≈ 1–2 min; cached afterwards{self.hint})…"
+        )
+        tty = sys.stderr.isatty()
+        print(message, end="" if tty else "\n", file=sys.stderr, flush=True)
+        while tty and not self._done.wait(1.0):
+            print(f"\r{message} {time.monotonic() - started:.0f} s", end="", file=sys.stderr,
+                  flush=True)  # fmt: skip
+        if tty:
+            print(f"\r{message} done in {time.monotonic() - started:.0f} s", file=sys.stderr)
 
 
 def simulate(
@@ -648,12 +682,17 @@ def main(args) -> int:
 
     out = Path(args.out) if args.out else Path("runs") / scenario.name
     progress = not args.quiet
+    remote = getattr(args, "robot", "sim") == "zenoh"
+    engine = getattr(args, "engine", "compiled")
+    if engine == "compiled" and not remote:  # a first compile is waited for, and says so
+        compile_ahead(
+            scenario, "ductbot headless", batch=True, hint="; --engine python runs without it"
+        )
     if args.compare:
         return _compare(scenario, variants, out)
 
-    if getattr(args, "robot", "sim") == "zenoh":
+    if remote:
         return _run_remote(scenario, args, out, progress)
-    engine = getattr(args, "engine", "compiled")
     run = simulate(scenario, progress=progress, engine=engine)
     companion = (
         None if args.no_overlay else simulate(_toggled(scenario), progress=progress, engine=engine)
@@ -684,7 +723,7 @@ def _run_remote(scenario: Scenario, args, out: Path, progress: bool) -> int:
     """`--robot zenoh`: the scenario's loop against a robot serving the wire."""
     compile_ahead(scenario, "ductbot headless")  # before the link: no stall in the first period
     from bridge.wire import WireError
-    from bridge.zenoh_client import LinkSpec
+    from bridge.zenoh_client import LinkSpec, ms_text
     from bridge.zenoh_session import ZenohConfigError
 
     spec = LinkSpec.from_args(args)
@@ -704,7 +743,8 @@ def _run_remote(scenario: Scenario, args, out: Path, progress: bool) -> int:
         f"{scenario.name} over Zenoh ({spec.profile}): {result['duration_s']:g} s; RMS error after "
         f"{scenario.transient_s:g} s [rad]: "
         + ", ".join(f"{v:.2e}" for v in result["rms_error_after_transient"])
-        + f"; round trip p50 {link.get('rtt_ms_p50')} ms, p99 {link.get('rtt_ms_p99')} ms"
+        + f"; round trip p50 {ms_text(link.get('rtt_ms_p50'))} ms, "
+        f"p99 {ms_text(link.get('rtt_ms_p99'))} ms"
     )
     if run.diverged:
         print(f"STOPPED: {run.divergence_reason}")

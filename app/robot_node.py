@@ -14,7 +14,8 @@ import threading
 
 
 def main(args) -> int:
-    from app.headless import build_plant, compile_ahead
+    from app.compiled_code import LOOP, is_cached
+    from app.headless import build_plant, warm_up_compiled
     from app.scenario import ScenarioError, load_scenario
     from bridge.wire import Wire, WireError
     from bridge.zenoh_robot import RobotNode
@@ -45,8 +46,13 @@ def main(args) -> int:
     except (ScenarioError, WireError, ZenohConfigError) as error:
         print(f"ductbot robot: {error}", file=sys.stderr)
         return 2
-    compile_ahead(scenario, "ductbot robot")  # before serving: no stall in the first period
-    plant = build_plant(scenario)
+    background = None
+    if is_cached(LOOP):
+        warm_up_compiled(scenario)  # from the disk cache: no stall in the first period
+        plant = build_plant(scenario)
+    else:  # a first run on this machine: serve at once on Python, compiled when it is ready
+        plant = build_plant(scenario, engine="pinocchio")
+        background = _swap_when_compiled(scenario, plant)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
@@ -67,7 +73,8 @@ def main(args) -> int:
         print(
             f"ductbot robot: simulated robot ({scenario.name}) serving {wire.profile} keys "
             f"{wire.joint_states()} / {wire.commands()} at {scenario.rate_hz:g} Hz"
-            + (" (lockstep)" if args.lockstep else ""),
+            + (" (lockstep)" if args.lockstep else "")
+            + (f"; plant on Python, {background.status()}" if background else ""),
             flush=True,
         )
         try:
@@ -76,4 +83,25 @@ def main(args) -> int:
             pass
         finally:
             node.close()
+            if background is not None:
+                background.close()
     return 0
+
+
+def _swap_when_compiled(scenario, plant):
+    """Start a `BackgroundCompile`; a thread swaps the plant to the compiled period when it is
+    ready (at the start of a period: `SimulatedPlant.use_engine`) and says so."""
+    from app.compiled_code import BackgroundCompile
+
+    background = BackgroundCompile(scenario)
+
+    def swap():
+        while not background.ready.wait(0.5):
+            if background.phase == "failed":
+                print(f"ductbot robot: {background.status()}", file=sys.stderr, flush=True)
+                return
+        plant.use_engine("compiled")
+        print(f"ductbot robot: plant on the compiled engine ({background.status()})", flush=True)
+
+    threading.Thread(target=swap, name="ductbot-engine-swap", daemon=True).start()
+    return background

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from app.compiled_code import LOOP, BackgroundCompile, is_cached
 from app.headless import GainsChecker, build_controller, build_plant, warm_up_compiled
 from app.loop import ControlLoop, advance_desired_pose, tick_signals
 from app.scenario import Scenario
@@ -57,6 +58,7 @@ REMOTE_BLEND_S = 2.0  # a remote robot's Reset blends from where it is into the 
 PATH_BLEND_S = 1.0  # a new path is blended in over this time (no torque jump)
 MAX_NETWORK_PARTS = 3  # networks stacked at most (old paths' centres that are still active)
 SPIN_S = 0.3e-3  # ProcessRunner: spin the last 0.3 ms before each deadline (its own core)
+ENGINES = ("auto", "compiled", "python", "background")
 
 
 @dataclass(frozen=True)
@@ -86,6 +88,9 @@ class Snapshot:
     brush_max_error_m: float = 0.0
     ref_dq1d: np.ndarray = None  # (5,) the reference's rates now (teleop: zero = stopped)
     link: dict | None = None  # remote robot: link state, round trip, drops (None in-process)
+    engine: str = "compiled"  # what runs the law (and the simulated plant): compiled | python
+    engine_status: str = ""  # the background compile, while it runs (or why it failed)
+    engine_swap: dict | None = None  # the swap to the compiled engine (`LoopCore` docstring)
 
 
 def teleop_limits(robot: DuctRobot) -> TeleopLimits:
@@ -105,19 +110,49 @@ class LoopCore:
 
     With a `link`, the robot is remote: its states pace the loop (no fixed-rate clock here),
     Reset restarts the controller and the reference but not the robot, payload and d(t) are
-    the robot's business, and a lost link stops the loop until Re-arm."""
+    the robot's business, and a lost link stops the loop until Re-arm.
+
+    engine: "compiled" — the compiled law and plant, loaded (or compiled) before the first
+    period; "python" — `controller.law` and the Pinocchio plant throughout; "background" — start
+    on Python at once while `app.compiled_code.BackgroundCompile` compiles and loads the compiled
+    code, then swap at a period boundary (the start of a tick); "auto" (default) — "compiled" if
+    it is in this machine's cache, else "background" (a first start does not wait ≈ 80 s).
+    The swap carries the controller state (Ŵ, ∫x2) and the plant's state over; at the first
+    running period after it, the Python law is evaluated beside the compiled one on the same
+    measurement and reference, and `engine_swap` keeps the largest difference in τ (the step the
+    swap itself puts into the torque; the two are held to 1e-10 by the tests) with the torque
+    step of that period."""
 
     def __init__(
-        self, scenario: Scenario, *, history_s: float = 10.0, link: LinkSpec | None = None
+        self,
+        scenario: Scenario,
+        *,
+        history_s: float = 10.0,
+        link: LinkSpec | None = None,
+        engine: str = "auto",
     ):
+        if engine not in ENGINES:
+            raise ValueError(f"engine must be one of {list(ENGINES)}, got {engine!r}")
         self.scenario = scenario
         self.link = link
         self._remote = None
         self.dt_s = 1.0 / scenario.rate_hz
-        warm_up_compiled(scenario)  # before the first period (and before a link opens)
+        if engine == "auto":
+            engine = "compiled" if is_cached(LOOP) else "background"
+        self._background: BackgroundCompile | None = None
+        self.engine_swap: dict | None = None
+        self._swap_pending_check = False
+        if engine == "compiled":
+            warm_up_compiled(scenario)  # before the first period (and before a link opens)
+        elif engine == "background":
+            self._background = BackgroundCompile(scenario)
+        self.engine = "compiled" if engine == "compiled" else "python"
+        self._started_s = time.monotonic()
         self._nominal = DuctRobot.load()
         self._controllers = {
-            name: build_controller(scenario.with_overrides(controller=name), self._nominal)
+            name: build_controller(
+                scenario.with_overrides(controller=name), self._nominal, engine=self.engine
+            )
             for name in CONTROLLERS
         }
         self._base_controllers = dict(self._controllers)
@@ -138,7 +173,10 @@ class LoopCore:
         s = self.scenario
         if self.link is None:
             self.plant = build_plant(
-                s, payload_kg=self.payload_kg, disturbance=self._disturbance_model()
+                s,
+                payload_kg=self.payload_kg,
+                disturbance=self._disturbance_model(),
+                engine="compiled" if self.engine == "compiled" else "pinocchio",
             )
         else:
             if self._remote is None:
@@ -214,6 +252,7 @@ class LoopCore:
             use_network=True,
             use_robust=True,
             discretisation=self.scenario.discretisation,
+            engine=self.engine,
         )
         self._controllers["arc"] = controller
         if self.controller == "arc":
@@ -309,8 +348,52 @@ class LoopCore:
             raise ValueError(f"unknown loop command {name!r}")
 
     # -------------------------------------------------------------------------------- tick
+    def _swap_to_compiled(self) -> None:
+        """Every controller (and the simulated plant) onto the compiled engine, between two
+        periods; the loop's state goes on as it was."""
+        started = time.perf_counter()
+        swapped = {}
+
+        def compiled(controller):
+            return swapped.setdefault(id(controller), controller.with_engine("compiled"))
+
+        self._base_controllers = {k: compiled(c) for k, c in self._base_controllers.items()}
+        self._controllers = {k: compiled(c) for k, c in self._controllers.items()}
+        self.loop.controller = compiled(self.loop.controller)
+        if self._remote is None:
+            self.plant.use_engine("compiled")
+        self.engine = "compiled"
+        background, self._background = self._background, None
+        self.engine_swap = {
+            "wall_s": time.monotonic() - self._started_s,
+            "sim_t_s": self.sim_t_s,
+            "load_s": background.load_s,
+            "swap_ms": 1e3 * (time.perf_counter() - started),
+            "tau_engine_diff_Nm": None,  # at the first running period after the swap
+            "tau_step_Nm": None,
+        }
+        self._swap_pending_check = True
+
+    def _check_swap(self, state_before, tau_before, tick) -> None:
+        """The first running period after the swap: the Python law on the same measurement,
+        reference and state, against the compiled command."""
+        twin = self.loop.controller.with_engine("python")
+        _, python_out = twin.step(state_before, self.loop.gains, tick.measured, tick.ref)
+        tau = tick.output.tau_cmd_Nm
+        self.engine_swap["tau_engine_diff_Nm"] = float(np.max(np.abs(python_out.tau_cmd_Nm - tau)))
+        self.engine_swap["tau_step_Nm"] = float(np.max(np.abs(tau - tau_before)))
+        self.engine_swap["check_sim_t_s"] = self.sim_t_s
+        self._swap_pending_check = False
+
+    def engine_status(self) -> str:
+        background = self._background
+        return background.status() if background is not None else ""
+
     def tick(self) -> None:
-        """One control period, if running."""
+        """One control period, if running. Swaps to the compiled engine first when the
+        background compile has it ready."""
+        if self._background is not None and self._background.ready.is_set():
+            self._swap_to_compiled()
         if not self.running:
             if self._remote is not None:
                 self._remote.idle()
@@ -318,7 +401,12 @@ class LoopCore:
         plant = self.plant
         remote = self._remote is not None
         try:
+            check = self._swap_pending_check
+            if check:
+                state_before, tau_before = self.loop.state, plant.applied_torque_Nm
             tick = self.loop.tick(None if remote else self.sim_t_s)
+            if check:
+                self._check_swap(state_before, tau_before, tick)
             self.last = tick
             self._advance_desired_pose(tick.ref)
             if self._recorder is not None:
@@ -375,6 +463,8 @@ class LoopCore:
 
     def close(self) -> None:
         self.command("record", None)
+        if self._background is not None:
+            self._background.close()
 
     # ------------------------------------------------------------------------------- reads
     def snapshot(self) -> Snapshot:
@@ -409,6 +499,9 @@ class LoopCore:
             brush_max_error_m=self._brush_max,
             ref_dq1d=(last.ref.dq1d.copy() if last else np.zeros(5)),
             link=self._remote.link_figures() if self._remote is not None else None,
+            engine=self.engine,
+            engine_status=self.engine_status(),
+            engine_swap=dict(self.engine_swap) if self.engine_swap else None,
         )
 
 
@@ -512,15 +605,24 @@ class ThreadRunner(_RunnerApi):
     """`LoopCore` in a background thread of this process."""
 
     def __init__(
-        self, scenario: Scenario, *, history_s: float = 10.0, link: LinkSpec | None = None
+        self,
+        scenario: Scenario,
+        *,
+        history_s: float = 10.0,
+        link: LinkSpec | None = None,
+        engine: str = "auto",
+        wait: bool = True,
     ):
         super().__init__(scenario)
-        self._core = LoopCore(scenario, history_s=history_s, link=link)
+        self._core = LoopCore(scenario, history_s=history_s, link=link, engine=engine)
         self._lock = threading.Lock()
         self._clock = FixedRateClock(self._core.dt_s)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="ductbot-loop", daemon=True)
         self._thread.start()
+
+    def wait_started(self, timeout_s: float = 300.0, progress=None) -> None:
+        """Started in the constructor: nothing to wait for."""
 
     def _send(self, name: str, *args) -> None:
         sent_at = time.perf_counter()
@@ -570,13 +672,15 @@ def _raise_priority() -> str:
         return "normal"
 
 
-def _process_main(scenario: Scenario, history_s: float, commands, status, link=None) -> None:
+def _process_main(
+    scenario: Scenario, history_s: float, commands, status, link=None, engine="auto"
+) -> None:
     """The child process: run the loop, poll commands each period, report at 50 Hz."""
     import gc
     import select
 
     priority = _raise_priority()
-    core = LoopCore(scenario, history_s=history_s, link=link)
+    core = LoopCore(scenario, history_s=history_s, link=link, engine=engine)
     # Real-time scheduling wakes the loop on time; without it, spin the last stretch.
     clock = FixedRateClock(core.dt_s, spin_s=0.0 if priority.startswith("SCHED_FIFO") else SPIN_S)
     gc.freeze()  # the loop's objects are long-lived; keep the collector's pauses short
@@ -632,10 +736,20 @@ def _process_main(scenario: Scenario, history_s: float, commands, status, link=N
 
 
 class ProcessRunner(_RunnerApi):
-    """`LoopCore` in a child process; commands and status over pipes."""
+    """`LoopCore` in a child process; commands and status over pipes.
+
+    wait=False returns as soon as the process is spawned (the console builds its scene and
+    panels meanwhile); `wait_started` then blocks until its first snapshot. Until then
+    `snapshot()` is None."""
 
     def __init__(
-        self, scenario: Scenario, *, history_s: float = 10.0, link: LinkSpec | None = None
+        self,
+        scenario: Scenario,
+        *,
+        history_s: float = 10.0,
+        link: LinkSpec | None = None,
+        engine: str = "auto",
+        wait: bool = True,
     ):
         super().__init__(scenario)
         context = mp.get_context("spawn")
@@ -644,7 +758,7 @@ class ProcessRunner(_RunnerApi):
         self._process = context.Process(
             target=_process_main,
             name="ductbot-loop",
-            args=(scenario, history_s, child_commands, child_status, link),
+            args=(scenario, history_s, child_commands, child_status, link, engine),
             daemon=True,
         )
         self._process.start()
@@ -658,16 +772,26 @@ class ProcessRunner(_RunnerApi):
             target=self._receive, name="ductbot-loop-status", daemon=True
         )
         self._receiver.start()
-        deadline = time.monotonic() + 300.0  # a first compile (no disk cache yet) takes ≈ 1–2 min
+        if wait:
+            self.wait_started()
+
+    def wait_started(self, timeout_s: float = 300.0, progress=None) -> None:
+        """Block until the loop process reports its first snapshot; RuntimeError if it exits
+        first or takes longer than timeout_s (the default covers a first compile with
+        engine="compiled", ≈ 1–2 min). progress(elapsed_s) is called every 0.2 s meanwhile."""
+        started = time.monotonic()
+        deadline = started + timeout_s
         with self._updated:
             while self._snapshot is None:
+                if progress is not None:
+                    progress(time.monotonic() - started)
                 if not self._process.is_alive():
                     raise RuntimeError(
                         f"the loop process exited with code "
                         f"{self._process.exitcode} before it started"
                     )
                 if time.monotonic() > deadline:
-                    raise RuntimeError("the loop process did not start within 300 s")
+                    raise RuntimeError(f"the loop process did not start within {timeout_s:g} s")
                 self._updated.wait(timeout=0.2)
 
     def _send(self, name: str, *args) -> None:

@@ -68,6 +68,7 @@ class SimulatedPlant:
         if engine not in ENGINES:
             raise ValueError(f"engine must be one of {list(ENGINES)}, got {engine!r}")
         self.engine = engine
+        self._pending_engine: str | None = None  # `use_engine`: applied at the next step
         self.robot = robot if robot is not None else DuctRobot.load()
         self._kernel_model = None  # (payload, mass scale) it was built for, CompiledModel
         self.friction = friction if friction is not None else NoFriction()
@@ -113,6 +114,22 @@ class SimulatedPlant:
         self._disturbance_compiled = (
             compiled_disturbance(model) if self.engine == "compiled" else None
         )
+
+    def use_engine(self, engine: str) -> None:
+        """Run the periods from the next `step` on with `engine` ("compiled" or "pinocchio"),
+        the state, torque and noise generator carried over. Safe to call from another thread
+        while a loop steps the plant: the swap happens at the start of a step, between periods.
+        (The compiled period compiles where it is first called, unless loaded: see
+        `app.compiled_code`.)"""
+        if engine not in ENGINES:
+            raise ValueError(f"engine must be one of {list(ENGINES)}, got {engine!r}")
+        self._pending_engine = engine
+
+    def _apply_pending_engine(self) -> None:
+        engine, self._pending_engine = self._pending_engine, None
+        self.engine = engine
+        self._kernel_model = None
+        self.friction, self.disturbance = self._friction, self._disturbance  # their forms
 
     @property
     def uses_compiled_engine(self) -> bool:
@@ -267,6 +284,8 @@ class SimulatedPlant:
         """
         if not (math.isfinite(dt_s) and 0.0 < dt_s <= 0.1):
             raise ValueError(f"dt_s must be in (0, 0.1] s, got {dt_s}")
+        if self._pending_engine is not None:
+            self._apply_pending_engine()
         model = self._compiled_model()
         if model is not None:
             x, t = self._period_compiled(model, dt_s)

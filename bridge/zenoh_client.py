@@ -42,6 +42,11 @@ STATE_TIMEOUT_S = 0.1
 COMMAND_VALID_NS = 50_000_000
 
 
+def ms_text(value) -> str:
+    """A link figure in ms to two decimals, or "–" where it was not reported."""
+    return f"{value:.2f}" if isinstance(value, int | float) else "–"
+
+
 class ZenohRobot:
     """A robot served on `wire` through `session`. `model` a DuctRobot (names, r, R, limits)."""
 
@@ -226,6 +231,7 @@ class ZenohRobot:
         self._poll()
 
     def link_figures(self) -> dict:
+        """The link as the console's status and metrics.json show it (ms figures: `ms_text`)."""
         age = time.monotonic() - self._joint_arrived if self._joint is not None else math.inf
         return {
             "link_state": self.link_state,

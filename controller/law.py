@@ -36,6 +36,7 @@ same discretisation.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 from typing import Literal, Protocol
@@ -274,6 +275,17 @@ class AdaptiveRobustController:
         self._compiled = pack_law(self) if engine == "compiled" else None
         self.engine = "compiled" if self._compiled is not None else "python"
         self._packed_gains: tuple | None = None  # (gains, pack_gains(gains)) last used
+
+    def with_engine(self, engine: str) -> AdaptiveRobustController:
+        """This controller with `engine` ("compiled" or "python"): the same law, network and
+        model; a `ControllerState` of one steps the other (the two are held to 1e-10)."""
+        if engine not in ENGINES:
+            raise InvalidGain(f"engine must be one of {list(ENGINES)}, got {engine!r}")
+        other = copy.copy(self)
+        other._compiled = pack_law(other) if engine == "compiled" else None
+        other.engine = "compiled" if other._compiled is not None else "python"
+        other._packed_gains = None
+        return other
 
     @property
     def n_hidden(self) -> int:

@@ -4,9 +4,28 @@ compiling them at once (≈ 1–2 min of CPU each on a first run)."""
 
 from __future__ import annotations
 
+import os
+
+import pytest
+
 
 def pytest_sessionstart(session) -> None:
     from app.headless import compile_ahead
     from app.scenario import load_scenario
 
     compile_ahead(load_scenario("paper"), "tests", batch=True)
+
+
+@pytest.fixture(scope="session")
+def chromium() -> str:
+    """The Chromium the browser tests drive. Without one (or without Playwright) a test that
+    asks for it skips with the reason; CI sets DUCTBOT_REQUIRE_BROWSER=1, which makes that a
+    failure."""
+    from app.bench_live import browser_unavailable_reason, chromium_path
+
+    reason = browser_unavailable_reason()
+    if reason is not None:
+        if os.environ.get("DUCTBOT_REQUIRE_BROWSER") == "1":
+            pytest.fail(f"browser tests required but {reason}")
+        pytest.skip(reason)
+    return chromium_path()

@@ -4,39 +4,21 @@ reason; CI sets DUCTBOT_REQUIRE_BROWSER=1, which turns a missing Chromium into a
 
 from __future__ import annotations
 
-import os
 import time
 
 import numpy as np
 import pytest
 
-from app.bench_live import LAUNCH_ARGS, chromium_path
+from app.bench_live import LAUNCH_ARGS
 from app.console import Console
 from app.scenario import load_scenario
 from robot_description.duct import DuctScene, default_layout
 
 pytestmark = pytest.mark.browser
 
-CHROMIUM = chromium_path()
-
-
-def _require_browser():
-    reason = None
-    try:
-        import playwright.sync_api  # noqa: F401
-    except ImportError:
-        reason = "playwright is not installed (pip install -e '.[test]')"
-    if reason is None and CHROMIUM is None:
-        reason = "no Chromium on this machine (apt-get install -y chromium)"
-    if reason is not None:
-        if os.environ.get("DUCTBOT_REQUIRE_BROWSER") == "1":
-            pytest.fail(f"browser tests required but {reason}")
-        pytest.skip(reason)
-
 
 @pytest.fixture(scope="module")
-def console():
-    _require_browser()
+def console(chromium):
     import viser
 
     server = viser.ViserServer(host="127.0.0.1", port=0, label="ductbot", verbose=False)
@@ -47,12 +29,11 @@ def console():
 
 
 @pytest.fixture(scope="module")
-def browser():
-    _require_browser()
+def browser(chromium):
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
-        instance = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
+        instance = p.chromium.launch(executable_path=chromium, args=LAUNCH_ARGS)
         yield instance
         instance.close()
 

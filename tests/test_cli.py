@@ -63,12 +63,31 @@ def test_describe_refuses_a_bad_layout_naming_the_field(tmp_path):
     assert "segments[1].radius_m" in result.stderr
 
 
-def test_bench_quick_writes_the_figures(tmp_path):
-    out = tmp_path / "bench.json"
-    result = run("bench", "--quick", "--json", str(out), timeout=300)
-    assert result.returncode == 0, result.stderr
-    report = json.loads(out.read_text())
-    assert set(report) == {"figures", "machine", "date"}
+BROWSER_FAMILIES = (
+    "live loop p99 period error",
+    "live loop missed periods",
+    "console GUI-side CPU share",
+    "plot updates applied in the browser (slowest plot, 3D view on",
+    "plot updates applied in the browser (slowest plot, 3D view off",
+    "idle 1 kHz loop beside it",
+    "time to controls, cold (empty) compile cache (command → Start clicked in Chromium",
+    "time to controls, warm compile cache (command → Start clicked in Chromium",
+    "console start, cold (empty) compile cache: the page's first status text",
+)
+
+
+@pytest.fixture(scope="module")
+def bench_report(tmp_path_factory):
+    """`ductbot bench --quick --json …`, run once for the tests below."""
+    out = tmp_path_factory.mktemp("bench") / "bench.json"
+    result = run("bench", "--quick", "--json", str(out), timeout=600)
+    assert result.returncode == 0, result.stdout + result.stderr
+    return json.loads(out.read_text()), result.stdout
+
+
+def test_bench_quick_writes_the_figures(bench_report):
+    report, stdout = bench_report
+    assert set(report) == {"figures", "skipped", "machine", "date"}
     names = [f["name"] for f in report["figures"]]
     for family in (
         "plant step",
@@ -77,12 +96,12 @@ def test_bench_quick_writes_the_figures(tmp_path):
         "link round trip, median",
         "link round trip, p99",
         "paper scenario over Zenoh in real time",
-        "live loop p99 period error",
-        "live loop missed periods",
-        "console GUI-side CPU share",
-        "plot updates applied in the browser (slowest plot, 3D view on",
-        "plot updates applied in the browser (slowest plot, 3D view off",
-        "idle 1 kHz loop beside it",
+        "time to controls, cold (empty) compile cache",
+        "time to controls, warm compile cache",
+        "robot --sim, cold (empty) compile cache: command → first state on the wire",
+        "robot --sim, warm compile cache",
+        "engine swap in the running console loop: largest τ change",
+        "engine swap: missed periods",
     ):
         assert any(name.startswith(family) for name in names), (family, names)
     for figure in report["figures"]:
@@ -90,6 +109,23 @@ def test_bench_quick_writes_the_figures(tmp_path):
         assert np.isfinite(figure["value"]) and figure["value"] >= 0, figure
         if figure["goal"] is not None:
             assert isinstance(figure["met"], bool)  # printed, never asserted
+    from app.bench_live import browser_unavailable_reason
+
+    reason = browser_unavailable_reason()
+    if reason is None:
+        assert report["skipped"] == []
+    else:  # the browser figures are skipped, and the report and the table say why
+        assert [s["reason"] for s in report["skipped"]] == [reason]
+        assert f"skipped: {report['skipped'][0]['figures']} — {reason}" in stdout
+        assert not any(name.startswith(BROWSER_FAMILIES) for name in names)
+
+
+@pytest.mark.browser
+def test_bench_quick_writes_the_browser_figures(bench_report, chromium):
+    report, _ = bench_report
+    names = [f["name"] for f in report["figures"]]
+    for family in BROWSER_FAMILIES:
+        assert any(name.startswith(family) for name in names), (family, names)
 
 
 def test_serve_binds_loopback_and_serves_the_console():

@@ -176,6 +176,36 @@ def test_same_seed_same_run_and_noise_is_seeded():
     assert np.abs(a - c).max() > 1e-4
 
 
+def test_engine_swap_between_periods_carries_state_torque_and_noise():
+    """A plant started on Pinocchio and swapped to the compiled period mid-run (what a console
+    started before its first compile does) runs as one compiled from the start; a bad engine
+    is refused by name."""
+
+    def trajectory(swap_at):
+        plant = SimulatedPlant(
+            measurement_noise=(1e-4, 1e-3),
+            seed=3,
+            friction=PaperFriction.from_robot(DuctRobot.load()),
+            disturbance=PaperDisturbance(),
+            engine="pinocchio" if swap_at is not None else "compiled",
+        )
+        samples = []
+        for k in range(200):
+            if k == swap_at:
+                plant.use_engine("compiled")
+                assert plant.engine == "pinocchio"  # until the next step
+            state = plant.read_state()
+            plant.send_torque(stiff_pd(state))
+            plant.step(DT)
+            samples.append(np.concatenate([state.q1, state.dq1]))
+        assert plant.uses_compiled_engine and plant.engine == "compiled"
+        return np.array(samples)
+
+    np.testing.assert_allclose(trajectory(100), trajectory(None), atol=1e-10)
+    with pytest.raises(ValueError, match="engine must be one of"):
+        SimulatedPlant().use_engine("fast")
+
+
 def test_payload_and_mass_scale_change_mid_run():
     robot = DuctRobot.load()
     start = RobotState(0.0, np.zeros(3), [0, 0, 0, 0.6, 0.3], np.zeros(5))

@@ -105,3 +105,52 @@ def test_runner_commands_estop_and_gains(scenario, runner_class):
         assert len(runner.history()["t"]) > 0 or runner.snapshot().sim_t_s == 0.0
     finally:
         runner.close()
+
+
+def test_core_started_on_python_swaps_to_compiled_mid_run_without_a_step_in_tau(scenario):
+    """engine="background": the loop runs on the Python law and Pinocchio plant while a child
+    process compiles (here: loads the session's cache) and a thread loads the compiled code;
+    it swaps at a period boundary. Run beside a core compiled from the start, period for
+    period: the two stay together, and τ at the swap changes by no more than the engines
+    differ (1e-10)."""
+    swapping = LoopCore(scenario, engine="background")
+    compiled = LoopCore(scenario, engine="compiled")
+    assert swapping.snapshot().engine == "python" and "compiling" in swapping.engine_status()
+    assert compiled.snapshot().engine == "compiled" and compiled.engine_swap is None
+    for core in (swapping, compiled):
+        core.command("start")
+    deadline = time.monotonic() + 120.0  # a warm cache: a few seconds
+    largest = 0.0
+    ticks_after = 0
+    while ticks_after < 300:
+        assert time.monotonic() < deadline, swapping.engine_status()
+        swapping.tick()
+        compiled.tick()
+        if swapping.engine == "compiled":
+            ticks_after += 1
+        a, b = swapping.snapshot(), compiled.snapshot()
+        assert a.sim_t_s == b.sim_t_s
+        largest = max(largest, float(np.max(np.abs(a.tau_cmd_Nm - b.tau_cmd_Nm))))
+    swap = swapping.snapshot().engine_swap
+    assert swap is not None and swap["sim_t_s"] > 0  # it swapped while running
+    assert swap["tau_engine_diff_Nm"] <= 1e-9, swap
+    assert swapping.plant.uses_compiled_engine
+    assert all(c.engine == "compiled" for c in swapping._controllers.values())
+    assert largest <= 1e-6, largest  # Python and compiled, closed loop, side by side
+    np.testing.assert_allclose(
+        swapping.plant.true_state().q, compiled.plant.true_state().q, atol=1e-9
+    )
+    swapping.close()
+    compiled.close()
+
+
+def test_core_on_the_python_engine_stays_there(scenario):
+    core = LoopCore(scenario, engine="python")
+    core.command("start")
+    for _ in range(20):
+        core.tick()
+    snapshot = core.snapshot()
+    assert snapshot.engine == "python" and snapshot.engine_status == ""
+    assert not core.plant.uses_compiled_engine and snapshot.tau_cmd_Nm.any()
+    with pytest.raises(ValueError, match="engine must be one of"):
+        LoopCore(scenario, engine="fast")

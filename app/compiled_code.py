@@ -1,0 +1,171 @@
+"""The compiled code (Numba) without waiting for it: what is cached, compiling it beside a
+running loop, and when a process may swap to it.
+
+The compiled control law and plant period make a console period ≈ 50 µs; the Python engine
+(`controller.law`, the Pinocchio plant) ≈ 0.3–0.5 ms. Both fit a 1 kHz period in a process of
+their own, and the tests hold them to each other (τ to 1e-10). But the first compile on a machine
+takes ≈ 1–2 min (then it is cached on disk: `robot_description.numba_cache`). So a real-time loop
+(`ductbot serve`, `ductbot robot --sim`) does not wait for it:
+
+- `is_cached(part)`: whether a process has compiled and run `part` from this cache directory
+  (a marker file it wrote there). Parts: LOOP — the law and the plant period a real-time loop
+  calls; BATCH — the headless kernel (`app.batch`).
+- `BackgroundCompile`: a child process compiles LOOP into the disk cache at the lowest CPU
+  priority (it dies with its parent), then a thread here loads it from the cache (0.1–0.5 s, with
+  a short GIL switch interval so the loop thread beside it keeps its periods); `ready` is set when
+  this process can call the compiled code without compiling. The loop swaps engines at a period
+  boundary (`app.runner.LoopCore`, `bridge.sim_plant.SimulatedPlant.use_engine`).
+
+A marker that lies (a cache emptied by hand) costs only time: the compiled code then compiles
+where it is first called, as it did before markers existed.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+LOOP, BATCH = "loop", "batch"
+PARTS = (LOOP, BATCH)
+EXPECTED_COMPILE_S = {LOOP: 80.0, BATCH: 100.0}  # this 2-core VM, 2026-12 (status messages)
+LOAD_SWITCH_INTERVAL_S = 1e-4  # the GIL switch interval while a thread loads the cache
+
+
+def _marker(part: str) -> Path:
+    from robot_description.numba_cache import cache_dir
+
+    if part not in PARTS:
+        raise ValueError(f"part must be one of {list(PARTS)}, got {part!r}")
+    return cache_dir() / f"ready-{part}"
+
+
+def is_cached(part: str = LOOP) -> bool:
+    """Whether `part` has been compiled into this machine's cache for these sources."""
+    return _marker(part).exists()
+
+
+def mark_cached(part: str) -> None:
+    """Record that `part` compiled and ran from the cache directory (see `is_cached`)."""
+    marker = _marker(part)
+    try:
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        marker.write_text(time.strftime("%Y-%m-%dT%H:%M:%S\n"))
+    except OSError:  # a read-only cache: the markers only save time
+        pass
+
+
+class BackgroundCompile:
+    """Compile the scenario's real-time loop code in a child process, then load it here.
+
+    Phases: "compiling" (the child runs), "loading" (this process loads the cache), "ready"
+    (`ready` set), "failed" (`error` says why; the caller keeps the Python engine).
+    Start it from a thread that lives as long as the process (the child is sent SIGTERM when
+    the thread that started it ends: Linux's parent-death signal).
+    """
+
+    def __init__(self, scenario):
+        self.scenario = scenario
+        self.ready = threading.Event()
+        self.phase = "compiling"
+        self.error = ""
+        self.started_s = time.monotonic()
+        self.loaded_s: float | None = None  # seconds from the start to ready
+        self.load_s: float | None = None  # seconds the load in this process took
+        self._child = subprocess.Popen(
+            [sys.executable, "-m", "app.compiled_code", str(os.getpid())],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )
+        self._child.stdin.write(pickle.dumps(scenario))
+        self._child.stdin.close()
+        self._thread = threading.Thread(target=self._run, name="ductbot-compile", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        stderr = self._child.stderr.read().decode(errors="replace")
+        if self._child.wait() != 0:
+            lines = [line for line in stderr.strip().splitlines() if line.strip()]
+            self.error = lines[-1] if lines else f"exit code {self._child.returncode}"
+            self.phase = "failed"
+            return
+        self.phase = "loading"
+        from app.headless import warm_up_compiled
+
+        before = sys.getswitchinterval()
+        sys.setswitchinterval(LOAD_SWITCH_INTERVAL_S)
+        started = time.monotonic()
+        try:
+            warm_up_compiled(self.scenario)
+        except Exception as error:  # reported; the Python engine goes on
+            self.error = f"loading the compiled code: {type(error).__name__}: {error}"
+            self.phase = "failed"
+            return
+        finally:
+            sys.setswitchinterval(before)
+        self.load_s = time.monotonic() - started
+        self.loaded_s = time.monotonic() - self.started_s
+        self.phase = "ready"
+        self.ready.set()
+
+    def elapsed_s(self) -> float:
+        return self.loaded_s if self.loaded_s is not None else time.monotonic() - self.started_s
+
+    def status(self) -> str:
+        """One line for the operator: what the background compile is doing."""
+        elapsed = self.elapsed_s()
+        if self.phase == "compiling":
+            return (
+                f"compiling the control code in the background (first run on this machine: "
+                f"{elapsed:.0f} s of ≈ {EXPECTED_COMPILE_S[LOOP]:.0f} s)"
+            )
+        if self.phase == "loading":
+            return f"loading the compiled control code ({elapsed:.0f} s)"
+        if self.phase == "ready":
+            return f"compiled code ready after {elapsed:.0f} s"
+        return f"the compiled code failed ({self.error}); staying on the Python engine"
+
+    def close(self) -> None:
+        if self._child.poll() is None:
+            self._child.terminate()
+            try:
+                self._child.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                self._child.kill()
+
+
+def _die_with(parent_pid: int) -> None:
+    """This process gets SIGTERM when its parent ends (Linux prctl PR_SET_PDEATHSIG)."""
+    import ctypes
+    import signal
+
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM), 0, 0, 0)
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:  # the parent ended before the signal was set
+        sys.exit(1)
+
+
+def _child_main(parent_pid: int) -> int:
+    """The compile child: a pickled `Scenario` on stdin; compile and run LOOP once; mark it."""
+    _die_with(parent_pid)
+    try:
+        os.nice(19)  # the lowest CPU priority: the loop, the GUI and the browser go first
+    except OSError:
+        pass
+    scenario = pickle.loads(sys.stdin.buffer.read())
+    from app.headless import warm_up_compiled
+
+    warm_up_compiled(scenario)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_child_main(int(sys.argv[1])))
