@@ -14,7 +14,8 @@ takes ≈ 1–2 min (then it is cached on disk: `robot_description.numba_cache`)
   priority (it dies with its parent), then a thread here loads it from the cache (0.1–0.5 s, with
   a short GIL switch interval so the loop thread beside it keeps its periods); `ready` is set when
   this process can call the compiled code without compiling. The loop swaps engines at a period
-  boundary (`app.runner.LoopCore`, `bridge.sim_plant.SimulatedPlant.use_engine`).
+  boundary (`app.runner.LoopCore`, `bridge.sim_plant.SimulatedPlant.use_engine`). Numba's
+  own modules are imported before that, when the loop has not started (`_import_numba_typing`).
 
 A marker that lies (a cache emptied by hand) costs only time: the compiled code then compiles
 where it is first called, as it did before markers existed.
@@ -22,6 +23,8 @@ where it is first called, as it did before markers existed.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import os
 import pickle
 import subprocess
@@ -34,6 +37,7 @@ LOOP, BATCH = "loop", "batch"
 PARTS = (LOOP, BATCH)
 EXPECTED_COMPILE_S = {LOOP: 80.0, BATCH: 100.0}  # this 2-core VM, 2026-12 (status messages)
 LOAD_SWITCH_INTERVAL_S = 1e-4  # the GIL switch interval while a thread loads the cache
+GATE_WAIT_S = 0.05  # the load waits this long at most for a period to end (a stuck loop)
 
 
 def _marker(part: str) -> Path:
@@ -69,6 +73,7 @@ class BackgroundCompile:
     """
 
     def __init__(self, scenario):
+        _import_numba_typing()
         self.scenario = scenario
         self.ready = threading.Event()
         self.phase = "compiling"
@@ -76,6 +81,8 @@ class BackgroundCompile:
         self.started_s = time.monotonic()
         self.loaded_s: float | None = None  # seconds from the start to ready
         self.load_s: float | None = None  # seconds the load in this process took
+        self._loop_idle = threading.Event()  # `loop_busy`: the load waits while it is clear
+        self._loop_idle.set()
         self._child = subprocess.Popen(
             [sys.executable, "-m", "app.compiled_code", str(os.getpid())],
             stdin=subprocess.PIPE,
@@ -97,8 +104,15 @@ class BackgroundCompile:
         self.phase = "loading"
         from app.headless import warm_up_compiled
 
+        gate = self._loop_idle
+
+        def yield_to_the_loop(_frame, _event, _arg):  # at every call and return of the load
+            if not gate.is_set():
+                gate.wait(GATE_WAIT_S)
+
         before = sys.getswitchinterval()
         sys.setswitchinterval(LOAD_SWITCH_INTERVAL_S)
+        sys.setprofile(yield_to_the_loop)  # this thread only
         started = time.monotonic()
         try:
             warm_up_compiled(self.scenario)
@@ -107,11 +121,27 @@ class BackgroundCompile:
             self.phase = "failed"
             return
         finally:
+            sys.setprofile(None)
             sys.setswitchinterval(before)
+        # The load made ≈ 10⁵ long-lived objects (Numba's types and registries); out of the
+        # collector's passes, as the loop process keeps its own (`gc.freeze` there): left in,
+        # gen-2 collections of them made the loop miss ≈ 30 periods in the next 4 s.
+        gc.freeze()
         self.load_s = time.monotonic() - started
         self.loaded_s = time.monotonic() - self.started_s
         self.phase = "ready"
         self.ready.set()
+
+    @contextlib.contextmanager
+    def loop_busy(self):
+        """Around a loop's period: the load waits at its next Python call until the period is
+        done, so the two do not trade the interpreter lock inside a period. (The load's long C
+        calls release the lock; Numba's imports, which do not, are done beforehand.)"""
+        self._loop_idle.clear()
+        try:
+            yield
+        finally:
+            self._loop_idle.set()
 
     def elapsed_s(self) -> float:
         return self.loaded_s if self.loaded_s is not None else time.monotonic() - self.started_s
@@ -137,6 +167,20 @@ class BackgroundCompile:
                 self._child.wait(timeout=5.0)
             except subprocess.TimeoutExpired:
                 self._child.kill()
+
+
+def _import_numba_typing() -> None:
+    """Import and install Numba's typing and lowering registries now, in the caller's thread.
+
+    A process's first call of a compiled function does it otherwise — ≈ 0.2 s of imports, one
+    of them holding the interpreter lock for ≈ 50 ms (marshal.loads of a large module): a loop
+    thread beside the load then missed periods in bursts of up to 8. Done before the loop
+    starts, the load itself takes ≈ 20 ms with no pause over ≈ 1.2 ms (measured with a 0.5 ms
+    ticker thread beside it)."""
+    from numba.core.registry import cpu_target
+
+    cpu_target.typing_context.refresh()
+    cpu_target.target_context.refresh()
 
 
 def _die_with(parent_pid: int) -> None:

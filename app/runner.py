@@ -392,8 +392,17 @@ class LoopCore:
     def tick(self) -> None:
         """One control period, if running. Swaps to the compiled engine first when the
         background compile has it ready."""
-        if self._background is not None and self._background.ready.is_set():
-            self._swap_to_compiled()
+        background = self._background
+        if background is not None:
+            if background.ready.is_set():
+                self._swap_to_compiled()
+            elif self.running:
+                with background.loop_busy():  # the load in the background waits meanwhile
+                    self._tick()
+                return
+        self._tick()
+
+    def _tick(self) -> None:
         if not self.running:
             if self._remote is not None:
                 self._remote.idle()
@@ -657,11 +666,14 @@ class ThreadRunner(_RunnerApi):
 def _raise_priority() -> str:
     """Ask the OS to run this process ahead of the GUI and the browsers: real-time FIFO
     scheduling where allowed (root, or CAP_SYS_NICE), else a lower nice value, else nothing.
-    Returns what was granted."""
+    Returns what was granted. Processes this one starts (the background compile) do not inherit
+    the real-time policy (SCHED_RESET_ON_FORK): one that did ran its imports at the loop's
+    priority and the loop missed ≈ 200 periods in its first 0.4 s."""
     import os
 
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(LOOP_RT_PRIORITY))
+        policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
+        os.sched_setscheduler(0, policy, os.sched_param(LOOP_RT_PRIORITY))
         return f"SCHED_FIFO {LOOP_RT_PRIORITY}"
     except (AttributeError, PermissionError, OSError):
         pass

@@ -29,3 +29,30 @@ def chromium() -> str:
             pytest.fail(f"browser tests required but {reason}")
         pytest.skip(reason)
     return chromium_path()
+
+
+def _compile_children(cache_dir) -> list[int]:
+    """PIDs of `app.compiled_code` compile children whose NUMBA_CACHE_DIR is in `cache_dir`
+    (ductbot points it at a directory inside: `robot_description.numba_cache`)."""
+    from pathlib import Path
+
+    wanted = f"NUMBA_CACHE_DIR={cache_dir}".encode()
+    found = []
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            if b"app.compiled_code" not in (proc / "cmdline").read_bytes():
+                continue
+            environ = (proc / "environ").read_bytes().split(b"\0")
+            if any(entry.startswith(wanted) for entry in environ):
+                found.append(int(proc.name))
+        except OSError:  # gone meanwhile, or not ours to read
+            continue
+    return found
+
+
+@pytest.fixture
+def compile_children():
+    """A function: the compile children (`app.compiled_code`) using a given cache directory."""
+    return _compile_children

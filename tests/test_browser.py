@@ -271,3 +271,53 @@ def test_teleop_moves_while_held_and_stops_on_release(console, browser):
         assert np.linalg.norm(app.runner.snapshot().state.base_pose[:2] - at_rest[:2]) < 0.01
     finally:
         page.close()
+
+
+def test_a_first_start_says_what_it_does_from_the_first_moment_and_start_moves_the_robot(
+    browser, tmp_path
+):
+    """`ductbot serve` on an empty compile cache, a page opened as soon as the port is: the
+    page shows a status before the controls exist (never an empty scene), then the controls
+    with the engine named (Python while the compile runs in the background); Start moves the
+    robot at once."""
+    import os
+    import re
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(sys.executable).with_name("ductbot")
+    process = subprocess.Popen(
+        [str(script), "serve", "--port", "0"],
+        cwd=Path(__file__).resolve().parents[1],
+        env={**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    page = browser.new_page(viewport={"width": 1000, "height": 720})
+    try:
+        for line in process.stdout:
+            if "starting…" in line:
+                break
+        url = re.search(r"(http://\S+)", line).group(1)
+        page.goto(url)
+        page.get_by_text(re.compile("starting the (console|control loop)|PAUSED")).wait_for(
+            timeout=30_000
+        )
+        page.get_by_text("compiling the control code in the background", exact=False).wait_for(
+            timeout=60_000
+        )
+        assert page.get_by_text("engine Python", exact=False).count() >= 1
+        page.get_by_role("button", name="Start", exact=True).click()
+        page.wait_for_function(
+            r"""() => { const m = document.body.innerText.match(/RUNNING[\s\S]*?sim ([\d.]+) s/);
+                        return m && parseFloat(m[1]) > 0.2; }""",
+            timeout=30_000,
+        )
+        page.get_by_role("button", name="E-STOP", exact=True).click()
+        page.get_by_text("E-STOPPED", exact=False).wait_for(timeout=10_000)
+    finally:
+        page.close()
+        process.terminate()
+        process.wait(timeout=20)

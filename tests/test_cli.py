@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
+import socket
 import subprocess
 import sys
+import time
 import urllib.request
 from pathlib import Path
 
@@ -128,27 +131,69 @@ def test_bench_quick_writes_the_browser_figures(bench_report, chromium):
         assert any(name.startswith(family) for name in names), (family, names)
 
 
-def test_serve_binds_loopback_and_serves_the_console():
-    process = subprocess.Popen(
-        [*ductbot_command(), "serve", "--port", "0"],
+def _serve(*args: str, env=None):
+    """`ductbot serve --port 0 …` and its stdout, read line by line."""
+    return subprocess.Popen(
+        [*ductbot_command(), "serve", "--port", "0", *args],
         cwd=REPO,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
+        env=env,
     )
+
+
+def _lines_until(process, text: str) -> list[str]:
+    lines = []
+    for line in process.stdout:
+        lines.append(line)
+        if text in line:
+            return lines
+    raise AssertionError(f"{text!r} never printed: {''.join(lines)}")
+
+
+def test_serve_binds_loopback_and_serves_the_console():
+    process = _serve()
     try:
-        line = ""
-        for line in process.stdout:
-            if "http://" in line:
-                break
-        match = re.search(r"http://(127\.0\.0\.1):(\d+)", line)
-        assert match, f"no loopback URL printed: {line!r}"
+        lines = _lines_until(process, "starting…")  # printed as soon as the port is open
+        match = re.search(r"ductbot console: http://(127\.0\.0\.1):(\d+)", lines[-1])
+        assert match, f"no loopback URL printed: {lines[-1]!r}"
         with urllib.request.urlopen(f"http://127.0.0.1:{match.group(2)}/", timeout=10) as page:
             assert page.status == 200
             assert b"<html" in page.read().lower()
+        ready = _lines_until(process, "ready")[-1]
+        assert "engine compiled" in ready, ready  # the session's cache is warm (conftest)
     finally:
         process.terminate()
         process.wait(timeout=20)
+
+
+def test_serve_on_an_empty_compile_cache_runs_on_python_meanwhile(tmp_path, compile_children):
+    """A first start on a machine: ready without waiting for the compile, saying so; the
+    compile child ends with the console. A port probe that does not speak HTTP gets one line
+    in the console's output, not tracebacks."""
+    cache = tmp_path / "numba"
+    process = _serve(env={**os.environ, "NUMBA_CACHE_DIR": str(cache)})
+    try:
+        port = re.search(r":(\d+)\s", _lines_until(process, "starting…")[-1]).group(1)
+        ready = _lines_until(process, "ready")[-1]
+        assert "engine Python · compiling the control code in the background" in ready, ready
+        assert len(compile_children(cache)) == 1
+        with socket.create_connection(("127.0.0.1", int(port))) as probe:
+            probe.sendall(b"hello\r\n\r\n")
+            try:
+                probe.recv(100)  # the console drops it
+            except ConnectionResetError:
+                pass
+    finally:
+        process.terminate()
+        output = process.communicate(timeout=20)[0]
+    assert "a connection that was not a browser was refused" in output, output
+    assert "Traceback" not in output, output
+    deadline = time.monotonic() + 10.0
+    while compile_children(cache) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert compile_children(cache) == []
 
 
 @pytest.mark.slow

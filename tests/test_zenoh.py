@@ -43,7 +43,7 @@ def ductbot() -> list[str]:
 class RobotProcess:
     """`ductbot robot --sim` listening on a free loopback port."""
 
-    def __init__(self, *args: str, duration_s: float = 60.0, port: int | None = None):
+    def __init__(self, *args: str, duration_s: float = 60.0, port: int | None = None, env=None):
         self.port = port or free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.proc = subprocess.Popen(
@@ -61,9 +61,11 @@ class RobotProcess:
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
+            env=env,
         )
         line = self.proc.stdout.readline()  # printed once it serves
         assert "serving" in line, line + self.proc.stderr.read()
+        self.banner = line
 
     def stop(self) -> None:
         if self.proc.poll() is None:
@@ -428,3 +430,28 @@ def test_robot_controller_and_console_declare_liveliness_tokens(robot_process):
         if not closed:
             console.close()
         server.stop()
+
+
+def test_a_robot_on_an_empty_compile_cache_serves_at_once_on_python(
+    robot_process, tmp_path, compile_children
+):
+    """A first run on a machine: the robot serves its state on the Python plant while the
+    compiled code builds in a child process, which ends with the robot."""
+    cache = tmp_path / "numba"
+    robot = robot_process(env={**os.environ, "NUMBA_CACHE_DIR": str(cache)})
+    assert "plant on Python" in robot.banner and "compiling" in robot.banner, robot.banner
+    wire = Wire("ros2dds")
+    states = []
+    with session_to(robot.endpoint) as session:
+        session.declare_subscriber(wire.joint_states(), lambda s: states.append(s))
+        deadline = time.monotonic() + 10.0
+        while not states and time.monotonic() < deadline:
+            time.sleep(0.01)
+    assert states, "no JointState within 10 s"
+    children = compile_children(cache)
+    assert len(children) == 1, children
+    robot.stop()  # SIGKILL: the child is told by Linux's parent-death signal
+    deadline = time.monotonic() + 10.0
+    while compile_children(cache) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert compile_children(cache) == []
