@@ -83,14 +83,19 @@ class BackgroundCompile:
         self.load_s: float | None = None  # seconds the load in this process took
         self._loop_idle = threading.Event()  # `loop_busy`: the load waits while it is clear
         self._loop_idle.set()
-        self._child = subprocess.Popen(
-            [sys.executable, "-m", "app.compiled_code", str(os.getpid())],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-        )
-        self._child.stdin.write(pickle.dumps(scenario))
-        self._child.stdin.close()
+        try:
+            self._child = subprocess.Popen(
+                [sys.executable, "-m", "app.compiled_code", str(os.getpid())],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.PIPE,
+            )
+            self._child.stdin.write(pickle.dumps(scenario))
+            self._child.stdin.close()
+        except OSError as error:  # no child: the Python engine goes on, and says why
+            self._child = None
+            self.error, self.phase = f"the compile process did not start: {error}", "failed"
+            return
         self._thread = threading.Thread(target=self._run, name="ductbot-compile", daemon=True)
         self._thread.start()
 
@@ -161,7 +166,7 @@ class BackgroundCompile:
         return f"the compiled code failed ({self.error}); staying on the Python engine"
 
     def close(self) -> None:
-        if self._child.poll() is None:
+        if self._child is not None and self._child.poll() is None:
             self._child.terminate()
             try:
                 self._child.wait(timeout=5.0)
@@ -197,13 +202,25 @@ def _die_with(parent_pid: int) -> None:
         sys.exit(1)
 
 
-def _child_main(parent_pid: int) -> int:
-    """The compile child: a pickled `Scenario` on stdin; compile and run LOOP once; mark it."""
-    _die_with(parent_pid)
+def _lowest_priority() -> None:
+    """Normal scheduling at the lowest CPU priority: the loop, the GUI and the browser go
+    first. A child of the console's loop process inherits its real-time policy (SCHED_FIFO):
+    one that kept it ran its ≈ 1 s of imports at the loop's priority, and the loop missed
+    ≈ 200 periods."""
     try:
-        os.nice(19)  # the lowest CPU priority: the loop, the GUI and the browser go first
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
+    try:
+        os.nice(19)
     except OSError:
         pass
+
+
+def _child_main(parent_pid: int) -> int:
+    """The compile child: a pickled `Scenario` on stdin; compile and run LOOP once; mark it."""
+    _lowest_priority()  # first: nothing heavy has been imported yet
+    _die_with(parent_pid)
     scenario = pickle.loads(sys.stdin.buffer.read())
     from app.headless import warm_up_compiled
 

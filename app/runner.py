@@ -381,7 +381,8 @@ class LoopCore:
         _, python_out = twin.step(state_before, self.loop.gains, tick.measured, tick.ref)
         tau = tick.output.tau_cmd_Nm
         self.engine_swap["tau_engine_diff_Nm"] = float(np.max(np.abs(python_out.tau_cmd_Nm - tau)))
-        self.engine_swap["tau_step_Nm"] = float(np.max(np.abs(tau - tau_before)))
+        if self.engine_swap["sim_t_s"] == self.sim_t_s:  # swapped while running: τ's own step
+            self.engine_swap["tau_step_Nm"] = float(np.max(np.abs(tau - tau_before)))
         self.engine_swap["check_sim_t_s"] = self.sim_t_s
         self._swap_pending_check = False
 
@@ -622,7 +623,7 @@ class ThreadRunner(_RunnerApi):
         engine: str = "auto",
         wait: bool = True,
     ):
-        super().__init__(scenario)
+        super().__init__(scenario)  # wait: as ProcessRunner's; this one has started on return
         self._core = LoopCore(scenario, history_s=history_s, link=link, engine=engine)
         self._lock = threading.Lock()
         self._clock = FixedRateClock(self._core.dt_s)
@@ -666,14 +667,14 @@ class ThreadRunner(_RunnerApi):
 def _raise_priority() -> str:
     """Ask the OS to run this process ahead of the GUI and the browsers: real-time FIFO
     scheduling where allowed (root, or CAP_SYS_NICE), else a lower nice value, else nothing.
-    Returns what was granted. Processes this one starts (the background compile) do not inherit
-    the real-time policy (SCHED_RESET_ON_FORK): one that did ran its imports at the loop's
-    priority and the loop missed ≈ 200 periods in its first 0.4 s."""
+    Returns what was granted. Threads started later (Zenoh's) inherit it; so would a process
+    started from here, which is why the background compile drops it first thing
+    (`app.compiled_code`). (SCHED_RESET_ON_FORK is no way out: Linux applies it to new threads
+    too, and Zenoh's then delivered states late — round trip p99 40 ms, the loop unstable.)"""
     import os
 
     try:
-        policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
-        os.sched_setscheduler(0, policy, os.sched_param(LOOP_RT_PRIORITY))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(LOOP_RT_PRIORITY))
         return f"SCHED_FIFO {LOOP_RT_PRIORITY}"
     except (AttributeError, PermissionError, OSError):
         pass
