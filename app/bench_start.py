@@ -3,12 +3,13 @@ swap from the Python engine to the compiled one costs.
 
 - time to controls: from the command (`python -m app.cli serve --port 0`, a process of its own)
   to a console whose Start moves the robot. With Chromium: a page opened as soon as the port is,
-  Start clicked as soon as it is there, until the status shows sim time past 0.2 s. Without: the
+  Start clicked as soon as it is there, until the status shows sim time past 0. Without: the
   console's own "ready" line (its panels built and its loop running). Cold: an empty compile
   cache (NUMBA_CACHE_DIR pointed at a fresh directory: `robot_description.numba_cache`); warm:
   this machine's cache, compiled beforehand.
-- time to state on the wire: `ductbot robot --sim` from the command to its first JointState
-  received by a Zenoh subscriber here, cold and warm.
+- time to state on the wire: `ductbot robot --sim --connect` to a Zenoh session listening here
+  (so no connect retry of ours is timed) from the command to its first JointState, cold and
+  warm.
 - the swap: the console's loop process (`ProcessRunner`, paper scenario, running) started on the
   Python engine with engine="background" (warm cache: the compile child only loads it), until it
   runs compiled: the largest change the swap makes to τ (Python and compiled law on the same
@@ -134,7 +135,7 @@ def _drive(page, url: str, t0: float) -> dict:
     start.click()
     page.wait_for_function(
         r"""() => { const m = document.body.innerText.match(/RUNNING[\s\S]*?sim ([\d.]+) s/);
-                    return m && parseFloat(m[1]) > 0.2; }""",
+                    return m && parseFloat(m[1]) > 0; }""",
         timeout=60_000,
         polling=50,
     )
@@ -152,11 +153,15 @@ def robot_start(cold: bool) -> dict:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     wire = Wire("ros2dds", "", 0)
     first = threading.Event()
-    with tempfile.TemporaryDirectory(prefix="ductbot-bench-") as cache_root:
+    with (
+        tempfile.TemporaryDirectory(prefix="ductbot-bench-") as cache_root,
+        zenoh.open(make_config(listen=[endpoint], connect=[])) as session,
+    ):
+        session.declare_subscriber(wire.joint_states(), lambda _sample: first.set())
         env = _env(cold, cache_root)
         t0 = time.monotonic()
-        process = subprocess.Popen(
-            _cli("robot", "--sim", "--listen", endpoint),
+        process = subprocess.Popen(  # it connects to us: no wait for a connect retry here
+            _cli("robot", "--sim", "--connect", endpoint),
             cwd=REPO,
             env=env,
             stdout=subprocess.PIPE,
@@ -165,11 +170,8 @@ def robot_start(cold: bool) -> dict:
         )
         lines = _Lines(process, t0)
         try:
-            config = make_config(listen=[], connect=[endpoint])
-            with zenoh.open(config) as session:
-                session.declare_subscriber(wire.joint_states(), lambda _sample: first.set())
-                got = first.wait(120.0)
-                state_s = time.monotonic() - t0
+            got = first.wait(120.0)
+            state_s = time.monotonic() - t0
         finally:
             _stop(process)
     banner = next((line for _, line in lines.lines if "serving" in line), "")
