@@ -1,4 +1,4 @@
-"""The headless closed loop run whole in compiled code: `app.headless.simulate`'s fast path.
+"""The headless closed loop run whole in compiled code: `app.simulate.simulate`'s fast path.
 
 The loop `simulate` runs through `ControlLoop.tick` and `SimulatedPlant.step` — read the state,
 sample the reference, step the law, send the torque, integrate the period — goes here into one
@@ -42,7 +42,7 @@ def run_periods(
 ):  # fmt: skip
     """Periods k_start … k_stop − 1 of the closed loop from the plant state x (13,) and the
     controller state (W_hat, integral_x2). Rows k of the out_ arrays: q (6), dq (6), signals
-    (10, ·, 5) in `app.headless.SIGNALS5` order, ‖Ŵ‖, saturated.
+    (10, ·, 5) in `app.simulate.SIGNALS5` order, ‖Ŵ‖, saturated.
 
     Returns (k, status, joint, x, W_hat, integral_x2): k the first period not completed
     (k_stop when all were), status STATUS_*, joint the one past the bound.

@@ -165,8 +165,8 @@ def measure_headless(quick: bool) -> list[Figure]:
     Python loop as its baseline); one closed-loop step (controller + plant) against a bare
     Pinocchio RK4 plant step timed in this process, and against the compiled plant period alone.
     The compiled code is warmed up first (its one-off compile, cached on disk, is a figure)."""
-    from app.headless import simulate
     from app.scenario import load_scenario
+    from app.simulate import simulate
 
     scenario = load_scenario("paper")
     seconds = 5.0 if quick else 20.0
@@ -216,7 +216,7 @@ def measure_headless(quick: bool) -> list[Figure]:
 
 def compiled_plant_period_us(scenario, calls: int) -> float:
     """The compiled plant period (`bridge.plant_compiled.rk4_period`) from Python [µs]."""
-    from app.headless import build_plant
+    from app.assembly import build_plant
 
     plant = build_plant(scenario)
     plant.send_torque(np.array([0.5, -0.3, 0.2, 1.0, 0.4]))
@@ -399,8 +399,8 @@ def measure_start_up(quick: bool, browser_reason: str | None) -> list[Figure]:
     """Time to controls (console) and to state on the wire (robot), cold and warm, and the
     engine swap (`app.bench_start`). With Chromium the console's figure is to Start moving the
     robot in a page; without, to the console's own ready line."""
+    from app.assembly import compile_ahead
     from app.bench_start import console_start, engine_swap, robot_start
-    from app.headless import compile_ahead
     from app.scenario import load_scenario
 
     compile_ahead(load_scenario("paper"), "ductbot bench")  # "warm" is this machine's cache

@@ -25,12 +25,14 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import importlib
 import os
 import pickle
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 LOOP, BATCH = "loop", "batch"
@@ -72,9 +74,11 @@ class BackgroundCompile:
     the thread that started it ends: Linux's parent-death signal).
     """
 
-    def __init__(self, scenario):
+    def __init__(self, scenario, warm_up: Callable):
+        """warm_up(scenario): compiles (or loads) and runs the code once — in the child, then
+        here; a module-level function (the child imports it by name)."""
         _import_numba_typing()
-        self.scenario = scenario
+        self.scenario, self._warm_up = scenario, warm_up
         self.ready = threading.Event()
         self.phase = "compiling"
         self.error = ""
@@ -85,7 +89,13 @@ class BackgroundCompile:
         self._loop_idle.set()
         try:
             self._child = subprocess.Popen(
-                [sys.executable, "-m", "app.compiled_code", str(os.getpid())],
+                [
+                    sys.executable,
+                    "-m",
+                    "app.compiled_code",
+                    str(os.getpid()),
+                    f"{warm_up.__module__}:{warm_up.__qualname__}",
+                ],
                 stdin=subprocess.PIPE,
                 stdout=subprocess.DEVNULL,
                 stderr=subprocess.PIPE,
@@ -107,8 +117,6 @@ class BackgroundCompile:
             self.phase = "failed"
             return
         self.phase = "loading"
-        from app.headless import warm_up_compiled
-
         gate = self._loop_idle
 
         def yield_to_the_loop(_frame, _event, _arg):  # at every call and return of the load
@@ -120,7 +128,7 @@ class BackgroundCompile:
         sys.setprofile(yield_to_the_loop)  # this thread only
         started = time.monotonic()
         try:
-            warm_up_compiled(self.scenario)
+            self._warm_up(self.scenario)
         except Exception as error:  # reported; the Python engine goes on
             self.error = f"loading the compiled code: {type(error).__name__}: {error}"
             self.phase = "failed"
@@ -217,16 +225,53 @@ def _lowest_priority() -> None:
         pass
 
 
-def _child_main(parent_pid: int) -> int:
-    """The compile child: a pickled `Scenario` on stdin; compile and run LOOP once; mark it."""
+def _child_main(parent_pid: int, warm_up_name: str) -> int:
+    """The compile child: a pickled `Scenario` on stdin; `module:function` compiles and runs
+    the code once (and marks it cached)."""
     _lowest_priority()  # first: nothing heavy has been imported yet
     _die_with(parent_pid)
     scenario = pickle.loads(sys.stdin.buffer.read())
-    from app.headless import warm_up_compiled
-
-    warm_up_compiled(scenario)
+    module, _, function = warm_up_name.partition(":")
+    getattr(importlib.import_module(module), function)(scenario)
     return 0
 
 
+class compile_notice:
+    """While a first compile runs: a line on stderr after 2 s, then (on a terminal) the seconds
+    elapsed, every second."""
+
+    def __init__(self, who: str, *, enabled: bool, hint: str = ""):
+        self.who, self.enabled, self.hint = who, enabled, hint
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._show, daemon=True)
+
+    def __enter__(self):
+        if self.enabled:
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._done.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+        return False
+
+    def _show(self) -> None:
+        if self._done.wait(2.0):
+            return
+        started = time.monotonic() - 2.0
+        message = (
+            f"{self.who}: compiling the dynamics, plant and control law (first run on this "
+            f"machine, ≈ 1–2 min; cached afterwards{self.hint})…"
+        )
+        tty = sys.stderr.isatty()
+        print(message, end="" if tty else "\n", file=sys.stderr, flush=True)
+        while tty and not self._done.wait(1.0):
+            print(f"\r{message} {time.monotonic() - started:.0f} s", end="", file=sys.stderr,
+                  flush=True)  # fmt: skip
+        if tty:
+            print(f"\r{message} done in {time.monotonic() - started:.0f} s", file=sys.stderr)
+
+
 if __name__ == "__main__":
-    sys.exit(_child_main(int(sys.argv[1])))
+    sys.exit(_child_main(int(sys.argv[1]), sys.argv[2]))

@@ -14,8 +14,8 @@ import threading
 
 
 def main(args) -> int:
+    from app.assembly import build_plant, warm_up_compiled
     from app.compiled_code import LOOP, is_cached
-    from app.headless import build_plant, warm_up_compiled
     from app.scenario import ScenarioError, load_scenario
     from bridge.wire import Wire, WireError
     from bridge.zenoh_robot import RobotNode
@@ -91,9 +91,9 @@ def main(args) -> int:
 def _swap_when_compiled(scenario, plant):
     """Start a `BackgroundCompile`; a thread swaps the plant to the compiled period when it is
     ready (at the start of a period: `SimulatedPlant.use_engine`) and says so."""
-    from app.compiled_code import BackgroundCompile
+    from app.assembly import background_compile
 
-    background = BackgroundCompile(scenario)
+    background = background_compile(scenario)
 
     def swap():
         while not background.ready.wait(0.5):

@@ -33,8 +33,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from app.assembly import (
+    GainsChecker,
+    background_compile,
+    build_controller,
+    build_plant,
+    warm_up_compiled,
+)
 from app.compiled_code import LOOP, BackgroundCompile, is_cached
-from app.headless import GainsChecker, build_controller, build_plant, warm_up_compiled
 from app.loop import ControlLoop, advance_desired_pose, tick_signals
 from app.scenario import Scenario
 from bridge.clock import FixedRateClock, Timing
@@ -145,7 +151,7 @@ class LoopCore:
         if engine == "compiled":
             warm_up_compiled(scenario)  # before the first period (and before a link opens)
         elif engine == "background":
-            self._background = BackgroundCompile(scenario)
+            self._background = background_compile(scenario)
         self.engine = "compiled" if engine == "compiled" else "python"
         self._started_s = time.monotonic()
         self._nominal = DuctRobot.load()

@@ -10,10 +10,10 @@ import pytest
 
 
 def pytest_sessionstart(session) -> None:
-    from app.headless import compile_ahead
     from app.scenario import load_scenario
+    from app.simulate import compile_headless_ahead
 
-    compile_ahead(load_scenario("paper"), "tests", batch=True)
+    compile_headless_ahead(load_scenario("paper"), "tests")
 
 
 @pytest.fixture(scope="session")

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from app.headless import build_plant
+from app.assembly import build_plant
 from app.scenario import load_scenario
 from bridge.disturbance import (
     PaperDisturbance,
@@ -92,7 +92,7 @@ def test_compiled_period_matches_the_python_period(friction):
 @pytest.mark.parametrize("discretisation", ["gain-limited", "explicit"])
 @pytest.mark.parametrize("use_network, use_robust", [(True, True), (False, False), (True, False)])
 def test_compiled_law_matches_the_python_law(discretisation, use_network, use_robust):
-    from app.headless import build_controller
+    from app.assembly import build_controller
     from controller.law import AdaptiveRobustController
 
     scenario = load_scenario("paper")
@@ -124,7 +124,7 @@ def test_compiled_law_matches_the_python_law(discretisation, use_network, use_ro
 
 
 def test_compiled_law_refuses_non_finite_state_like_the_python_law():
-    from app.headless import build_controller
+    from app.assembly import build_controller
     from bridge.interface import RobotState
 
     scenario = load_scenario("paper")
@@ -139,7 +139,8 @@ def test_compiled_law_refuses_non_finite_state_like_the_python_law():
 
 @pytest.mark.parametrize("name", ["paper", "paper-coulomb"])
 def test_compiled_headless_run_matches_the_python_loop(name):
-    from app.headless import metrics, simulate
+    from app.outputs import metrics
+    from app.simulate import simulate
 
     scenario = load_scenario(name)
     scenario = scenario.__class__(**{**scenario.__dict__, "duration_s": 3.0})
@@ -159,7 +160,7 @@ def test_compiled_headless_run_matches_the_python_loop(name):
 
 
 def test_compiled_headless_run_stops_at_the_divergence_bound_like_the_python_loop():
-    from app.headless import simulate
+    from app.simulate import simulate
 
     scenario = load_scenario("paper")
     scenario = scenario.__class__(
@@ -175,7 +176,7 @@ def test_compiled_headless_run_stops_at_the_divergence_bound_like_the_python_loo
 def test_compiled_headless_run_draws_the_plants_measurement_noise():
     import dataclasses
 
-    from app.headless import simulate
+    from app.simulate import simulate
 
     scenario = dataclasses.replace(load_scenario("paper-coulomb"), duration_s=1.0)
     for noise in ((1e-4, 1e-3), (1e-4, 0.0), (0.0, 1e-3)):

@@ -7,7 +7,8 @@ import time
 
 import pytest
 
-from app.compiled_code import BATCH, LOOP, BackgroundCompile, is_cached, mark_cached
+from app.assembly import background_compile
+from app.compiled_code import BATCH, LOOP, is_cached, mark_cached
 
 
 def test_markers_say_what_was_compiled_in_this_cache_directory(monkeypatch, tmp_path):
@@ -23,7 +24,7 @@ def test_markers_say_what_was_compiled_in_this_cache_directory(monkeypatch, tmp_
 def test_a_failed_background_compile_says_why_and_is_never_ready():
     """A child that cannot compile (here: given no scenario) ends in "failed", its last line
     of stderr in the status; `ready` is never set, so a loop stays on the Python engine."""
-    background = BackgroundCompile(object())
+    background = background_compile(object())
     try:
         deadline = time.monotonic() + 120.0
         while background.phase == "compiling" and time.monotonic() < deadline:

@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from app.headless import metrics, simulate, write_outputs
+from app.outputs import metrics, write_outputs
 from app.recording import TOPIC
 from app.scenario import ScenarioError, load_scenario, parse_scenario
+from app.simulate import simulate
 from bridge.disturbance import StepDisturbance
 from controller.gains import PAPER_SIM
 

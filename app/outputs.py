@@ -1,0 +1,112 @@
+"""What a headless run writes: metrics.json, log.mcap (`app.recording`) and the paper's
+figures (`app.figures`)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from app.simulate import SIGNALS5, Run
+from robot_description import Q1_JOINT_NAMES
+
+
+def _rms(x: np.ndarray) -> list[float]:
+    return np.sqrt(np.mean(x**2, axis=0)).tolist() if len(x) else [float("nan")] * x.shape[1]
+
+
+def metrics(run: Run) -> dict:
+    """metrics.json for one run (errors in rad, per joint in q1 order)."""
+    s = run.scenario
+    e = run.signals["e"]
+    after = e[run.t >= s.transient_s]
+    duration = float(run.t[-1] + 1.0 / s.rate_hz) if len(run.t) else 0.0
+    return {
+        "controller": s.controller,
+        "scenario": s.name,
+        "disturbance": s.disturbance_kind,
+        "friction": s.friction_kind,
+        "rate_hz": s.rate_hz,
+        "plant_substeps": s.plant_substeps,
+        "duration_s": duration,
+        "transient_s": s.transient_s,
+        "joints": list(Q1_JOINT_NAMES),
+        "rms_error": _rms(e),
+        "max_error": np.max(np.abs(e), axis=0).tolist(),
+        "rms_error_after_transient": _rms(after),
+        "max_error_after_transient": (
+            np.max(np.abs(after), axis=0).tolist() if len(after) else [float("nan")] * 5
+        ),
+        "max_abs_torque": np.max(np.abs(run.signals["tau"]), axis=0).tolist(),
+        **_brush_metrics(run),
+        "saturated_fraction": float(np.mean(np.any(run.saturated, axis=1))),
+        "weight_norm_final": float(run.weight_norm[-1]),
+        "weight_norm_max": float(np.max(run.weight_norm)),
+        "diverged": run.diverged,
+        "divergence_reason": run.divergence_reason,
+        "stability_spectral_radius": run.stability.spectral_radius,
+        "gains": s.gains.to_dict(),
+        "discretisation": s.discretisation,
+        "wall_s": run.wall_s,
+        "real_time_factor": duration / run.wall_s if run.wall_s > 0 else float("nan"),
+        "engine": run.extra.get("engine", ""),
+        **({"link": run.extra["link"]} if "link" in run.extra else {}),
+    }
+
+
+def _brush_metrics(run: Run) -> dict:
+    """Brush-tip Cartesian error ‖p_desired − p_actual‖ [m] after the transient."""
+    if run.brush_desired is None or not len(run.t):
+        return {"brush_rms_error_m": float("nan"), "brush_max_error_m": float("nan")}
+    error = np.linalg.norm(run.brush_desired - run.brush_actual, axis=1)
+    after = error[run.t >= run.scenario.transient_s]
+    if not len(after):
+        return {"brush_rms_error_m": float("nan"), "brush_max_error_m": float("nan")}
+    return {
+        "brush_rms_error_m": float(np.sqrt(np.mean(after**2))),
+        "brush_max_error_m": float(np.max(after)),
+    }
+
+
+def write_log(run: Run, path: Path) -> int:
+    from app.recording import McapRecorder
+
+    with McapRecorder(
+        path,
+        metadata={
+            "scenario": run.scenario.name,
+            "controller": run.scenario.controller,
+            "disturbance": run.scenario.disturbance_kind,
+        },
+    ) as rec:
+        for k in range(len(run.t)):
+            record = {"t": float(run.t[k]), "q": run.q[k], "dq": run.dq[k]}
+            for name in SIGNALS5:
+                record[name] = run.signals[name][k]
+            record["weight_norm"] = float(run.weight_norm[k])
+            record["saturated"] = run.saturated[k].tolist()
+            rec.write(record)
+        return rec.count
+
+
+def write_outputs(run: Run, out_dir: Path, *, companion: Run | None = None) -> dict:
+    """metrics.json, log.mcap and the figures; returns the metrics."""
+    from app.figures import write_figures
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    result = metrics(run)
+    if companion is not None:
+        result["companion"] = {
+            k: metrics(companion)[k]
+            for k in (
+                "disturbance",
+                "rms_error_after_transient",
+                "max_error_after_transient",
+                "diverged",
+            )
+        }
+    write_log(run, out_dir / "log.mcap")
+    result["figures"] = write_figures(run, out_dir, companion=companion)
+    (out_dir / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")
+    return result

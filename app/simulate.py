@@ -1,0 +1,289 @@
+"""Running a scenario's closed loop without a browser: `simulate` (the whole loop compiled, or
+period by period on the Python engine, or against a robot over the wire) and what a run holds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from app.assembly import (
+    build_controller,
+    build_plant,
+    initial_state,
+    stability_of,
+    warm_up_compiled,
+)
+from app.compiled_code import BATCH, LOOP, compile_notice, is_cached, mark_cached
+from app.loop import ControlLoop, advance_desired_pose, tick_signals
+from app.scenario import Scenario
+from bridge.interface import LinkLostError, PlantDivergedError
+from controller.planning import ArmGeometry
+from controller.reference import ReferenceSample
+from controller.stability import StabilityReport, require_stable
+from robot_description import Q1_JOINT_NAMES, DuctRobot
+
+SIGNALS5 = ("q1", "dq1", "q1d", "dq1d", "ddq1d", "e", "x2", "tau", "f_hat", "d_hat")
+
+
+@dataclass
+class Run:
+    """Everything one run recorded, one row per control period."""
+
+    scenario: Scenario
+    t: np.ndarray
+    q: np.ndarray  # (n, 6)
+    dq: np.ndarray  # (n, 6)
+    signals: dict[str, np.ndarray]  # SIGNALS5 → (n, 5)
+    weight_norm: np.ndarray
+    saturated: np.ndarray  # (n, 5) bool
+    stability: StabilityReport
+    diverged: bool = False
+    divergence_reason: str = ""
+    wall_s: float = 0.0
+    extra: dict = field(default_factory=dict)
+    brush_desired: np.ndarray | None = None  # (n, 3) [m]: FK of the desired pose and arm
+    brush_actual: np.ndarray | None = None  # (n, 3) [m]
+
+
+def simulate(
+    scenario: Scenario,
+    *,
+    progress: bool = False,
+    enforce_stability: bool = True,
+    remote=None,
+    engine: str = "compiled",
+) -> Run:
+    """Run the scenario's closed loop. Raises UnstableGains before running if the stability
+    check refuses the gains at the scenario's rate (enforce_stability=False runs anyway, to
+    study what the check prevents). `remote`: a robot over the wire (`ZenohRobot`) instead of
+    the in-process plant — it runs in real time and paces the loop; a lost link ends the run.
+    engine "compiled" (default) runs the whole in-process loop in compiled code (`app.batch`)
+    when the controller and plant have compiled forms; "python" runs `ControlLoop.tick` with
+    `controller.law` and `SimulatedPlant.step` with Pinocchio, period by period: the reference
+    implementation, all Python. (The console's loop and a run against a remote robot go period
+    by period with the compiled law and plant.)"""
+    if engine not in ("compiled", "python"):
+        raise ValueError(f"engine must be 'compiled' or 'python', got {engine!r}")
+    nominal = DuctRobot.load()
+    controller = build_controller(scenario, nominal, engine=engine)
+    stability = stability_of(scenario, controller, nominal)
+    if enforce_stability:
+        require_stable(stability)
+
+    plant = build_plant(scenario, engine="compiled" if engine == "compiled" else "pinocchio")
+    if engine == "compiled" and remote is None:
+        run = _simulate_compiled(scenario, nominal, controller, plant, stability, progress)
+        if run is not None:
+            return run
+    loop = ControlLoop(remote or plant, controller, scenario.gains, scenario.reference)
+    dt = 1.0 / scenario.rate_hz
+    n = round(scenario.duration_s * scenario.rate_hz)
+    t = np.arange(n) * dt
+    q = np.full((n, 6), np.nan)
+    dq = np.full((n, 6), np.nan)
+    sig = {name: np.full((n, 5), np.nan) for name in SIGNALS5}
+    weight_norm = np.full(n, np.nan)
+    saturated = np.zeros((n, 5), dtype=bool)
+    changes = list(scenario.changes)
+    run = Run(scenario, t, q, dq, sig, weight_norm, saturated, stability)
+    run.extra["engine"] = (
+        "python" if engine == "python" else "period by period (compiled law and plant)"
+    )
+
+    bar = _progress(n, scenario.name, scenario.controller) if progress else None
+    started = time.perf_counter()
+    k = 0
+    try:
+        for k in range(n):
+            while changes and changes[0].time_s <= t[k] and remote is None:
+                change = changes.pop(0)
+                plant.robot.set_inertial_uncertainty(
+                    payload_kg=change.payload_kg, mass_scale=change.mass_scale
+                )
+            tick = loop.tick(t[k] if remote is None else None)
+            t[k] = tick.t_s
+            signals = tick_signals(tick, nominal)
+            q[k], dq[k] = signals["q"], signals["dq"]
+            for name in SIGNALS5:
+                sig[name][k] = signals[name]
+            weight_norm[k] = signals["weight_norm"]
+            saturated[k] = signals["saturated"]
+            o = tick.output
+            if not np.all(np.abs(o.e) <= scenario.divergence_bound_rad):
+                joint = int(np.argmax(np.abs(o.e)))
+                raise PlantDivergedError(
+                    f"tracking error of {Q1_JOINT_NAMES[joint]} reached {o.e[joint]:.3g} rad at "
+                    f"t = {t[k]:.3f} s (bound ±{scenario.divergence_bound_rad:g} rad)"
+                )
+            if remote is None:
+                plant.step(dt)
+            if bar is not None and k % 500 == 499:
+                bar.update(500)
+    except (PlantDivergedError, LinkLostError) as error:
+        kind = "link lost: " if isinstance(error, LinkLostError) else ""
+        run.diverged, run.divergence_reason = True, kind + str(error)
+        keep = slice(0, k + 1 if np.isfinite(sig["e"][k, 0]) else k)  # rows the loop filled
+        run.t, run.q, run.dq = t[keep], q[keep], dq[keep]
+        run.signals = {name: value[keep] for name, value in sig.items()}
+        run.weight_norm, run.saturated = weight_norm[keep], saturated[keep]
+    finally:
+        run.wall_s = time.perf_counter() - started
+        if bar is not None:
+            bar.close()
+    run.brush_desired, run.brush_actual = brush_positions(run, nominal, scenario)
+    return run
+
+
+def _simulate_compiled(scenario, nominal, controller, plant, stability, progress) -> Run | None:
+    """`simulate` by `app.batch.run_periods`, or None if the controller or the plant has no
+    compiled form (then the Python loop runs)."""
+    from app.batch import STATUS_BOUND, STATUS_SINGULAR, run_periods
+    from controller.law_compiled import pack_gains
+    from controller.reference import sample_many
+
+    law = controller._compiled
+    if law is None or plant._compiled_model() is None:
+        return None
+    dt = 1.0 / scenario.rate_hz
+    n = round(scenario.duration_s * scenario.rate_hz)
+    started = time.perf_counter()
+    t = np.arange(n) * dt
+    q1d, dq1d, ddq1d = (np.ascontiguousarray(a) for a in sample_many(scenario.reference, t))
+    sigma_q, sigma_dq = plant.measurement_noise
+    noise_q, noise_dq = np.zeros((n, 5)), np.zeros((n, 5))
+    # The plant's generator, drawn in its order: the Python loop reads the state twice a period
+    # (the tick's read, then the one `step` returns, unused), q's noise before q̇'s each time.
+    rng = np.random.default_rng(scenario.seed)
+    if sigma_q > 0 and sigma_dq > 0:
+        z = rng.standard_normal((n, 2, 2, 5))
+        noise_q, noise_dq = sigma_q * z[:, 0, 0], sigma_dq * z[:, 0, 1]
+    elif sigma_q > 0:
+        noise_q = sigma_q * rng.standard_normal((n, 2, 5))[:, 0]
+    elif sigma_dq > 0:
+        noise_dq = sigma_dq * rng.standard_normal((n, 2, 5))[:, 0]
+    noise_q, noise_dq = np.ascontiguousarray(noise_q), np.ascontiguousarray(noise_dq)
+    q, dq = np.full((n, 6), np.nan), np.full((n, 6), np.nan)
+    signals = np.full((len(SIGNALS5), n, 5), np.nan)
+    weight_norm = np.full(n, np.nan)
+    saturated = np.zeros((n, 5), dtype=bool)
+    x = plant._x.copy()
+    state = controller.initial_state()
+    W_hat, integral = np.ascontiguousarray(state.W_hat), state.integral_x2.copy()
+    gains = pack_gains(scenario.gains)
+    kind, params = plant._friction_compiled
+    sines, step_times, step_values = plant._disturbance_compiled
+    robot = plant.robot
+    # segments: payload changes apply before the period at their time; the bar advances by 500
+    stops = sorted(
+        {n}
+        | {min(n, int(np.searchsorted(t, c.time_s))) for c in scenario.changes}
+        | (set(range(500, n, 500)) if progress else set())
+    )
+    changes = list(scenario.changes)
+    bar = _progress(n, scenario.name, scenario.controller) if progress else None
+    k, status, joint = 0, 0, 0
+    try:
+        while k < n:
+            while changes and changes[0].time_s <= t[k]:
+                change = changes.pop(0)
+                robot.set_inertial_uncertainty(
+                    payload_kg=change.payload_kg, mass_scale=change.mass_scale
+                )
+            stop = next(s for s in stops if s > k)
+            k_before = k
+            k, status, joint, x, W_hat, integral = run_periods(
+                law, gains, plant._compiled_model(), kind, params, sines, step_times,
+                step_values, robot._half_r, robot._r_over_R, plant.substeps, dt, t, q1d, dq1d,
+                ddq1d, noise_q, noise_dq, x, W_hat, integral, k, stop,
+                scenario.divergence_bound_rad, q, dq, signals, weight_norm, saturated,
+            )  # fmt: skip
+            if bar is not None:
+                bar.update(k - k_before)
+            if status != 0:
+                break
+    finally:
+        if bar is not None:
+            bar.close()
+    run = Run(
+        scenario, t, q, dq, dict(zip(SIGNALS5, signals, strict=True)), weight_norm, saturated,
+        stability,
+    )  # fmt: skip
+    if status != 0:
+        run.diverged = True
+        if status == STATUS_BOUND:
+            e = signals[SIGNALS5.index("e"), k, joint]
+            run.divergence_reason = (
+                f"tracking error of {Q1_JOINT_NAMES[joint]} reached {e:.3g} rad at "
+                f"t = {t[k]:.3f} s (bound ±{scenario.divergence_bound_rad:g} rad)"
+            )
+        elif status == STATUS_SINGULAR:
+            run.divergence_reason = f"singular mass matrix at t = {t[k]:.6f} s"
+        else:
+            run.divergence_reason = (
+                f"state became non-finite between t = {t[k]:.6f} s and {t[k] + dt:.6f} s; "
+                "kept the last finite state"
+            )
+        keep = slice(0, k + 1)  # the period that stopped the run was recorded
+        run.t, run.q, run.dq = t[keep], q[keep], dq[keep]
+        run.signals = {name: value[keep] for name, value in run.signals.items()}
+        run.weight_norm, run.saturated = weight_norm[keep], saturated[keep]
+    run.wall_s = time.perf_counter() - started
+    run.extra["engine"] = "compiled"
+    run.brush_desired, run.brush_actual = brush_positions(run, nominal, scenario)
+    return run
+
+
+def brush_positions(run: Run, nominal: DuctRobot, scenario: Scenario):
+    """(desired, actual) brush positions (n, 3) [m] in the world. Desired: the arm's reference
+    on the platform pose the reference's wheel rates integrate to (as the console computes it);
+    actual: the measured configuration. Kinematics from the URDF (`ArmGeometry`)."""
+    arm = ArmGeometry.from_robot(nominal)
+    n = len(run.t)
+    q_desired = initial_state(scenario).q.copy()
+    desired_pose = np.empty((n, 3))
+    dt = 1.0 / scenario.rate_hz
+    r, R = nominal.wheel_radius_m, nominal.wheel_separation_m
+    dq1d, q1d = run.signals["dq1d"], run.signals["q1d"]
+    for k in range(n):
+        desired_pose[k] = q_desired[:3]
+        advance_desired_pose(q_desired, ReferenceSample(q1d[k], dq1d[k], dq1d[k]), dt, r, R)
+    return (
+        arm.world_positions(desired_pose, q1d[:, 2:]),
+        arm.world_positions(run.q[:, :3], run.q[:, 3:]),
+    )
+
+
+def _progress(total: int, name: str, controller: str):
+    from tqdm import tqdm
+
+    return tqdm(
+        total=total,
+        desc=f"{name} {controller}",
+        unit="tick",
+        unit_scale=True,
+        file=sys.stderr,
+        leave=False,
+        mininterval=0.5,
+    )
+
+
+def preflight(scenario: Scenario) -> StabilityReport:
+    """The stability check alone: raises UnstableGains if the run would be refused."""
+    nominal = DuctRobot.load()
+    return require_stable(stability_of(scenario, build_controller(scenario, nominal), nominal))
+
+
+def compile_headless_ahead(scenario: Scenario, who: str, *, hint: str = "") -> float:
+    """The loop code (`warm_up_compiled`) and the headless kernel (`app.batch`) compiled or
+    loaded, saying so on a first compile (`compile_notice`). Returns the seconds it took."""
+    started = time.perf_counter()
+    with compile_notice(who, enabled=not (is_cached(LOOP) and is_cached(BATCH)), hint=hint):
+        warm_up_compiled(scenario)
+        simulate(dataclasses.replace(scenario, duration_s=2.0 / scenario.rate_hz))
+        mark_cached(BATCH)
+    return time.perf_counter() - started
