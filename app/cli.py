@@ -233,7 +233,7 @@ def main(argv: list[str] | None = None) -> int:
 
         return robot_main(args)
     if args.command == "bench":
-        from app.bench import run_bench
+        from app.bench.report import run_bench
 
         return run_bench(quick=args.quick, json_path=args.json_path, soak_s=args.soak)
     if args.command == "describe":

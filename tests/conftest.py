@@ -21,7 +21,7 @@ def chromium() -> str:
     """The Chromium the browser tests drive. Without one (or without Playwright) a test that
     asks for it skips with the reason; CI sets DUCTBOT_REQUIRE_BROWSER=1, which makes that a
     failure."""
-    from app.bench_live import browser_unavailable_reason, chromium_path
+    from app.bench.live import browser_unavailable_reason, chromium_path
 
     reason = browser_unavailable_reason()
     if reason is not None:

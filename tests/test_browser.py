@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from app.bench_live import LAUNCH_ARGS
+from app.bench.live import LAUNCH_ARGS
 from app.console import Console
 from app.scenario import load_scenario
 from robot_description.duct import DuctScene, default_layout

@@ -112,7 +112,7 @@ def test_bench_quick_writes_the_figures(bench_report):
         assert np.isfinite(figure["value"]) and figure["value"] >= 0, figure
         if figure["goal"] is not None:
             assert isinstance(figure["met"], bool)  # printed, never asserted
-    from app.bench_live import browser_unavailable_reason
+    from app.bench.live import browser_unavailable_reason
 
     reason = browser_unavailable_reason()
     if reason is None:

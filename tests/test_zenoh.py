@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.link_bench import free_port
+from app.bench.link import free_port
 from bridge.interface import LinkLostError
 from bridge.wire import (
     FLOAT64_MULTI_ARRAY,

@@ -20,6 +20,7 @@ swap from the Python engine to the compiled one costs.
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import subprocess
@@ -28,6 +29,8 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+
+from app.bench.figure import Figure, with_goal
 
 REPO = Path(__file__).resolve().parents[1]
 READY = re.compile(r"ready ([\d.]+) s after the command")
@@ -146,7 +149,7 @@ def robot_start(cold: bool) -> dict:
     """`ductbot robot --sim`: seconds from the command to its first JointState here."""
     import zenoh
 
-    from app.link_bench import free_port
+    from app.bench.link import free_port
     from bridge.wire import Wire
     from bridge.zenoh_session import make_config
 
@@ -209,3 +212,107 @@ def engine_swap(timeout_s: float = 120.0) -> dict:
         "missed_after": after.missed_periods - before.missed_periods,
         "periods_after": after.periods - before.periods,
     }
+
+
+def measure_start_up(quick: bool, browser_reason: str | None) -> list[Figure]:
+    """Time to controls (console) and to state on the wire (robot), cold and warm, and the
+    engine swap (`app.bench_start`). With Chromium the console's figure is to Start moving the
+    robot in a page; without, to the console's own ready line."""
+    from app.assembly import compile_ahead
+    from app.scenario import load_scenario
+
+    compile_ahead(load_scenario("paper"), "ductbot bench")  # "warm" is this machine's cache
+    figures = []
+    playwright = browser = None
+    if browser_reason is None:
+        from playwright.sync_api import sync_playwright
+
+        from app.bench.live import LAUNCH_ARGS, chromium_path
+
+        playwright = sync_playwright().start()
+        browser = playwright.chromium.launch(executable_path=chromium_path(), args=LAUNCH_ARGS)
+    try:
+        for cold, goal_s in ((True, 15.0), (False, 5.0)):
+            cache = "cold (empty) compile cache" if cold else "warm compile cache"
+            result = console_start(
+                cold, browser=browser, wait_swap_s=0 if quick or not cold else 300
+            )
+            if "error" in result:
+                figures.append(Figure(f"console start, {cache}: {result['error']}", math.nan, ""))
+                continue
+            figures.append(Figure(f"console start, {cache}: port open", result["port_s"], "s"))
+            ready = Figure(
+                f"console start, {cache}: ready line (loop running, panels built)",
+                result["ready_s"],
+                "s",
+            )
+            if "controls_s" in result:
+                figures.append(ready)
+                figures.append(
+                    Figure(
+                        f"console start, {cache}: the page's first status text",
+                        result["page_status_s"],
+                        "s",
+                    )
+                )
+                controls = Figure(
+                    f"time to controls, {cache} (command → Start clicked in Chromium moved the "
+                    "robot)",
+                    result["controls_s"],
+                    "s",
+                )
+                figures.append(with_goal(controls, controls.value <= goal_s, f"≤ {goal_s:g} s"))
+            else:
+                ready.name = f"time to controls, {cache} (the console's ready line; no Chromium)"
+                figures.append(with_goal(ready, ready.value <= goal_s, f"≤ {goal_s:g} s"))
+            if result.get("swap_s") is not None:
+                figures.append(
+                    Figure(
+                        f"console start, {cache}: on the compiled engine (background compile)",
+                        result["swap_s"],
+                        "s",
+                    )
+                )
+    finally:
+        if browser is not None:
+            browser.close()
+            playwright.stop()
+    for cold, goal_s in ((True, 15.0), (False, 5.0)):
+        cache = "cold (empty) compile cache" if cold else "warm compile cache"
+        result = robot_start(cold)
+        if "error" in result:
+            figures.append(Figure(f"robot --sim start, {cache}: {result['error']}", math.nan, ""))
+            continue
+        state = Figure(
+            f"robot --sim, {cache}: command → first state on the wire", result["state_s"], "s"
+        )
+        figures.append(with_goal(state, state.value <= goal_s, f"≤ {goal_s:g} s"))
+    swap = engine_swap()
+    if "error" in swap:
+        figures.append(Figure(f"engine swap: {swap['error']}", math.nan, ""))
+        return figures
+    diff = Figure(
+        "engine swap in the running console loop: largest τ change it makes (compiled vs "
+        "Python law, same state)",
+        swap["tau_engine_diff_Nm"],
+        "N·m",
+    )
+    figures += [
+        with_goal(diff, diff.value <= 1e-9, "≤ 1e-9 N·m"),
+        Figure(
+            "engine swap: torque step of that period (the trajectory's own)",
+            swap["tau_step_Nm"],
+            "N·m",
+        ),
+        Figure(
+            "engine swap: loading the cached compiled code in the loop process", swap["load_s"], "s"
+        ),
+        Figure("engine swap: the swap itself, between two periods", swap["swap_ms"], "ms"),
+        Figure(
+            "engine swap: missed periods, start to 1 s after the swap (baseline: as long after)",
+            swap["missed_to_swap"],
+            "periods",
+            swap["missed_after"],
+        ),
+    ]
+    return figures

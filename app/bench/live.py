@@ -22,6 +22,7 @@ import time
 
 import numpy as np
 
+from app.bench.figure import Figure, with_goal
 from bridge.clock import FixedRateClock
 
 LAUNCH_ARGS = [
@@ -205,3 +206,104 @@ def live_loop(
         "clients": clients,
         "idle_beside": idle,  # the idle loop at the same priority, under the same load
     }
+
+
+def measure_live(quick: bool, soak_s: float) -> list[Figure]:
+    """2, 4, 5. The console's loop with two Chromium clients, plots in the browser, memory."""
+
+    seconds = 8.0 if quick else 60.0
+    idle = idle_loop(min(seconds, 10.0))
+    live = live_loop(seconds, clients=2, soak_s=soak_s)
+    if "error" in live:
+        return [Figure(f"live loop: {live['error']}", float("nan"), "")]
+    p99_goal = max(0.3, 1.5 * idle["p99_ms"])
+    figures = [
+        Figure(
+            f"live loop p50 period error ({seconds:g} s, 2 Chromium)",
+            live["p50_ms"],
+            "ms",
+            idle["p50_ms"],
+            live["p50_ms"] / max(idle["p50_ms"], 1e-9),
+        ),
+        with_goal(
+            Figure(
+                "live loop p99 period error",
+                live["p99_ms"],
+                "ms",
+                idle["p99_ms"],
+                live["p99_ms"] / max(idle["p99_ms"], 1e-9),
+            ),
+            live["p99_ms"] <= p99_goal,
+            f"≤ {p99_goal:.2f} ms",
+        ),
+        with_goal(
+            Figure(
+                "live loop missed periods (baseline: the idle loop alone)",
+                100 * live["missed_fraction"],
+                "%",
+                100 * idle["missed_fraction"],
+            ),
+            live["missed_fraction"] <= 0.001,
+            "≤ 0.1 %",
+        ),
+        Figure(
+            "idle 1 kHz loop beside it, same priority ("
+            + live["idle_beside"]["priority"]
+            + ") and load: missed periods",
+            100 * live["idle_beside"]["missed_fraction"],
+            "%",
+        ),
+        Figure(
+            "idle loop beside it: p99 period error",
+            live["idle_beside"]["p99_ms"],
+            "ms",
+        ),
+        with_goal(
+            Figure("console GUI-side CPU share", 100 * live["gui_cpu_share"], "% of a core"),
+            live["gui_cpu_share"] <= 0.5,
+            "≤ 50 %",
+        ),
+        with_goal(
+            Figure(
+                "plot updates applied in the browser (slowest plot, 3D view on; baseline: "
+                "sent by the console)",
+                live["plot_updates_per_s"],
+                "Hz",
+                live["plot_updates_sent_per_s"],
+                live["plot_updates_per_s"] / max(live["plot_updates_sent_per_s"], 1e-9),
+            ),
+            live["plot_updates_per_s"] >= 20,
+            "≥ 20 Hz",
+        ),
+    ]
+    plots_only = live_loop(8.0 if quick else 20.0, clients=1, view_3d=False)
+    if "error" not in plots_only:
+        figures.append(
+            with_goal(
+                Figure(
+                    "plot updates applied in the browser (slowest plot, 3D view off)",
+                    plots_only["plot_updates_per_s"],
+                    "Hz",
+                    plots_only["plot_updates_sent_per_s"],
+                    plots_only["plot_updates_per_s"]
+                    / max(plots_only["plot_updates_sent_per_s"], 1e-9),
+                ),
+                plots_only["plot_updates_per_s"] >= 20,
+                "≥ 20 Hz",
+            )
+        )
+    if soak_s > 0:
+        growth = live["rss_after_mb"] - live["rss_before_mb"]
+        figures.append(
+            with_goal(
+                Figure(
+                    f"console RSS growth over a {soak_s:g} s soak",
+                    growth,
+                    "MB",
+                    live["rss_before_mb"],
+                ),
+                growth <= 10 * soak_s / 600,
+                f"≤ {10 * soak_s / 600:.1f} MB",
+            )
+        )
+    return figures

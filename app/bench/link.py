@@ -1,7 +1,7 @@
 """Link figures: ductbot's state → command round trip over Zenoh against a bare zenoh-python echo
 between two processes with the same configuration, measured in the same run.
 
-    python -m app.link_bench [--seconds 4] [--rounds 3]
+    python -m app.bench.link [--seconds 4] [--rounds 3]
 
 Bare echo: process B answers every ping on `bench/ping` with the same bytes on `bench/pong`;
 process A pings at 1 kHz and times each answer. ductbot: `ductbot robot --sim` in its own process
@@ -23,6 +23,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from app.bench.figure import Figure, with_goal
+from robot_description import Q1_JOINT_NAMES
 
 
 def free_port() -> int:
@@ -216,6 +219,67 @@ def compare(seconds: float = 4.0, rounds: int = 3) -> dict:
         key: result["ductbot"][key] / result["bare_echo"][key] for key in ("median_ms", "p99_ms")
     }
     return result
+
+
+def measure_link(quick: bool) -> list[Figure]:
+    """3. State → command round trip over Zenoh with `ductbot robot --sim`, against a bare
+    zenoh-python echo between two processes with the same configuration (alternating rounds)."""
+
+    result = compare(seconds=2.0 if quick else 5.0, rounds=2 if quick else 3)
+    ours, echo = result["ductbot"], result["bare_echo"]
+    return [
+        with_goal(
+            Figure(
+                "link round trip, median",
+                ours["median_ms"],
+                "ms",
+                echo["median_ms"],
+                result["ratio"]["median_ms"],
+            ),
+            result["ratio"]["median_ms"] <= 1.5,
+            "≤ 1.5× bare echo",
+        ),
+        with_goal(
+            Figure(
+                "link round trip, p99",
+                ours["p99_ms"],
+                "ms",
+                echo["p99_ms"],
+                result["ratio"]["p99_ms"],
+            ),
+            result["ratio"]["p99_ms"] <= 1.5,
+            "≤ 1.5× bare echo",
+        ),
+        *closed_loop_figures(quick),
+    ]
+
+
+def closed_loop_figures(quick: bool) -> list[Figure]:
+    """The paper scenario closed over Zenoh in real time against in-process (issue #6's goal
+    ≤ 1.2×), at the simulated robot's default answer wait and at 0.9 of a period."""
+
+    figures = []
+    for answer_wait in (0.6,) if quick else (0.6, 0.9):
+        result = closed_loop_over_wire(6.0 if quick else 20.0, answer_wait)
+        j = int(np.argmax(result["ratio"]))  # the joint the link hurts most
+        worst = result["ratio"][j]
+        figures.append(
+            with_goal(
+                Figure(
+                    f"paper scenario over Zenoh in real time, answer wait {answer_wait:g} "
+                    f"period: RMS error of {Q1_JOINT_NAMES[j]} (baseline: in-process; robot: "
+                    f"{result['robot'].get('zero_torque_periods', '?')} zero-torque periods of "
+                    f"{result['robot'].get('states_published', '?')})",
+                    result["rms_remote"][j],
+                    "rad",
+                    result["rms_local"][j],
+                    worst,
+                ),
+                worst <= 1.2 and not result["diverged"],
+                "≤ 1.2× in-process",
+            )
+        )
+    return figures
 
 
 def main(argv=None) -> int:

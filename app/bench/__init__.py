@@ -1,0 +1,15 @@
+"""`ductbot bench`: performance figures, each measured against a bare baseline in the same run.
+
+Timing on a shared machine is noisy, so every timed figure is the median of several repeats and is
+reported with a baseline measured in the same process a moment earlier; compare the ratios.
+Goals are printed, never asserted.
+
+- `figure`: a figure, its goal, the table;
+- `model`: the dynamics and the plant period against bare Pinocchio, RK4 sub-step accuracy;
+- `headless`: the paper scenario's real-time factor, a closed-loop step;
+- `link`: the Zenoh round trip against a bare echo, the closed loop over the wire
+  (`python -m app.bench.link` runs it alone);
+- `start`: time to controls and to state on the wire, cold and warm; the engine swap;
+- `live`: the console's loop with Chromium clients, plots applied in the browser, CPU, memory;
+- `report`: `run_bench`, which runs them all and prints / writes the table.
+"""

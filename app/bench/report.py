@@ -1,0 +1,64 @@
+"""`run_bench`: every figure of `ductbot bench`, one table, and the JSON report."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import platform
+import time
+from dataclasses import asdict
+
+import pinocchio as pin
+
+from app.bench.figure import format_table
+from app.bench.headless import measure_headless
+from app.bench.link import measure_link
+from app.bench.live import browser_unavailable_reason, measure_live
+from app.bench.model import measure_model
+from app.bench.start import measure_start_up
+
+
+def machine() -> dict[str, object]:
+    return {
+        "node": platform.node(),
+        "machine": platform.machine(),
+        "python": platform.python_version(),
+        "cpus": os.cpu_count(),
+        "pinocchio": pin.__version__,
+    }
+
+
+def run_bench(*, quick: bool, json_path: str | None, soak_s: float = 0.0) -> int:
+    started = time.perf_counter()
+    browser_reason = browser_unavailable_reason()
+    skipped = []
+    figures = measure_model(quick)
+    figures += measure_headless(quick)
+    figures += measure_link(quick)
+    figures += measure_start_up(quick, browser_reason)
+    if browser_reason is None:
+        figures += measure_live(quick, soak_s)
+    else:
+        skipped.append(
+            {
+                "figures": "live loop with Chromium clients, plots in the browser, GUI CPU "
+                "share, RSS soak; time to controls by a click in Chromium",
+                "reason": browser_reason,
+            }
+        )
+    print(format_table(figures))
+    for skip in skipped:
+        print(f"\nskipped: {skip['figures']} — {skip['reason']}")
+    print(f"\n({'quick' if quick else 'full'} bench, {time.perf_counter() - started:.1f} s)")
+    if json_path:
+        report = {
+            "figures": [asdict(f) for f in figures],
+            "skipped": skipped,
+            "machine": machine(),
+            "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        }
+        with open(json_path, "w") as handle:
+            json.dump(report, handle, indent=2)
+        print(f"wrote {json_path}")
+    return 0
