@@ -212,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
 
         return headless_main(args)
     if args.command == "serve":
-        from app.console import serve
+        from app.console.server import serve
 
         link = None
         if args.robot == "zenoh":

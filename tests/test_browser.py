@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from app.bench.live import LAUNCH_ARGS
-from app.console import Console
+from app.console.console import Console
 from app.scenario import load_scenario
 from robot_description.duct import DuctScene, default_layout
 

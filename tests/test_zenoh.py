@@ -390,7 +390,7 @@ def test_the_console_loop_drives_the_robot_over_zenoh_and_re_arms_after_a_lost_l
 def test_robot_controller_and_console_declare_liveliness_tokens(robot_process):
     import viser
 
-    from app.console import Console
+    from app.console.console import Console
     from app.runner import LinkSpec
     from app.scenario import load_scenario
     from robot_description.duct import DuctScene, default_layout

@@ -135,7 +135,7 @@ def live_loop(
     import viser
     from playwright.sync_api import sync_playwright
 
-    from app.console import Console
+    from app.console.console import Console
     from app.scenario import load_scenario
     from robot_description.duct import DuctScene, default_layout
 

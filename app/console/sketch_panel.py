@@ -1,15 +1,10 @@
-"""The console's Sketch and Teleop panels.
-
-Sketch: in Sketch mode a click on the duct floor adds a platform waypoint, a click on a wall or
-the ceiling a brush target (the scene's click ray intersected with the duct mesh by trimesh,
-`DuctScene.raycast`). Markers can be dragged along their own surface, undone, cleared; the
-planned platform and brush paths are previewed after every change; a "wall pass" fills a wall
-patch given by two clicked corners. Run path plans from the robot's state at that moment and
-hands the plan to the loop, which blends into it. Paths save to and load from JSON files.
-
-Teleop: hold-to-move buttons (viser `on_hold`, 20 Hz) for the platform and the brush; the loop
-stops the reference 200 ms after the last hold event (its deadman), and this panel sends an
-explicit stop 100 ms after the last event and when a browser disconnects.
+"""The console's Sketch path folder: in Sketch mode a click on the duct floor adds a platform
+waypoint, a click on a wall or the ceiling a brush target (the scene's click ray intersected with
+the duct mesh by trimesh, `DuctScene.raycast`). Markers can be dragged along their own surface,
+undone, cleared; the planned platform and brush paths are previewed after every change; a "wall
+pass" fills a wall patch given by two clicked corners. Run path plans from the robot's state at
+that moment and hands the plan to the loop, which blends into it. Paths save to and load from
+JSON files.
 
 Callbacks run in viser's thread pool: the sketch's lists are guarded by one lock.
 """
@@ -17,14 +12,12 @@ Callbacks run in viser's thread pool: the sketch's lists are guarded by one lock
 from __future__ import annotations
 
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
 import viser
 
 from app.paths import PathFileError, load_path_file, save_path_file
-from controller.exceptions import ControllerError
 from controller.planning import (
     ArmGeometry,
     PlanningError,
@@ -39,7 +32,6 @@ WAYPOINT_COLOUR = (30, 110, 220)
 TARGET_COLOUR = (240, 130, 20)
 REFUSED_COLOUR = (220, 20, 20)
 BRUSH_STANDOFF_M = 0.025  # brush frame this far off the clicked surface (half the brush)
-RELEASE_S = 0.1  # no hold event for this long: the button was released
 
 
 class SketchPanel:
@@ -298,77 +290,3 @@ class SketchPanel:
             self._order = ["waypoint"] * len(self.waypoints) + ["target"] * len(self.targets)
         self.speed.value = sketch.settings.platform_speed_mps
         self._refresh()
-
-
-JOG_PLATFORM = {  # (forward, turn) as shares of the speed sliders
-    "Forward": (1.0, 0.0),
-    "Back": (-1.0, 0.0),
-    "Turn left": (0.0, 1.0),
-    "Turn right": (0.0, -1.0),
-}
-JOG_BRUSH = {  # in the platform frame; in/out along the arm's horizontal direction
-    "Brush up": (0.0, 0.0, 1.0),
-    "Brush down": (0.0, 0.0, -1.0),
-    "Brush left": (0.0, 1.0, 0.0),
-    "Brush right": (0.0, -1.0, 0.0),
-    "Brush out": "out",
-    "Brush in": "in",
-}
-
-
-class TeleopPanel:
-    """Hold-to-move buttons for the platform and the brush (see the module docstring)."""
-
-    def __init__(self, server: viser.ViserServer, console) -> None:
-        self.console, self.runner = console, console.runner
-        self.last_hold = 0.0
-        self.holding = False
-        self.holds = 0
-        gui = server.gui
-        with gui.add_folder("Teleop", expand_by_default=False):
-            self.speed = gui.add_slider(
-                "Drive speed (m/s)", min=0.02, max=0.5, step=0.01, initial_value=0.1
-            )
-            self.turn = gui.add_slider(
-                "Turn rate (rad/s)", min=0.1, max=2.0, step=0.05, initial_value=0.5
-            )
-            self.brush_speed = gui.add_slider(
-                "Brush speed (m/s)", min=0.01, max=0.2, step=0.01, initial_value=0.05
-            )
-            self.buttons = {}
-            for name in (*JOG_PLATFORM, *JOG_BRUSH):
-                button = gui.add_button(name, hint="hold to move; release to stop")
-                button.on_hold(callback_hz=20.0)(lambda _, n=name: self._held(n))
-                self.buttons[name] = button
-        server.on_client_disconnect(lambda _: self.stop())
-
-    def _held(self, name: str) -> None:
-        if self.console.reference.value != "teleop":
-            self.console.select_reference("teleop")
-        forward = turn = 0.0
-        brush = np.zeros(3)
-        if name in JOG_PLATFORM:
-            f, t = JOG_PLATFORM[name]
-            forward, turn = f * self.speed.value, t * self.turn.value
-        else:
-            direction = JOG_BRUSH[name]
-            if isinstance(direction, str):
-                yaw = float(self.runner.snapshot().state.q1[2])
-                sign = 1.0 if direction == "out" else -1.0
-                direction = (sign * np.cos(yaw), sign * np.sin(yaw), 0.0)
-            brush = np.asarray(direction) * self.brush_speed.value
-        try:
-            self.runner.jog(forward, turn, brush)
-        except (ValueError, ControllerError):
-            return
-        self.last_hold, self.holding = time.monotonic(), True
-        self.holds += 1
-
-    def watchdog(self) -> None:
-        """Called by the console's display loop: a release is no hold event for RELEASE_S."""
-        if self.holding and time.monotonic() - self.last_hold > RELEASE_S:
-            self.stop()
-
-    def stop(self) -> None:
-        self.holding = False
-        self.runner.jog_stop()

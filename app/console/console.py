@@ -1,0 +1,181 @@
+"""The operator console on a running `viser.ViserServer`: the scene and the panels, driving a
+loop runner (`app.runner`), and the display thread that keeps them current.
+
+Threads: viser runs GUI callbacks in its thread pool; they only call the runner's thread-safe
+commands (which swap an immutable object or set a flag) and set handle values. One display
+thread refreshes the scene at 30 Hz, the plots at 25 Hz and the status at 4 Hz. The control loop
+itself runs in its own process by default (`--loop thread` keeps it in this one).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import viser
+
+from app.console.controller_panel import ControllerPanel
+from app.console.gains_panel import GainsPanel
+from app.console.plots import PlotsPanel
+from app.console.run_panel import RunPanel
+from app.console.scene import SceneView
+from app.console.sketch_panel import SketchPanel
+from app.console.status import StatusPanel
+from app.console.teleop_panel import TeleopPanel
+from app.runner import make_runner
+from app.scenario import Scenario
+from robot_description import DuctRobot
+from robot_description.duct import DuctScene
+
+SCENE_HZ, PLOT_HZ, STATUS_HZ, TRAIL_HZ = 30.0, 25.0, 4.0, 5.0
+
+
+class Console:
+    """The console: status, scene, and the Run, Controller, Sketch path, Teleop, Gains and
+    Plots folders, in that order on the page."""
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        scenario: Scenario,
+        duct: DuctScene,
+        *,
+        loop_mode: str = "process",
+        record_dir: Path = Path("runs/recordings"),
+        link=None,
+        engine: str = "auto",
+    ):
+        """Builds the console in the order a page sees it: a status line at once (what the
+        console is doing, never an empty page), the loop's process started, the scene built
+        while it starts, then — once the loop runs — the panels. engine: `LoopCore`'s."""
+        self.server, self.scenario, self.duct = server, scenario, duct
+        started = time.monotonic()
+        self.status = StatusPanel(server)
+        self.robot = DuctRobot.load()
+        self.link = link  # app.runner.LinkSpec: the robot over Zenoh; None: simulated here
+        self.runner = make_runner(scenario, loop_mode, link=link, engine=engine, wait=False)
+        self._zenoh = self._console_token = None
+        if link is not None:  # the console's own liveliness token (the loop declares its own)
+            self._zenoh = link.session(listen=False)
+            self._console_token = self._zenoh.liveliness().declare_token(
+                link.wire().liveliness("console")
+            )
+        self._stop = threading.Event()
+        self.scene = SceneView(server, duct, self.robot)
+        self.runner.wait_started(progress=lambda _elapsed_s: self.status.starting(started))
+        self._build_panels(record_dir)
+        self.ready_s = time.monotonic() - started  # from the constructor to live controls
+        self._display = threading.Thread(
+            target=self._display_loop, name="ductbot-display", daemon=True
+        )
+        self._display.start()
+
+    def _build_panels(self, record_dir: Path) -> None:
+        gui = self.server.gui
+        # The panel docked beside the 3D view rather than floating over it: the view keeps the
+        # whole scene visible, and its canvas is smaller, which in software WebGL doubled the
+        # plot updates the page applies (1.7 → 3.4 per second measured with the 3D view on).
+        main_panel = getattr(gui, "main_panel", None)  # viser ≥ 1.1
+        if main_panel is not None:
+            gui.configure_theme(control_width="large")
+            main_panel.dock_right()
+        else:
+            gui.configure_theme(control_layout="fixed", control_width="large")
+        self.run_panel = RunPanel(
+            self.server, self.runner, on_reset=self.reset, link=self.link is not None
+        )
+        self.controls = ControllerPanel(
+            self.server,
+            self.runner,
+            self.scenario,
+            record_dir=record_dir,
+            say=self.say,
+            on_reference=self._reference_chosen,
+            on_view_3d=self.scene.set_visible,
+        )
+        self.gains = None  # `say` before the Gains folder exists writes nothing
+        self.sketch = SketchPanel(self.server, self)
+        self.teleop = TeleopPanel(self.server, self)
+        self.gains = GainsPanel(self.server, self.runner, self.scenario.gains)
+        self.plots = PlotsPanel(self.server)
+
+    # ------------------------------------------------------------------- what panels share
+    @property
+    def reference(self):
+        """The Reference dropdown (Controller folder)."""
+        return self.controls.reference
+
+    @property
+    def view_3d(self):
+        return self.controls.view_3d
+
+    @property
+    def sliders(self):
+        return self.gains.sliders
+
+    @property
+    def plot_updates_sent(self) -> int:
+        return self.plots.updates_sent
+
+    def say(self, text: str) -> None:
+        """The console's message line (in the Gains folder)."""
+        if self.gains is not None:
+            self.gains.say(text)
+
+    def show_reference(self, kind: str) -> None:
+        self.controls.show_reference(kind)
+
+    def select_reference(self, kind: str) -> None:
+        self.controls.select_reference(kind)
+
+    def reset(self) -> None:
+        """The Reset button: the robot back to the scenario's start on the paper reference,
+        paused, e-stop cleared, weights zeroed, trails cleared."""
+        self.runner.reset()
+        self.show_reference("paper")
+        self.scene.clear_trails()
+
+    def _reference_chosen(self, kind: str, current: str) -> None:
+        if kind == "paper":
+            self.reset()
+            self.say("paper trajectory: the robot was reset to its start")
+        elif kind == "teleop":
+            self.runner.teleop()
+            self.say("teleop: hold a button in the Teleop folder")
+        elif not self.sketch.run_path():
+            self.show_reference(current)
+            self.say("path: sketch one first (Sketch path folder)")
+
+    # ----------------------------------------------------------------------------- display
+    def _display_loop(self) -> None:
+        next_scene = next_plot = next_status = next_trail = 0.0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            try:
+                snapshot = self.runner.snapshot()
+                self.teleop.watchdog()
+                view_3d = self.view_3d.value
+                if view_3d and now >= next_scene:
+                    self.scene.update(snapshot, follow=self.controls.follow.value)
+                    next_scene = max(next_scene + 1.0 / SCENE_HZ, now)
+                if view_3d and now >= next_trail:
+                    self.scene.update_trails(snapshot)
+                    next_trail = max(next_trail + 1.0 / TRAIL_HZ, now)
+                if now >= next_plot:
+                    self.plots.update(self.runner.history())
+                    next_plot = max(next_plot + 1.0 / PLOT_HZ, now)
+                if now >= next_status:
+                    self.status.update(snapshot, self.runner.timing())
+                    next_status = max(next_status + 1.0 / STATUS_HZ, now)
+            except Exception as error:  # the display must never die silently
+                self.status.show(f"⚠ display error: {type(error).__name__}: {error}")
+            time.sleep(0.005)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._display.join(timeout=2.0)
+        self.runner.close()
+        if self._zenoh is not None:
+            self._console_token.undeclare()
+            self._zenoh.close()

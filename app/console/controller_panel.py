@@ -1,0 +1,107 @@
+"""The console's Controller folder: which controller and reference, d(t), payload, the
+network's weights, recording, the camera following the robot, the 3D view."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import viser
+
+from controller.exceptions import ControllerError
+
+
+class ControllerPanel:
+    """The Controller folder. on_reference(kind, current): the console acts on a choice of
+    reference ("paper", "path", "teleop"); on_view_3d(visible): shows or hides the scene; say:
+    the console's message line."""
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        runner,
+        scenario,
+        *,
+        record_dir: Path,
+        say,
+        on_reference,
+        on_view_3d,
+    ):
+        self.runner, self.record_dir, self.say = runner, record_dir, say
+        self._on_reference = on_reference
+        gui = server.gui
+        with gui.add_folder("Controller"):
+            self.controller = gui.add_dropdown(
+                "Controller", ("arc", "baseline"), initial_value=scenario.controller
+            )
+            self.reference = gui.add_dropdown(
+                "Reference",
+                ("paper", "path", "teleop"),
+                initial_value="paper",
+                hint="paper: the paper's trajectory from its start (resets); path: the sketched "
+                "path (Sketch path folder); teleop: hold-to-move (Teleop folder)",
+            )
+            self.disturbance = gui.add_checkbox(
+                "Disturbance d(t)", scenario.disturbance_kind != "none"
+            )
+            self.payload = gui.add_slider(
+                "Payload at brush (kg)",
+                min=0.0,
+                max=2.0,
+                step=0.05,
+                initial_value=float(scenario.payload_kg),
+            )
+            self.reset_weights = gui.add_button("Reset network weights")
+            self.record = gui.add_checkbox("Record (MCAP)", False)
+            self.follow = gui.add_checkbox("Follow robot", False)
+            self.view_3d = gui.add_checkbox(
+                "3D view",
+                True,
+                hint="Off: the duct, robot and trails are hidden and not updated, for plots at "
+                "full rate in a browser without a GPU (software WebGL renders this scene at a "
+                "few frames per second, and the browser applies plot updates with frames).",
+            )
+        self._showing_reference = False
+        self.controller.on_update(lambda _: self._set_controller())
+        self.reference.on_update(lambda _: self._reference_selected())
+        self.disturbance.on_update(lambda _: runner.set_disturbance(self.disturbance.value))
+        self.payload.on_update(lambda _: runner.set_payload(self.payload.value))
+        self.reset_weights.on_click(lambda _: runner.reset_weights())
+        self.record.on_update(lambda _: self._set_recording())
+        self.view_3d.on_update(lambda _: on_view_3d(bool(self.view_3d.value)))
+
+    def show_reference(self, kind: str) -> None:
+        """Show `kind` in the Reference dropdown without acting on it."""
+        self._showing_reference = True
+        try:
+            self.reference.value = kind
+        finally:
+            self._showing_reference = False
+
+    def select_reference(self, kind: str) -> None:
+        self.reference.value = kind  # on_update acts on it
+        self._reference_selected()
+
+    def _reference_selected(self) -> None:
+        if self._showing_reference:
+            return
+        kind, current = self.reference.value, self.runner.snapshot().reference_kind
+        if kind != current:
+            self._on_reference(kind, current)
+
+    def _set_controller(self) -> None:
+        try:
+            self.runner.set_controller(self.controller.value)
+            self.say("")
+        except ControllerError as error:
+            self.say(f"**Controller not changed:** {error}")
+
+    def _set_recording(self) -> None:
+        if self.record.value:
+            self.record_dir.mkdir(parents=True, exist_ok=True)
+            path = self.record_dir / time.strftime("console-%Y%m%d-%H%M%S.mcap")
+            self.runner.set_recording(path)
+            self.say(f"recording to `{path}`")
+        else:
+            self.runner.set_recording(None)
+            self.say("recording stopped")

@@ -1,0 +1,110 @@
+"""The console's Plots folder: tracking error and torque per joint, the platform's x and y
+against the desired ones, the brush tip error and ‖Ŵ‖ — from the loop's 100 Hz history, at most
+PLOT_POINTS per series (every plot update re-sends whole series: browser-testing.md)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import viser
+import viser.uplot
+
+from app.console.gains_panel import SHORT_NAMES
+
+JOINT_COLOURS = ("#d62728", "#1f77b4", "#2ca02c", "#ff7f0e", "#9467bd")
+X_RANGE_HZ, X_LOOKAHEAD_S = 2.0, 0.6  # explicit x ranges re-sent at 2 Hz, 0.6 s ahead
+PLOT_POINTS = 300  # per series
+
+
+class PlotsPanel:
+    """The Plots folder: a window slider and five uPlot charts."""
+
+    def __init__(self, server: viser.ViserServer):
+        self.server = server
+        self.updates_sent = 0  # plot updates sent since start (the bench's baseline)
+        self._next_x_range = 0.0  # when the x ranges are re-sent
+        gui = server.gui
+        with gui.add_folder("Plots"):
+            self.window_s = gui.add_slider(
+                "Window (s)", min=2.0, max=10.0, step=1.0, initial_value=10.0
+            )
+            self.plots = self._build(gui)
+
+    def _build(self, gui) -> dict:
+        empty = np.zeros(1)
+        plots = {}
+        scales = {"x": {"time": False, "auto": False, "range": (0.0, 1.0)}, "y": {"auto": True}}
+        for key, title in (("e", "tracking error e (rad)"), ("tau", "torque τ (N·m)")):
+            series = (
+                viser.uplot.Series(label="t (s)"),
+                *(
+                    viser.uplot.Series(label=SHORT_NAMES[j], stroke=JOINT_COLOURS[j], width=1.5)
+                    for j in range(5)
+                ),
+            )
+            plots[key] = gui.add_uplot(
+                (empty, *(empty for _ in range(5))), series, title=title, scales=scales, aspect=1.6
+            )
+        plots["xy"] = gui.add_uplot(
+            (empty, empty, empty, empty, empty),
+            (
+                viser.uplot.Series(label="t (s)"),
+                viser.uplot.Series(label="x", stroke="#1f77b4", width=1.5),
+                viser.uplot.Series(label="x desired", stroke="#1f77b4", width=1, dash=(4, 4)),
+                viser.uplot.Series(label="y", stroke="#d62728", width=1.5),
+                viser.uplot.Series(label="y desired", stroke="#d62728", width=1, dash=(4, 4)),
+            ),
+            title="platform position (m): actual and desired",
+            scales=scales,
+            aspect=1.6,
+        )
+        for key, label, colour, title in (
+            ("brush", "‖p − p_d‖ (mm)", "#e6781e", "brush tip error (mm)"),
+            ("w", "‖Ŵ‖", "#9467bd", "network weight norm ‖Ŵ‖"),
+        ):
+            plots[key] = gui.add_uplot(
+                (empty, empty),
+                (
+                    viser.uplot.Series(label="t (s)"),
+                    viser.uplot.Series(label=label, stroke=colour, width=1.5),
+                ),
+                title=title,
+                scales=scales,
+                aspect=2.0,
+            )
+        return plots
+
+    def update(self, history: dict) -> None:
+        """Send the window's history to every plot (and, at X_RANGE_HZ, their x ranges)."""
+        h = history
+        if len(h["t"]) < 2:
+            return
+        keep = np.flatnonzero(h["t"] >= h["t"][-1] - self.window_s.value)
+        keep = keep[:: max(1, len(keep) // PLOT_POINTS)]
+        t = h["t"][keep]
+        self.updates_sent += 1
+        now = time.monotonic()
+        rescale = now >= self._next_x_range  # explicit x ranges at X_RANGE_HZ (see below)
+        with self.server.atomic():
+            for key in ("e", "tau"):
+                plot = self.plots[key]
+                plot.data = (t, *(h[key][keep, j] for j in range(5)))
+            xy, xyd = h["xy"][keep], h["xy_desired"][keep]
+            self.plots["xy"].data = (t, xy[:, 0], xyd[:, 0], xy[:, 1], xyd[:, 1])
+            self.plots["w"].data = (t, h["weight_norm"][keep])
+            self.plots["brush"].data = (t, 1e3 * h["brush_error"][keep])
+            if rescale:
+                # Blank-plot guard: viser can leave a chart whose scale was automatic with a
+                # broken x scale when it streams during a page load. Every chart carries an
+                # explicit x range instead, re-sent at X_RANGE_HZ (each one rebuilds the chart
+                # in the client: too costly at the plots' 25 Hz) and reaching X_LOOKAHEAD_S
+                # past the newest sample, so the data stays inside it until the next one.
+                x = {
+                    "time": False,
+                    "auto": False,
+                    "range": (float(t[0]), float(t[-1]) + X_LOOKAHEAD_S),
+                }
+                for plot in self.plots.values():
+                    plot.scales = {"x": x, "y": {"auto": True}}
+                self._next_x_range = now + 1.0 / X_RANGE_HZ

@@ -1,0 +1,104 @@
+"""`ductbot serve`: the viser server first (the page says what the console is doing from the
+moment the port opens), then the console on it; Ctrl-C or SIGTERM at any point ends it cleanly."""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+
+import viser
+
+from app.console.console import Console
+from app.console.status import engine_line
+from app.scenario import ScenarioError, load_scenario
+from robot_description.duct import DuctLayoutError, DuctScene, default_layout, load_layout
+
+
+class _HandshakeFailures(logging.Filter):
+    """websockets logs a connection to the console's port that does not speak HTTP (a port
+    probe, a load balancer's health check) as "opening handshake failed" with three chained
+    tracebacks. This turns it into one line, and at most one a minute (with the count)."""
+
+    def __init__(self):
+        super().__init__()
+        self._next_s, self._quiet = 0.0, 0
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.getMessage() != "opening handshake failed":
+            return True
+        now = time.monotonic()
+        if now < self._next_s:
+            self._quiet += 1
+            return False
+        reason = record.exc_info[1] if record.exc_info else None
+        record.msg = "ductbot console: a connection that was not a browser was refused" + (
+            f" ({reason})" if reason else ""
+        )
+        if self._quiet:
+            record.msg += f"; {self._quiet} more since the last such line"
+        record.args, record.exc_info, record.exc_text = (), None, None
+        record.levelno, record.levelname = logging.WARNING, "WARNING"
+        self._next_s, self._quiet = now + 60.0, 0
+        return True
+
+
+def quiet_handshake_failures() -> None:
+    """Install `_HandshakeFailures` on websockets' server logger (once)."""
+    logger = logging.getLogger("websockets.server")
+    if not any(isinstance(f, _HandshakeFailures) for f in logger.filters):
+        logger.addFilter(_HandshakeFailures())
+
+
+def serve(
+    *,
+    host: str,
+    port: int,
+    layout_path: str | None,
+    scenario_name: str = "paper",
+    loop_mode: str = "process",
+    link=None,
+    command_started_s: float | None = None,
+) -> int:
+    """`ductbot serve`. command_started_s: time.monotonic() when the command started, for the
+    "ready in … s" line (default: now)."""
+    started_s = time.monotonic() if command_started_s is None else command_started_s
+    try:
+        layout = load_layout(layout_path) if layout_path else default_layout()
+        scenario = load_scenario(scenario_name)
+    except (DuctLayoutError, ScenarioError, OSError) as error:
+        print(f"ductbot serve: {error}")
+        return 2
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM cleans up like Ctrl-C
+    quiet_handshake_failures()
+    server = console = None
+    try:  # Ctrl-C or SIGTERM at any point, start-up included, ends it cleanly
+        server = viser.ViserServer(host=host, port=port, label="ductbot", verbose=False)
+        url = f"http://{host}:{server.get_port()}"
+        print(f"ductbot console: {url}  starting… (Ctrl-C to stop)", flush=True)
+        try:
+            console = Console(
+                server, scenario, DuctScene.build(layout), loop_mode=loop_mode, link=link
+            )
+        except RuntimeError as error:  # the loop process did not start
+            print(f"ductbot serve: {error}", file=sys.stderr)
+            return 1
+        snapshot = console.runner.snapshot()
+        print(
+            f"ductbot console: {url}  ready {time.monotonic() - started_s:.1f} s after the "
+            "command "
+            f"({engine_line(snapshot).replace('**', '')})",
+            flush=True,
+        )
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if console is not None:
+            console.close()
+        if server is not None:
+            server.stop()
+    return 0
