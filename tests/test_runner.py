@@ -7,7 +7,8 @@ import time
 import numpy as np
 import pytest
 
-from app.runner import LoopCore, ProcessRunner, ThreadRunner
+from app.loop_core import LoopCore
+from app.runner import ProcessRunner, ThreadRunner
 from app.scenario import load_scenario
 from controller.exceptions import UnstableGains
 
@@ -116,7 +117,7 @@ def test_core_started_on_python_swaps_to_compiled_mid_run_without_a_step_in_tau(
     swapping = LoopCore(scenario, engine="background")
     compiled = LoopCore(scenario, engine="compiled")
     assert swapping.snapshot().engine == "python" and "compiling" in swapping.engine_status()
-    assert compiled.snapshot().engine == "compiled" and compiled.engine_swap is None
+    assert compiled.snapshot().engine == "compiled" and compiled.snapshot().engine_swap is None
     for core in (swapping, compiled):
         core.command("start")
     deadline = time.monotonic() + 120.0  # a warm cache: a few seconds
