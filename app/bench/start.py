@@ -78,6 +78,14 @@ class _Lines:
                 self._changed.wait(remaining)
 
 
+def _start(env: dict, t0: float, *args: str) -> tuple[subprocess.Popen, _Lines]:
+    """`ductbot ARGS…` as a process of its own, its output read line by line from t0."""
+    process = subprocess.Popen(
+        _cli(*args), cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+    return process, _Lines(process, t0)
+
+
 def _stop(process: subprocess.Popen) -> None:
     process.terminate()
     try:
@@ -95,15 +103,7 @@ def console_start(cold: bool, *, browser=None, wait_swap_s: float = 0.0) -> dict
         env = _env(cold, cache_root)
         page = browser.new_page(viewport={"width": 1000, "height": 720}) if browser else None
         t0 = time.monotonic()
-        process = subprocess.Popen(
-            _cli("serve", "--port", "0"),
-            cwd=REPO,
-            env=env,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-        )
-        lines = _Lines(process, t0)
+        process, lines = _start(env, t0, "serve", "--port", "0")
         result: dict = {"cold": cold}
         try:
             opened = lines.wait_for(URL, 120.0)
@@ -162,16 +162,8 @@ def robot_start(cold: bool) -> dict:
     ):
         session.declare_subscriber(wire.joint_states(), lambda _sample: first.set())
         env = _env(cold, cache_root)
-        t0 = time.monotonic()
-        process = subprocess.Popen(  # it connects to us: no wait for a connect retry here
-            _cli("robot", "--sim", "--connect", endpoint),
-            cwd=REPO,
-            env=env,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-        )
-        lines = _Lines(process, t0)
+        t0 = time.monotonic()  # it connects to us: no wait for a connect retry of ours
+        process, lines = _start(env, t0, "robot", "--sim", "--connect", endpoint)
         try:
             got = first.wait(120.0)
             state_s = time.monotonic() - t0
