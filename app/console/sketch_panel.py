@@ -46,7 +46,7 @@ class SketchPanel:
         self.targets: list[np.ndarray] = []  # (3,) each
         self._order: list[str] = []  # "waypoint" / "target", for undo
         self._corners: list[tuple] = []  # wall pass: (point, surface)
-        self._handles: list = []
+        self.drawing = SketchDrawing(server.scene, self._dragged)
         self.clicks = 0  # scene clicks handled (tests wait on it)
         self.last_plan = None
         self.last_error: PlanningError | None = None
@@ -198,51 +198,22 @@ class SketchPanel:
 
     def _refresh(self) -> None:
         plan = self.plan()
-        self._draw_markers()
-        scene = self.server.scene
+        waypoints, targets = self._draw_markers()
+        self.drawing.paths(plan)
         if plan is None:
-            for name in ("/sketch/platform_path", "/sketch/brush_path"):
-                scene.add_line_segments(name, np.zeros((0, 2, 3), np.float32), (0, 0, 0))
-            if self.last_error is not None:
-                self._say(f"**refused:** {self.last_error} — nothing committed")
-            else:
-                self._say("")
+            refused = self.last_error
+            self._say(f"**refused:** {refused} — nothing committed" if refused else "")
             return
-        xy = plan.pose_dense[:, :2]
-        platform = np.column_stack([xy, np.full(len(xy), 0.004)])
-        for name, points, colour in (
-            ("/sketch/platform_path", platform, WAYPOINT_COLOUR),
-            ("/sketch/brush_path", plan.brush_world_dense, TARGET_COLOUR),
-        ):
-            segments = np.stack([points[:-1], points[1:]], axis=1).astype(np.float32)
-            scene.add_line_segments(name, segments, colour, thickness=0.003)
         self._say(
-            f"plan: {len(self.waypoints)} waypoints, {len(self.targets)} brush targets, "
+            f"plan: {len(waypoints)} waypoints, {len(targets)} brush targets, "
             f"{plan.platform_length_m:.2f} m in {plan.duration_s:.1f} s"
         )
 
-    def _draw_markers(self) -> None:
-        scene = self.server.scene
-        for handle in self._handles:
-            handle.remove()
-        self._handles = []
-        refused = self.last_error
+    def _draw_markers(self) -> tuple[list, list]:
         with self._lock:
-            items = [("waypoint", i, np.array([*p, 0.01])) for i, p in enumerate(self.waypoints)]
-            items += [("target", i, p) for i, p in enumerate(self.targets)]
-        for kind, index, point in items:
-            field = "platform_waypoints" if kind == "waypoint" else "brush_targets"
-            bad = refused is not None and refused.field.startswith(f"{field}[{index}]")
-            colour = (
-                REFUSED_COLOUR
-                if bad
-                else (WAYPOINT_COLOUR if kind == "waypoint" else TARGET_COLOUR)
-            )
-            handle = scene.add_icosphere(
-                f"/sketch/{kind}/{index}", radius=0.015, color=colour, position=tuple(point)
-            )
-            handle.on_drag()(lambda event, k=kind, i=index: self._dragged(k, i, event))
-            self._handles.append(handle)
+            waypoints, targets = list(self.waypoints), list(self.targets)
+        self.drawing.markers(waypoints, targets, self.last_error)
+        return waypoints, targets
 
     def _say(self, text: str) -> None:
         self.message.content = text
@@ -290,3 +261,47 @@ class SketchPanel:
             self._order = ["waypoint"] * len(self.waypoints) + ["target"] * len(self.targets)
         self.speed.value = sketch.settings.platform_speed_mps
         self._refresh()
+
+
+class SketchDrawing:
+    """The sketch in the scene: a marker per waypoint and brush target (draggable; the one a
+    refusal names in red) and the planned platform and brush paths."""
+
+    def __init__(self, scene, on_drag):
+        self.scene, self._on_drag = scene, on_drag  # on_drag(kind, index, event)
+        self._handles: list = []
+
+    def markers(self, waypoints, targets, refused: PlanningError | None) -> None:
+        for handle in self._handles:
+            handle.remove()
+        self._handles = []
+        items = [("waypoint", i, np.array([*p, 0.01])) for i, p in enumerate(waypoints)]
+        items += [("target", i, p) for i, p in enumerate(targets)]
+        for kind, index, point in items:
+            field = "platform_waypoints" if kind == "waypoint" else "brush_targets"
+            bad = refused is not None and refused.field.startswith(f"{field}[{index}]")
+            colour = (
+                REFUSED_COLOUR
+                if bad
+                else (WAYPOINT_COLOUR if kind == "waypoint" else TARGET_COLOUR)
+            )
+            handle = self.scene.add_icosphere(
+                f"/sketch/{kind}/{index}", radius=0.015, color=colour, position=tuple(point)
+            )
+            handle.on_drag()(lambda event, k=kind, i=index: self._on_drag(k, i, event))
+            self._handles.append(handle)
+
+    def paths(self, plan) -> None:
+        """The plan's platform and brush paths; none without a plan."""
+        if plan is None:
+            for name in ("/sketch/platform_path", "/sketch/brush_path"):
+                self.scene.add_line_segments(name, np.zeros((0, 2, 3), np.float32), (0, 0, 0))
+            return
+        xy = plan.pose_dense[:, :2]
+        platform = np.column_stack([xy, np.full(len(xy), 0.004)])
+        for name, points, colour in (
+            ("/sketch/platform_path", platform, WAYPOINT_COLOUR),
+            ("/sketch/brush_path", plan.brush_world_dense, TARGET_COLOUR),
+        ):
+            segments = np.stack([points[:-1], points[1:]], axis=1).astype(np.float32)
+            self.scene.add_line_segments(name, segments, colour, thickness=0.003)
