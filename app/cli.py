@@ -5,6 +5,7 @@
     ductbot robot      serve the robot side of the Zenoh wire (--sim: the simulated plant)
     ductbot bench      performance figures, each against a bare baseline measured in the same run
     ductbot describe   the robot model and a duct layout, as ductbot reads them
+    ductbot schema     the JSON Schema of a file format: scenario, path or layout
 
 Exit codes: 0 success, 1 a run failed (e.g. diverged), 2 bad input or not available.
 """
@@ -96,7 +97,7 @@ def _add_headless(sub) -> None:
         "--path",
         default=None,
         metavar="FILE.json",
-        help="run a saved cleaning path (README 'Path files') instead of the scenario's "
+        help="run a saved cleaning path (README 'File formats') instead of the scenario's "
         "reference; the scenario still gives gains, friction, disturbance and rate",
     )
     p.add_argument("--layout", default=None, help="duct layout JSON the path is checked against")
@@ -158,6 +159,14 @@ def _add_describe(sub) -> None:
     p.add_argument("--urdf-path", action="store_true", help="print the packaged URDF's path only")
 
 
+def _add_schema(sub) -> None:
+    p = sub.add_parser(
+        "schema",
+        help="print the JSON Schema of a file format (scenario TOML, path or layout JSON)",
+    )
+    p.add_argument("format", choices=("scenario", "path", "layout"), help="the file format")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ductbot",
@@ -193,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_link(robot)
     _add_bench(sub)
     _add_describe(sub)
+    _add_schema(sub)
     return parser
 
 
@@ -240,6 +250,16 @@ def main(argv: list[str] | None = None) -> int:
         from app.describe import describe
 
         return describe(layout_path=args.layout, urdf_path_only=args.urdf_path)
+    if args.command == "schema":
+        from robot_description.schema import print_json_schema
+
+        if args.format == "scenario":
+            from app.scenario import ScenarioFile as model
+        elif args.format == "path":
+            from controller.planning import PathFile as model
+        else:
+            from robot_description.duct import LayoutFile as model
+        return print_json_schema(model)
     raise AssertionError(args.command)
 
 

@@ -1,6 +1,7 @@
-"""Path files: an operator's sketched cleaning path as versioned JSON (README "Path files").
+"""Path files: an operator's sketched cleaning path as versioned JSON (README "File formats").
 
-Reading and writing only; the schema and its checks are `controller.planning.Sketch`'s.
+Reading and writing only; the format is `controller.planning.PathFile` (`ductbot schema path`),
+read by `Sketch.from_dict`.
 """
 
 from __future__ import annotations

@@ -1,21 +1,22 @@
-"""Scenarios: what a headless run simulates, from a TOML file (schema in README "Scenarios").
+"""Scenarios: what a headless run simulates, from a TOML file (README "File formats").
 
 `load_scenario("paper")` is the paper's Sec. 5.1 (packaged as `app/scenarios/paper.toml`);
-`load_scenario("my.toml")` reads a file. Every error is a `ScenarioError` whose message names the
-field (`controller.gains.Lambda`) and what is allowed; nothing is run or written.
+`load_scenario("my.toml")` reads a file. The format is `ScenarioFile` (`ductbot schema
+scenario`). Every error is a `ScenarioError` whose message names the field
+(`controller.gains.Lambda`), what is allowed and the value received; nothing is run or written.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
+from pydantic import BeforeValidator, Discriminator, Field, Tag, ValidationError
 
 from bridge.disturbance import (
     NoDisturbance,
@@ -29,91 +30,14 @@ from controller.gains import Gains, preset
 from controller.law import DISCRETISATIONS
 from controller.reference import PaperReference, SinusoidReference
 from robot_description import DuctRobot
+from robot_description.schema import FileModel, numbers, out_of_range, refusal, refused_whole
 
 
 class ScenarioError(ValueError):
     """A scenario file or value is invalid; the message names the field."""
 
 
-# ------------------------------------------------------------------------------- small readers
-class _Table:
-    """A TOML table being read: every key must be taken; leftovers are unknown keys."""
-
-    def __init__(self, data: Any, path: str):
-        if not isinstance(data, dict):
-            raise ScenarioError(f"{path or 'scenario'} must be a table, got {type(data).__name__}")
-        self.data, self.path, self.taken = data, path, set()
-
-    def _name(self, key: str) -> str:
-        return f"{self.path}.{key}" if self.path else key
-
-    def has(self, key: str) -> bool:
-        return key in self.data
-
-    def raw(self, key: str, default: Any = None) -> Any:
-        self.taken.add(key)
-        return self.data.get(key, default)
-
-    def number(
-        self, key: str, default: float, lo: float, hi: float, *, open_lo: bool = False
-    ) -> float:
-        value = self.raw(key, default)
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ScenarioError(f"{self._name(key)} must be a number, got {value!r}")
-        ok = (lo < value if open_lo else lo <= value) and value <= hi and math.isfinite(value)
-        if not ok:
-            bracket = "(" if open_lo else "["
-            raise ScenarioError(
-                f"{self._name(key)} must be in {bracket}{lo:g}, {hi:g}], got {value!r}"
-            )
-        return float(value)
-
-    def integer(self, key: str, default: int, lo: int, hi: int) -> int:
-        value = self.raw(key, default)
-        if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-            raise ScenarioError(
-                f"{self._name(key)} must be an integer in [{lo}, {hi}], got {value!r}"
-            )
-        return value
-
-    def choice(self, key: str, default: str, allowed: tuple[str, ...]) -> str:
-        value = self.raw(key, default)
-        if value not in allowed:
-            raise ScenarioError(f"{self._name(key)} must be one of {list(allowed)}, got {value!r}")
-        return value
-
-    def vector(self, key: str, default=None, *, length: int = 5, rows: bool = False):
-        """A list of `length` numbers, or (rows=True) a list of such lists."""
-        value = self.raw(key, default)
-        if value is None:
-            return None
-        name = self._name(key)
-        try:
-            array = np.asarray(value, dtype=float)
-        except (TypeError, ValueError):
-            raise ScenarioError(f"{name} must be numbers, got {value!r}") from None
-        if rows and array.ndim == 1:
-            array = array[None, :]
-        want = 2 if rows else 1
-        if array.ndim != want or array.shape[-1] != length:
-            shape = f"a list of lists of {length} numbers" if rows else f"{length} numbers"
-            raise ScenarioError(f"{name} must be {shape} (q1 order), got shape {array.shape}")
-        if not np.all(np.isfinite(array)):
-            raise ScenarioError(f"{name} must be finite, got {value!r}")
-        return array
-
-    def table(self, key: str) -> _Table:
-        return _Table(self.raw(key, {}), self._name(key))
-
-    def done(self) -> None:
-        unknown = sorted(set(self.data) - self.taken)
-        if unknown:
-            raise ScenarioError(
-                f"{self._name(unknown[0])}: unknown key (allowed here: {sorted(self.taken)})"
-            )
-
-
-# ------------------------------------------------------------------------------------ scenario
+# ------------------------------------------------------------------------------ scenario
 @dataclass(frozen=True)
 class UncertaintyChange:
     time_s: float
@@ -201,188 +125,306 @@ class Scenario:
         )
 
 
-def _gains(table: _Table) -> Gains:
-    value = table.raw("gains", "sim-tuned")
-    path = table._name("gains")
+# ------------------------------------------------------------------------------ the TOML format
+Vector5 = numbers(5)  # q1 order (θL, θR, θ1, θ2, θ3)
+Terms5 = Annotated[
+    Vector5 | list[Vector5],
+    refused_whole("must be 5 numbers or a list of lists of 5 numbers (q1 order)"),
+]  # one sinusoid term, or one per row
+PositiveGain = Annotated[float, Field(gt=0, le=1e6)]
+
+
+class GainsTable(FileModel):
+    """[controller.gains]: a preset ("paper-sim", "paper-exp", "sim-tuned") and the gains that
+    replace its own (`controller.gains.Gains`: alpha [1/s], delta, mu, K1, and the diagonals of
+    Lambda [N·m·s/rad], P [N·m/rad] and K_d [N·m], 5 numbers each)."""
+
+    preset: str = "sim-tuned"
+    alpha: PositiveGain | None = None
+    delta: PositiveGain | None = None
+    mu: PositiveGain | None = None
+    K1: PositiveGain | None = None
+    Lambda: Vector5 | None = None
+    P: Vector5 | None = None
+    K_d: Vector5 | None = None
+
+
+def _preset_name_or_table(value: Any) -> str:
+    return "preset" if isinstance(value, str) else "GainsTable"
+
+
+class ControllerTable(FileModel):
+    """[controller]: the law ("arc" or the "baseline"), its gains (a preset's name or a
+    [controller.gains] table) and how it is sampled."""
+
+    kind: Literal["arc", "baseline"] = "arc"
+    gains: Annotated[
+        Annotated[str, Tag("preset")] | Annotated[GainsTable, Tag("GainsTable")],
+        Discriminator(_preset_name_or_table),
+    ] = "sim-tuned"
+    discretisation: Literal[DISCRETISATIONS] = "gain-limited"
+
+
+class NetworkTable(FileModel):
+    """[network]: the RBF network's n_hidden neurons, their width_factor, and its inputs."""
+
+    n_hidden: Annotated[int, Field(ge=1, le=5000)] = NetworkConfig.n_hidden
+    width_factor: Annotated[float, Field(gt=0, le=100)] = NetworkConfig.width_factor
+    inputs: Literal["reference", "paper", "paper-sigmoid"] = NetworkConfig.inputs
+
+
+def _kind_paper_unless_given(value: Any) -> Any:
+    if isinstance(value, dict) and "kind" not in value:
+        return {"kind": "paper", **value}
+    return value
+
+
+def _by_kind(tables: Any) -> Any:
+    """One of the `tables` (a union), chosen by its `kind` key: "paper" when there is none."""
+    return Annotated[tables, Field(discriminator="kind"), BeforeValidator(_kind_paper_unless_given)]
+
+
+class PaperReferenceTable(FileModel):
+    """[reference] kind = "paper": the paper's q1d(t), Sec. 5.1."""
+
+    kind: Literal["paper"] = "paper"
+
+
+class SinusoidReferenceTable(FileModel):
+    """[reference] kind = "sinusoids": q1d = offset_rad + Σ amplitude_rad sin(omega_radps t +
+    phase_rad) [rad, rad/s], one term per row; the network's centres are placed over
+    period_s [s]."""
+
+    kind: Literal["sinusoids"]
+    amplitude_rad: Terms5
+    omega_radps: Terms5
+    phase_rad: Terms5 | None = None
+    offset_rad: Vector5 | None = None
+    period_s: Annotated[float, Field(gt=0)] | None = None
+
+
+class PaperOrNoneTable(FileModel):
+    """[disturbance] or [friction] kind = "paper" (the paper's d(t), F(q̇) as printed) or
+    "none"."""
+
+    kind: Literal["paper", "none"] = "paper"
+
+
+class SinusoidDisturbanceTable(FileModel):
+    """[disturbance] kind = "sinusoids": d = Σ amplitude_Nm sin(omega_radps t + phase_rad)
+    [N·m, rad/s, rad], one term per row."""
+
+    kind: Literal["sinusoids"]
+    amplitude_Nm: Terms5
+    omega_radps: Terms5
+    phase_rad: Terms5 | None = None
+
+
+class StepDisturbanceTable(FileModel):
+    """[disturbance] kind = "steps": at each of times_s [s] the row of values_Nm [N·m] is
+    added."""
+
+    kind: Literal["steps"]
+    times_s: list[Annotated[float, Field(ge=0)]]
+    values_Nm: Terms5
+
+
+class CoulombViscousFrictionTable(FileModel):
+    """[friction] kind = "coulomb-viscous": coulomb_Nm [N·m] smoothed over ±smoothing_radps
+    [rad/s] and viscous_Nms [N·m·s/rad] per joint (defaults: `CoulombViscousFriction`'s)."""
+
+    kind: Literal["coulomb-viscous"]
+    coulomb_Nm: Vector5 | None = None
+    viscous_Nms: Vector5 | None = None
+    smoothing_radps: Annotated[float, Field(ge=1e-4, le=10)] = (
+        CoulombViscousFriction.smoothing_radps
+    )
+
+
+class InitialTable(FileModel):
+    """[initial]: the platform's base_pose (x, y, θ) [m, m, rad], q1 [rad] and dq1 [rad/s];
+    by default at rest at q1 = q1d(0) at the origin."""
+
+    base_pose: numbers(3) | None = None
+    q1: Vector5 | None = None
+    dq1: Vector5 | None = None
+
+
+class UncertaintyChangeTable(FileModel):
+    """[[uncertainty.changes]]: from time_s [s] (within the run) on, payload_kg [kg] at the
+    brush and mass_scale (default: the [uncertainty] table's)."""
+
+    time_s: Annotated[float, Field(ge=0)] = 0.0
+    payload_kg: Annotated[float, Field(ge=0, le=20)] | None = None
+    mass_scale: Annotated[float, Field(gt=0, le=10)] | None = None
+
+
+class UncertaintyTable(FileModel):
+    """[uncertainty]: payload_kg [kg] at the brush and mass_scale of the plant against the
+    model the controller knows, and when they change."""
+
+    payload_kg: Annotated[float, Field(ge=0, le=20)] = 0.0
+    mass_scale: Annotated[float, Field(gt=0, le=10)] = 1.0
+    changes: list[UncertaintyChangeTable] = Field([])
+
+
+class NoiseTable(FileModel):
+    """[noise]: standard deviations of the measurement noise on q [rad] and q̇ [rad/s]."""
+
+    q_rad: Annotated[float, Field(ge=0, le=1)] = 0.0
+    dq_radps: Annotated[float, Field(ge=0, le=10)] = 0.0
+
+
+class ScenarioFile(FileModel):
+    """A scenario file (README "File formats"); every key is optional, the defaults are the
+    paper's Sec. 5.1. name (default: the file's stem), duration_s [s], the control rate_hz
+    [Hz], transient_s [s] (errors "after transient" count from here, before duration_s), the
+    noise seed, plant_substeps (RK4 steps per control period) and divergence_bound_rad [rad]
+    (a tracking error beyond it ends the run as diverged)."""
+
+    name: str | None = None
+    duration_s: Annotated[float, Field(gt=0, le=3600)] = 20.0
+    rate_hz: Annotated[float, Field(ge=10, le=100_000)] = 1000.0
+    transient_s: Annotated[float, Field(ge=0, le=3600)] = 5.0
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
+    plant_substeps: Annotated[int, Field(ge=1, le=64)] = 2
+    divergence_bound_rad: Annotated[float, Field(gt=0, le=1000)] = 5.0
+    controller: ControllerTable = ControllerTable()
+    network: NetworkTable = NetworkTable()
+    reference: _by_kind(PaperReferenceTable | SinusoidReferenceTable) = PaperReferenceTable()
+    disturbance: _by_kind(PaperOrNoneTable | SinusoidDisturbanceTable | StepDisturbanceTable) = (
+        PaperOrNoneTable()
+    )
+    friction: _by_kind(PaperOrNoneTable | CoulombViscousFrictionTable) = PaperOrNoneTable()
+    initial: InitialTable = InitialTable()
+    uncertainty: UncertaintyTable = UncertaintyTable()
+    noise: NoiseTable = NoiseTable()
+
+
+# ------------------------------------------------------------------------------ reading
+def _rows(terms) -> np.ndarray | None:
+    """Sinusoid terms or steps as a (K, 5) array."""
+    return None if terms is None else np.atleast_2d(np.asarray(terms, dtype=float))
+
+
+def _vector(values) -> np.ndarray | None:
+    return None if values is None else np.asarray(values, dtype=float)
+
+
+def _given(table: FileModel, *, exclude: set[str]) -> dict[str, Any]:
+    """The values a table gives (vectors as arrays), for the keyword arguments of a model."""
+    values = table.model_dump(exclude=exclude, exclude_none=True)
+    return {
+        key: _vector(value) if isinstance(value, list) else value for key, value in values.items()
+    }
+
+
+def _gains(gains: str | GainsTable) -> Gains:
     try:
-        if isinstance(value, str):
-            return preset(value)
-        gains_table = _Table(value, path)
-        base = preset(gains_table.raw("preset", "sim-tuned"))
-        overrides = {}
-        for key in ("alpha", "delta", "mu", "K1"):
-            if gains_table.has(key):
-                overrides[key] = gains_table.number(key, 0.0, 0.0, 1e6, open_lo=True)
-        for key in ("Lambda", "P", "K_d"):
-            if gains_table.has(key):
-                overrides[key] = gains_table.vector(key)
-        gains_table.done()
-        return base.replace(**overrides)
+        if isinstance(gains, str):
+            return preset(gains)
+        return preset(gains.preset).replace(**_given(gains, exclude={"preset"}))
     except ControllerError as error:
-        raise ScenarioError(f"{path}: {error}") from None
+        raise ScenarioError(f"controller.gains: {error}") from None
 
 
-def _reference(table: _Table):
-    kind = table.choice("kind", "paper", ("paper", "sinusoids"))
-    if kind == "paper":
-        table.done()
+def _reference(table):
+    if isinstance(table, PaperReferenceTable):
         return PaperReference(), 2.0 * np.pi
     try:
         reference = SinusoidReference(
-            amplitude_rad=table.vector("amplitude_rad", rows=True),
-            omega_radps=table.vector("omega_radps", rows=True),
-            phase_rad=table.vector("phase_rad", rows=True),
-            offset_rad=table.vector("offset_rad"),
+            amplitude_rad=_rows(table.amplitude_rad),
+            omega_radps=_rows(table.omega_radps),
+            phase_rad=_rows(table.phase_rad),
+            offset_rad=_vector(table.offset_rad),
         )
     except ControllerError as error:
         raise ScenarioError(f"reference.{error}") from None
-    period = table.raw("period_s", None)
-    table.done()
-    if period is not None and not (isinstance(period, int | float) and period > 0):
-        raise ScenarioError(f"reference.period_s must be > 0, got {period!r}")
-    return reference, (float(period) if period is not None else None)
+    return reference, table.period_s
 
 
-def _disturbance(table: _Table):
-    kind = table.choice("kind", "paper", ("paper", "none", "sinusoids", "steps"))
+def _disturbance(table):
     try:
-        if kind == "paper":
-            model = PaperDisturbance()
-        elif kind == "none":
-            model = NoDisturbance()
-        elif kind == "sinusoids":
-            model = SinusoidDisturbance(
-                amplitude_Nm=table.vector("amplitude_Nm", rows=True),
-                omega_radps=table.vector("omega_radps", rows=True),
-                phase_rad=table.vector("phase_rad", rows=True),
+        if isinstance(table, SinusoidDisturbanceTable):
+            return SinusoidDisturbance(
+                amplitude_Nm=_rows(table.amplitude_Nm),
+                omega_radps=_rows(table.omega_radps),
+                phase_rad=_rows(table.phase_rad),
             )
-        else:
-            times = table.raw("times_s")
-            if not isinstance(times, list):
-                raise ScenarioError(f"disturbance.times_s must be a list of times, got {times!r}")
-            model = StepDisturbance(times_s=times, values_Nm=table.vector("values_Nm", rows=True))
+        if isinstance(table, StepDisturbanceTable):
+            return StepDisturbance(times_s=table.times_s, values_Nm=_rows(table.values_Nm))
     except (ValueError, TypeError) as error:
-        if isinstance(error, ScenarioError):
-            raise
         raise ScenarioError(f"disturbance.{error}") from None
-    table.done()
-    return model, kind
+    return NoDisturbance() if table.kind == "none" else PaperDisturbance()
 
 
-def _friction(table: _Table):
-    kind = table.choice("kind", "paper", ("paper", "none", "coulomb-viscous"))
-    model = None
-    if kind == "none":
-        model = NoFriction()
-    elif kind == "coulomb-viscous":
-        defaults = CoulombViscousFriction()
-        try:
-            model = CoulombViscousFriction(
-                coulomb_Nm=table.vector("coulomb_Nm", defaults.coulomb_Nm),
-                viscous_Nms=table.vector("viscous_Nms", defaults.viscous_Nms),
-                smoothing_radps=table.number(
-                    "smoothing_radps", defaults.smoothing_radps, 1e-4, 10.0
-                ),
-            )
-        except ValueError as error:
-            if isinstance(error, ScenarioError):
-                raise
-            raise ScenarioError(f"friction.{error}") from None
-    table.done()
-    return kind, model
+def _friction(table):
+    if table.kind == "none":
+        return NoFriction()
+    if table.kind == "paper":
+        return None  # built from the plant's robot: Scenario.friction_model
+    try:
+        return CoulombViscousFriction(**_given(table, exclude={"kind"}))
+    except ValueError as error:
+        raise ScenarioError(f"friction.{error}") from None
 
 
 def parse_scenario(data: dict, *, name: str, source: str = "") -> Scenario:
-    top = _Table(data, "")
-    scenario_name = top.raw("name", name)
-    if not isinstance(scenario_name, str):
-        raise ScenarioError(f"name must be a string, got {scenario_name!r}")
-    duration = top.number("duration_s", 20.0, 0.0, 3600.0, open_lo=True)
-    rate = top.number("rate_hz", 1000.0, 10.0, 100_000.0)
-    transient = top.number("transient_s", 5.0, 0.0, 3600.0)
-    if transient >= duration:
-        raise ScenarioError(f"transient_s must be < duration_s = {duration:g}, got {transient:g}")
-    seed = top.integer("seed", 0, 0, 2**32 - 1)
-    substeps = top.integer("plant_substeps", 2, 1, 64)
-    bound = top.number("divergence_bound_rad", 5.0, 0.0, 1e3, open_lo=True)
-
-    ctl = top.table("controller")
-    kind = ctl.choice("kind", "arc", ("arc", "baseline"))
-    gains = _gains(ctl)
-    discretisation = ctl.choice("discretisation", "gain-limited", DISCRETISATIONS)
-    ctl.done()
-
-    net = top.table("network")
-    network = NetworkConfig(
-        n_hidden=net.integer("n_hidden", NetworkConfig.n_hidden, 1, 5000),
-        width_factor=net.number(
-            "width_factor", NetworkConfig.width_factor, 0.0, 100.0, open_lo=True
-        ),
-        inputs=net.choice("inputs", "reference", ("reference", "paper", "paper-sigmoid")),
-    )
-    net.done()
-
-    reference, period = _reference(top.table("reference"))
-    disturbance, disturbance_kind = _disturbance(top.table("disturbance"))
-    friction_kind, friction = _friction(top.table("friction"))
-
-    initial = top.table("initial")
-    base_pose = initial.vector("base_pose", length=3)
-    q1 = initial.vector("q1")
-    dq1 = initial.vector("dq1")
-    initial.done()
-
-    unc = top.table("uncertainty")
-    payload = unc.number("payload_kg", 0.0, 0.0, 20.0)
-    scale = unc.number("mass_scale", 1.0, 0.0, 10.0, open_lo=True)
-    raw_changes = unc.raw("changes", [])
-    if not isinstance(raw_changes, list):
-        raise ScenarioError("uncertainty.changes must be a list of [[uncertainty.changes]] tables")
+    """A `Scenario` from a scenario file's content (`ScenarioFile`); a ScenarioError names the
+    field."""
+    try:
+        file = ScenarioFile.model_validate(data)
+    except ValidationError as error:
+        raise ScenarioError(str(refusal(error, ScenarioFile, data, mapping="a table"))) from None
+    duration = file.duration_s
+    if file.transient_s >= duration:
+        raise ScenarioError(
+            f"transient_s must be < duration_s = {duration:g}, got {file.transient_s:g}"
+        )
+    uncertainty = file.uncertainty
     changes = []
-    for i, raw in enumerate(raw_changes):
-        change = _Table(raw, f"uncertainty.changes[{i}]")
+    for i, change in enumerate(uncertainty.changes):
+        if change.time_s > duration:
+            why = out_of_range(f"uncertainty.changes[{i}].time_s", change.time_s, 0, duration)
+            raise ScenarioError(str(why))
         changes.append(
             UncertaintyChange(
-                time_s=change.number("time_s", 0.0, 0.0, duration),
-                payload_kg=change.number("payload_kg", payload, 0.0, 20.0),
-                mass_scale=change.number("mass_scale", scale, 0.0, 10.0, open_lo=True),
+                time_s=change.time_s,
+                payload_kg=(
+                    uncertainty.payload_kg if change.payload_kg is None else change.payload_kg
+                ),
+                mass_scale=(
+                    uncertainty.mass_scale if change.mass_scale is None else change.mass_scale
+                ),
             )
         )
-        change.done()
-    unc.done()
-
-    noise_table = top.table("noise")
-    noise = (
-        noise_table.number("q_rad", 0.0, 0.0, 1.0),
-        noise_table.number("dq_radps", 0.0, 0.0, 10.0),
-    )
-    noise_table.done()
-    top.done()
+    reference, period = _reference(file.reference)
+    network = file.network
     return Scenario(
-        name=scenario_name,
+        name=name if file.name is None else file.name,
         duration_s=duration,
-        rate_hz=rate,
-        transient_s=transient,
-        seed=seed,
-        plant_substeps=substeps,
-        controller=kind,
-        gains=gains,
-        discretisation=discretisation,
-        network=network,
+        rate_hz=file.rate_hz,
+        transient_s=file.transient_s,
+        seed=file.seed,
+        plant_substeps=file.plant_substeps,
+        controller=file.controller.kind,
+        gains=_gains(file.controller.gains),
+        discretisation=file.controller.discretisation,
+        network=NetworkConfig(network.n_hidden, network.width_factor, network.inputs),
         reference=reference,
         reference_period_s=period,
-        disturbance=disturbance,
-        disturbance_kind=disturbance_kind,
-        friction_kind=friction_kind,
-        friction=friction,
-        initial_base_pose=base_pose,
-        initial_q1=q1,
-        initial_dq1=dq1,
-        payload_kg=payload,
-        mass_scale=scale,
+        disturbance=_disturbance(file.disturbance),
+        disturbance_kind=file.disturbance.kind,
+        friction_kind=file.friction.kind,
+        friction=_friction(file.friction),
+        initial_base_pose=_vector(file.initial.base_pose),
+        initial_q1=_vector(file.initial.q1),
+        initial_dq1=_vector(file.initial.dq1),
+        payload_kg=uncertainty.payload_kg,
+        mass_scale=uncertainty.mass_scale,
         changes=tuple(sorted(changes, key=lambda c: c.time_s)),
-        noise=noise,
-        divergence_bound_rad=bound,
+        noise=(file.noise.q_rad, file.noise.dq_radps),
+        divergence_bound_rad=file.divergence_bound_rad,
         source=source,
     )
 

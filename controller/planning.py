@@ -30,14 +30,16 @@ Units: m, rad, s. Shapes in the docstrings; q1 order (θL, θR, θ1, θ2, θ3) t
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
-from typing import Any
+from dataclasses import dataclass, field, replace
+from typing import Annotated, Any, Literal
 
 import numpy as np
+from pydantic import BeforeValidator, ConfigDict, Field, ValidationError, WrapValidator
 from scipy.interpolate import BSpline, CubicSpline, PPoly, make_interp_spline
 
 from controller.exceptions import ControllerError
 from controller.reference import ReferenceSample
+from robot_description.schema import FileModel, numbers, refusal, refused
 
 PATH_FILE_VERSION = 1
 MAX_WAYPOINTS = 500
@@ -219,48 +221,91 @@ def platform_footprint_m(robot) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------ the sketch
-@dataclass(frozen=True)
-class PathSettings:
-    """The operator's limits for a path (each validated; see `SETTINGS_RANGES`)."""
+class _RefusedAsPlanningError(type(FileModel)):
+    """`PathSettings(...)` in code raises PlanningError naming the setting; inside a path file
+    the file's refusal names it (pydantic builds nested models without calling the class)."""
 
-    platform_speed_mps: float = 0.10
-    platform_accel_mps2: float = 0.20
-    brush_speed_mps: float = 0.30  # peak speed of the brush relative to the platform
-    wheel_accel_radps2: float = 10.0
-    arm_accel_radps2: float = 10.0
-    velocity_margin: float = 0.9  # fraction of the URDF velocity limits a path may use
-    elbow: str = "up"
-
-    def __post_init__(self):
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if f.name == "elbow":
-                if value not in ("up", "down"):
-                    raise PlanningError("settings.elbow", f"must be 'up' or 'down', got {value!r}")
-                continue
-            lo, hi = SETTINGS_RANGES[f.name]
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise PlanningError(f"settings.{f.name}", f"must be a number, got {value!r}")
-            if not (math.isfinite(value) and lo < value <= hi):
-                raise PlanningError(
-                    f"settings.{f.name}", f"must be in ({lo:g}, {hi:g}], got {value!r}"
-                )
-            object.__setattr__(self, f.name, float(value))
+    def __call__(cls, **settings: Any) -> Any:
+        try:
+            return super().__call__(**settings)
+        except ValidationError as error:
+            why = refusal(error, cls, settings)
+            raise PlanningError(f"settings.{why.path}", why.reason) from None
 
 
-SETTINGS_RANGES = {
-    "platform_speed_mps": (0.0, 1.0),
-    "platform_accel_mps2": (0.0, 2.0),
-    "brush_speed_mps": (0.0, 1.0),
-    "wheel_accel_radps2": (0.0, 100.0),
-    "arm_accel_radps2": (0.0, 100.0),
-    "velocity_margin": (0.0, 1.0),
-}
+class PathSettings(FileModel, metaclass=_RefusedAsPlanningError):
+    """The operator's limits for a path: platform_speed_mps [m/s] and platform_accel_mps2
+    [m/s²] along it, brush_speed_mps [m/s] (the brush's peak speed relative to the platform),
+    wheel_accel_radps2 and arm_accel_radps2 [rad/s²], velocity_margin (the fraction of the URDF
+    velocity limits a path may use) and the arm's elbow."""
+
+    model_config = ConfigDict(frozen=True)
+
+    platform_speed_mps: Annotated[float, Field(gt=0, le=1)] = 0.10
+    platform_accel_mps2: Annotated[float, Field(gt=0, le=2)] = 0.20
+    brush_speed_mps: Annotated[float, Field(gt=0, le=1)] = 0.30
+    wheel_accel_radps2: Annotated[float, Field(gt=0, le=100)] = 10.0
+    arm_accel_radps2: Annotated[float, Field(gt=0, le=100)] = 10.0
+    velocity_margin: Annotated[float, Field(gt=0, le=1)] = 0.9
+    elbow: Literal["up", "down"] = "up"
+
+
+def _not_a_boolean(value: Any) -> Any:
+    """JSON's true is no version number (in Python, True == 1)."""
+    if isinstance(value, bool):
+        raise refused(f"must be {PATH_FILE_VERSION}, got {value!r}")
+    return value
+
+
+def _at_the_list(point: str) -> WrapValidator:
+    """A point of the wrong length is refused at its list (`platform_waypoints`), saying which."""
+
+    def check(value: Any, handler: Any) -> Any:
+        try:
+            return handler(value)
+        except ValidationError as error:
+            for details in error.errors():
+                if details["type"] in ("too_short", "too_long") and len(details["loc"]) == 1:
+                    index, got = details["loc"][0], details["input"]
+                    reason = f"must be a list of {point} points, got {got!r} at [{index}]"
+                    raise refused(reason) from None
+            raise
+
+    return WrapValidator(check)
+
+
+FloorPoints = Annotated[list[numbers(2)], Field(max_length=MAX_WAYPOINTS), _at_the_list("[x, y]")]
+BrushPoints = Annotated[
+    list[numbers(3)], Field(max_length=MAX_WAYPOINTS), _at_the_list("[x, y, z]")
+]
+
+
+class PathStart(FileModel):
+    """Where a path starts: the platform's base-frame pose (x, y, θ) [m, m, rad] and the five
+    joint angles q1 (θL, θR, θ1, θ2, θ3) [rad] there."""
+
+    pose: numbers(3)
+    q1: numbers(5) = Field([0.0] * 5)
+
+
+class PathFile(FileModel):
+    """A path file (README "File formats"), in the world frame: format and version, a name, where
+    the path starts, the floor points [x, y] [m] the platform's base frame drives through and
+    the positions [x, y, z] [m] of the brush frame (the tip of link 3), each in order, and the
+    operator's settings."""
+
+    format: Literal["ductbot-path"]
+    version: Annotated[Literal[PATH_FILE_VERSION], BeforeValidator(_not_a_boolean)]
+    name: str = Field("path", min_length=1, max_length=100)
+    start: PathStart
+    platform_waypoints: FloorPoints = Field([])
+    brush_targets: BrushPoints = Field([])
+    settings: PathSettings = PathSettings()
 
 
 def _refuse_non_numbers(name: str, value) -> None:
-    """JSON numbers only: a string or a boolean where a number belongs is refused (NumPy would
-    convert "0.1" and True silently)."""
+    """Numbers only: a string or a boolean where a number belongs in a Sketch built in code is
+    refused (NumPy would convert "0.1" and True silently; files are checked by PathFile)."""
     if isinstance(value, list | tuple):
         for i, item in enumerate(value):
             _refuse_non_numbers(f"{name}[{i}]", item)
@@ -345,8 +390,7 @@ class Sketch:
 
     # ------------------------------------------------------------------ versioned JSON
     def to_dict(self) -> dict[str, Any]:
-        """The path file's content (README "Path files"): versioned, plain JSON types."""
-        s = self.settings
+        """The path file's content (`PathFile`): versioned, plain JSON types."""
         return {
             "format": "ductbot-path",
             "version": PATH_FILE_VERSION,
@@ -354,59 +398,24 @@ class Sketch:
             "start": {"pose": self.start_pose.tolist(), "q1": self.start_q1.tolist()},
             "platform_waypoints": self.platform_waypoints.tolist(),
             "brush_targets": self.brush_targets.tolist(),
-            "settings": {f.name: getattr(s, f.name) for f in fields(s)},
+            "settings": self.settings.model_dump(),
         }
 
     @classmethod
     def from_dict(cls, data: Any) -> Sketch:
-        """Parse a path file's content; every error names the field (PlanningError)."""
-        if not isinstance(data, dict):
-            raise PlanningError("(file)", "must be a JSON object")
-        allowed = {
-            "format",
-            "version",
-            "name",
-            "start",
-            "platform_waypoints",
-            "brush_targets",
-            "settings",
-        }
-        unknown = sorted(set(data) - allowed)
-        if unknown:
-            raise PlanningError(
-                unknown[0], f"is not a path-file field (allowed: {', '.join(sorted(allowed))})"
-            )
-        if data.get("format") != "ductbot-path":
-            raise PlanningError("format", f"must be 'ductbot-path', got {data.get('format')!r}")
-        version = data.get("version")
-        if type(version) is not int or version != PATH_FILE_VERSION:
-            raise PlanningError(
-                "version",
-                f"must be {PATH_FILE_VERSION} (this ductbot reads "
-                f"version {PATH_FILE_VERSION}), got {version!r}",
-            )
-        start = data.get("start")
-        if not isinstance(start, dict) or set(start) - {"pose", "q1"} or "pose" not in start:
-            raise PlanningError("start", 'must be {"pose": [x, y, θ], "q1": [5 angles]}')
-        name = data.get("name", "path")
-        if not isinstance(name, str) or not 0 < len(name) <= 100:
-            raise PlanningError("name", f"must be a string of 1–100 characters, got {name!r}")
-        raw_settings = data.get("settings", {})
-        if not isinstance(raw_settings, dict):
-            raise PlanningError("settings", "must be an object")
-        names = {f.name for f in fields(PathSettings)}
-        for key in raw_settings:
-            if key not in names:
-                raise PlanningError(
-                    f"settings.{key}", f"is not a setting (allowed: {', '.join(sorted(names))})"
-                )
+        """Parse a path file's content (`PathFile`); a refusal names the field (PlanningError)."""
+        try:
+            file = PathFile.model_validate(data)
+        except ValidationError as error:
+            why = refusal(error, PathFile, data)
+            raise PlanningError(why.path or "(file)", why.reason) from None
         return cls(
-            start_pose=start["pose"],
-            start_q1=start.get("q1", [0.0] * 5),
-            platform_waypoints=data.get("platform_waypoints", []),
-            brush_targets=data.get("brush_targets", []),
-            settings=PathSettings(**raw_settings),
-            name=name,
+            start_pose=file.start.pose,
+            start_q1=file.start.q1,
+            platform_waypoints=file.platform_waypoints,
+            brush_targets=file.brush_targets,
+            settings=file.settings,
+            name=file.name,
         )
 
 

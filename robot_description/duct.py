@@ -25,26 +25,21 @@ import os
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from importlib import resources
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import numpy.typing as npt
 import trimesh
+from pydantic import Field, ValidationError
 from scipy.spatial import cKDTree
 from trimesh.ray.ray_triangle import RayMeshIntersector
 
-WIDTH_RANGE_M = (0.1, 5.0)
-"""Allowed inner width of the section [m], inclusive."""
-HEIGHT_RANGE_M = (0.1, 5.0)
-"""Allowed inner height of the section [m], inclusive."""
-WALL_THICKNESS_RANGE_M = (0.0, 0.5)
-"""Allowed wall thickness [m]: strictly above the lower bound, up to the upper bound."""
-STRAIGHT_LENGTH_RANGE_M = (0.0, 1000.0)
-"""Allowed straight length [m]: strictly above the lower bound, up to the upper bound."""
+from robot_description.schema import FileModel, numbers, out_of_range, refusal
+
+MIN_WIDTH_M = 0.1
+"""Narrowest inner width of a section [m] (the layout file's ranges are in :class:`LayoutFile`)."""
 ELBOW_RADIUS_MAX_M = 100.0
 """Largest elbow centre-line radius [m]; the smallest is half the section width."""
-MAX_SEGMENTS = 1000
-"""Largest number of segments in a layout."""
 ELBOW_ANGLE_RAD = math.pi / 2.0
 """Every elbow turns by this angle [rad]."""
 DEFAULT_ARC_RESOLUTION_RAD = math.radians(5.0)
@@ -59,15 +54,6 @@ _SELF_CHECK_PIECES_PER_WIDTH = 4  # centre-line pieces per section width for tha
 _SELF_CHECK_MAX_PIECES = 100_000  # coarser pieces beyond this (very long layouts)
 _DEGENERATE_AREA_M2 = 1e-12  # faces smaller than this are dropped (zero-radius inner walls)
 _CONTAINS_TOLERANCE_M = 1e-12
-_TOP_LEVEL_KEYS = (
-    "width_m",
-    "height_m",
-    "wall_thickness_m",
-    "start_xy_m",
-    "start_heading_rad",
-    "segments",
-)
-_SEGMENT_KEYS = {"straight": ("type", "length_m"), "elbow": ("type", "turn", "radius_m")}
 _TURN_SIGN = {"left": 1, "right": -1}
 
 # Corner vertices of a section, 4 per mesh station: floor-right, floor-left, ceiling-left,
@@ -133,9 +119,45 @@ class Elbow:
 Segment = Straight | Elbow
 
 
+# ------------------------------------------------------------------------------ the JSON format
+class StraightSegment(FileModel):
+    """A straight segment in a layout file: its centre-line length_m [m]."""
+
+    type: Literal["straight"]
+    length_m: Annotated[float, Field(gt=0, le=1000)]
+
+
+class ElbowSegment(FileModel):
+    """A 90° horizontal elbow in a layout file: turn "left" (counter-clockwise seen from above)
+    or "right", centre-line radius_m [m], at least width_m / 2 (checked after the schema)."""
+
+    type: Literal["elbow"]
+    turn: Literal["left", "right"]
+    radius_m: Annotated[float, Field(ge=MIN_WIDTH_M / 2, le=ELBOW_RADIUS_MAX_M)]
+
+
+class LayoutFile(FileModel):
+    """A duct layout file (README "File formats"): the rectangular inner section width_m ×
+    height_m [m] (floor at z = 0), wall_thickness_m [m] for display, where the centre line
+    starts, start_xy_m (x, y) [m] heading start_heading_rad [rad] (counter-clockwise from +x),
+    and its segments in order."""
+
+    width_m: Annotated[float, Field(ge=MIN_WIDTH_M, le=5)] = 0.5
+    height_m: Annotated[float, Field(ge=0.1, le=5)] = 0.4
+    wall_thickness_m: Annotated[float, Field(gt=0, le=0.5)] = 0.02
+    start_xy_m: numbers(2) = Field([-0.5, 0.0])
+    start_heading_rad: float = 0.0
+    segments: Annotated[
+        list[Annotated[StraightSegment | ElbowSegment, Field(discriminator="type")]],
+        Field(min_length=1, max_length=1000),
+    ]
+
+
 @dataclass(frozen=True, kw_only=True)
 class DuctLayout:
-    """What a duct looks like: section, start pose and segments. Validated on construction.
+    """What a duct looks like: section, start pose and segments. Validated on construction
+    (against :class:`LayoutFile`, then each elbow's radius against the width, then the centre
+    line against itself).
 
     Attributes
     ----------
@@ -167,45 +189,17 @@ class DuctLayout:
     segments: tuple[Segment, ...]
 
     def __post_init__(self) -> None:
-        width_m = _checked_float(self.width_m, "width_m", *WIDTH_RANGE_M, unit="m")
-        height_m = _checked_float(self.height_m, "height_m", *HEIGHT_RANGE_M, unit="m")
-        thickness_m = _checked_float(
-            self.wall_thickness_m,
-            "wall_thickness_m",
-            *WALL_THICKNESS_RANGE_M,
-            unit="m",
-            low_inclusive=False,
-        )
-        start_xy_m = self.start_xy_m
-        if not isinstance(start_xy_m, (tuple, list, np.ndarray)) or len(start_xy_m) != 2:
-            raise DuctLayoutError(
-                f"start_xy_m must be a pair of numbers (x, y) in m, got {start_xy_m!r}",
-                field_path="start_xy_m",
-            )
-        start_xy_m = (
-            _finite_float(start_xy_m[0], "start_xy_m[0]"),
-            _finite_float(start_xy_m[1], "start_xy_m[1]"),
-        )
-        heading_rad = _finite_float(self.start_heading_rad, "start_heading_rad")
-        segments = self.segments
-        if not isinstance(segments, (tuple, list)) or not 1 <= len(segments) <= MAX_SEGMENTS:
-            received = len(segments) if isinstance(segments, (tuple, list)) else repr(segments)
-            raise DuctLayoutError(
-                f"segments must be a list of 1 to {MAX_SEGMENTS} Straight/Elbow segments, "
-                f"got {received}",
-                field_path="segments",
-            )
-        segments = tuple(
-            _checked_segment(segment, f"segments[{i}]", width_m)
-            for i, segment in enumerate(segments)
-        )
-        object.__setattr__(self, "width_m", width_m)
-        object.__setattr__(self, "height_m", height_m)
-        object.__setattr__(self, "wall_thickness_m", thickness_m)
-        object.__setattr__(self, "start_xy_m", start_xy_m)
-        object.__setattr__(self, "start_heading_rad", heading_rad)
-        object.__setattr__(self, "segments", segments)
-        _check_no_self_overlap(_chain_segments(self), width_m)
+        layout = _validated(self.to_dict())
+        for name in ("width_m", "height_m", "wall_thickness_m", "start_heading_rad"):
+            object.__setattr__(self, name, getattr(layout, name))
+        object.__setattr__(self, "start_xy_m", tuple(layout.start_xy_m))
+        object.__setattr__(self, "segments", _segments(layout))
+        for index, segment in enumerate(self.segments):
+            if isinstance(segment, Elbow) and segment.radius_m < self.width_m / 2.0:
+                path, radius_m = f"segments[{index}].radius_m", segment.radius_m
+                why = out_of_range(path, radius_m, self.width_m / 2.0, ELBOW_RADIUS_MAX_M)
+                raise DuctLayoutError(str(why), field_path=why.path)
+        _check_no_self_overlap(_chain_segments(self), self.width_m)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "DuctLayout":
@@ -217,7 +211,7 @@ class DuctLayout:
             Keys ``width_m``, ``height_m``, ``wall_thickness_m``, ``start_xy_m``,
             ``start_heading_rad`` (all optional) and ``segments`` (required): a list of
             ``{"type": "straight", "length_m": L}`` and
-            ``{"type": "elbow", "turn": "left" | "right", "radius_m": R}``.
+            ``{"type": "elbow", "turn": "left" | "right", "radius_m": R}`` (:class:`LayoutFile`).
 
         Returns
         -------
@@ -228,29 +222,8 @@ class DuctLayout:
         DuctLayoutError
             On unknown or missing keys and on any invalid value (see :class:`DuctLayout`).
         """
-        if not isinstance(data, Mapping):
-            raise DuctLayoutError(f"a layout must be a JSON object, got {type(data).__name__}")
-        for key in data:
-            if key not in _TOP_LEVEL_KEYS:
-                raise DuctLayoutError(
-                    f"unknown key {key!r} in layout; allowed keys: {', '.join(_TOP_LEVEL_KEYS)}",
-                    field_path=str(key),
-                )
-        if "segments" not in data:
-            raise DuctLayoutError("segments is missing from the layout", field_path="segments")
-        raw_segments = data["segments"]
-        if not isinstance(raw_segments, (list, tuple)):
-            raise DuctLayoutError(
-                f"segments must be a list of segment objects, got {raw_segments!r}",
-                field_path="segments",
-            )
-        kwargs = {key: data[key] for key in _TOP_LEVEL_KEYS[:-1] if key in data}
-        if isinstance(kwargs.get("start_xy_m"), list):
-            kwargs["start_xy_m"] = tuple(kwargs["start_xy_m"])
-        segments = tuple(
-            _segment_from_dict(raw, f"segments[{i}]") for i, raw in enumerate(raw_segments)
-        )
-        return cls(segments=segments, **kwargs)
+        layout = _validated(dict(data) if isinstance(data, Mapping) else data)
+        return cls(**layout.model_dump(exclude={"segments"}), segments=_segments(layout))
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready data; ``DuctLayout.from_dict(layout.to_dict()) == layout``.
@@ -260,22 +233,58 @@ class DuctLayout:
         dict
             See :meth:`from_dict` for the keys.
         """
-        segments: list[dict[str, Any]] = []
-        for segment in self.segments:
-            if isinstance(segment, Straight):
-                segments.append({"type": "straight", "length_m": segment.length_m})
-            else:
-                segments.append(
-                    {"type": "elbow", "turn": segment.turn, "radius_m": segment.radius_m}
-                )
+        segments = self.segments
+        if isinstance(segments, tuple | list):
+            segments = [
+                _segment_data(segment, f"segments[{i}]") for i, segment in enumerate(segments)
+            ]
+        start_xy_m = self.start_xy_m
         return {
-            "width_m": self.width_m,
-            "height_m": self.height_m,
-            "wall_thickness_m": self.wall_thickness_m,
-            "start_xy_m": list(self.start_xy_m),
-            "start_heading_rad": self.start_heading_rad,
+            "width_m": _plain(self.width_m),
+            "height_m": _plain(self.height_m),
+            "wall_thickness_m": _plain(self.wall_thickness_m),
+            "start_xy_m": (
+                [_plain(xy) for xy in start_xy_m]
+                if isinstance(start_xy_m, tuple | list | np.ndarray)
+                else start_xy_m
+            ),
+            "start_heading_rad": _plain(self.start_heading_rad),
             "segments": segments,
         }
+
+
+def _validated(data: Any) -> LayoutFile:
+    try:
+        return LayoutFile.model_validate(data)
+    except ValidationError as error:
+        why = refusal(error, LayoutFile, data)
+        message = str(why) if why.path else f"a layout {why.reason}"
+        raise DuctLayoutError(message, field_path=why.path or None) from None
+
+
+def _segments(layout: LayoutFile) -> tuple[Segment, ...]:
+    return tuple(
+        Straight(segment.length_m)
+        if isinstance(segment, StraightSegment)
+        else Elbow(segment.turn, segment.radius_m)
+        for segment in layout.segments
+    )
+
+
+def _segment_data(segment: object, path: str) -> dict[str, Any]:
+    """A segment as layout-file data; anything but a Straight or an Elbow is refused."""
+    if isinstance(segment, Straight):
+        return {"type": "straight", "length_m": _plain(segment.length_m)}
+    if isinstance(segment, Elbow):
+        return {"type": "elbow", "turn": segment.turn, "radius_m": _plain(segment.radius_m)}
+    raise DuctLayoutError(
+        f"{path} must be a Straight or an Elbow, got {segment!r}", field_path=path
+    )
+
+
+def _plain(value: object) -> object:
+    """A NumPy scalar as the Python number it holds (the schema takes Python numbers)."""
+    return value.item() if isinstance(value, np.generic) else value
 
 
 def load_layout(path: str | os.PathLike[str]) -> DuctLayout:
@@ -905,90 +914,6 @@ def _triangle_areas_m2(vertices_m: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(n_faces,) triangle areas [m²]."""
     v0, v1, v2 = (vertices_m[faces[:, corner]] for corner in range(3))
     return 0.5 * np.linalg.norm(np.cross(v1 - v0, v2 - v0), axis=1)
-
-
-def _finite_float(value: object, path: str) -> float:
-    """``value`` as a finite float, or DuctLayoutError naming ``path``."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise DuctLayoutError(
-            f"{path} must be a number, got {value!r} ({type(value).__name__})", field_path=path
-        )
-    number = float(value)
-    if not math.isfinite(number):
-        raise DuctLayoutError(f"{path} must be finite, got {number!r}", field_path=path)
-    return number
-
-
-def _checked_float(
-    value: object,
-    path: str,
-    low: float,
-    high: float,
-    *,
-    unit: str,
-    low_inclusive: bool = True,
-) -> float:
-    """``value`` as a float in [low, high] (or (low, high]), or DuctLayoutError naming it."""
-    number = _finite_float(value, path)
-    above_low = number >= low if low_inclusive else number > low
-    if not (above_low and number <= high):
-        bracket = "[" if low_inclusive else "("
-        raise DuctLayoutError(
-            f"{path} must be in {bracket}{low:g}, {high:g}] {unit}, got {number!r}",
-            field_path=path,
-        )
-    return number
-
-
-def _checked_segment(segment: object, path: str, width_m: float) -> Segment:
-    """A validated copy of one segment (numbers as floats), or DuctLayoutError naming it."""
-    if isinstance(segment, Straight):
-        length_m = _checked_float(
-            segment.length_m,
-            f"{path}.length_m",
-            *STRAIGHT_LENGTH_RANGE_M,
-            unit="m",
-            low_inclusive=False,
-        )
-        return Straight(length_m=length_m)
-    if isinstance(segment, Elbow):
-        if not isinstance(segment.turn, str) or segment.turn not in _TURN_SIGN:
-            raise DuctLayoutError(
-                f"{path}.turn must be 'left' or 'right', got {segment.turn!r}",
-                field_path=f"{path}.turn",
-            )
-        radius_m = _checked_float(
-            segment.radius_m, f"{path}.radius_m", width_m / 2.0, ELBOW_RADIUS_MAX_M, unit="m"
-        )
-        return Elbow(turn=segment.turn, radius_m=radius_m)
-    raise DuctLayoutError(
-        f"{path} must be a Straight or an Elbow, got {segment!r}", field_path=path
-    )
-
-
-def _segment_from_dict(raw: object, path: str) -> Segment:
-    """A Straight or Elbow from ``{"type": ..., ...}``; values are checked by DuctLayout."""
-    if not isinstance(raw, Mapping):
-        raise DuctLayoutError(f"{path} must be an object, got {raw!r}", field_path=path)
-    kind = raw.get("type")
-    if kind not in _SEGMENT_KEYS:
-        raise DuctLayoutError(
-            f"{path}.type must be 'straight' or 'elbow', got {kind!r}", field_path=f"{path}.type"
-        )
-    allowed = _SEGMENT_KEYS[kind]
-    for key in raw:
-        if key not in allowed:
-            raise DuctLayoutError(
-                f"unknown key {path}.{key} for a {kind} segment; "
-                f"allowed keys: {', '.join(allowed)}",
-                field_path=f"{path}.{key}",
-            )
-    for key in allowed:
-        if key not in raw:
-            raise DuctLayoutError(f"{path}.{key} is missing", field_path=f"{path}.{key}")
-    if kind == "straight":
-        return Straight(length_m=raw["length_m"])
-    return Elbow(turn=raw["turn"], radius_m=raw["radius_m"])
 
 
 def _finite_vector3(value: npt.ArrayLike, name: str) -> np.ndarray:
