@@ -14,11 +14,35 @@ takes ≈ 1–2 min (then it is cached on disk: `robot_description.numba_cache`)
   priority (it dies with its parent), then a thread here loads it from the cache (0.1–0.5 s, with
   a short GIL switch interval so the loop thread beside it keeps its periods); `ready` is set when
   this process can call the compiled code without compiling. The loop swaps engines at a period
-  boundary (`app.runner.LoopCore`, `bridge.sim_plant.SimulatedPlant.use_engine`). Numba's
-  own modules are imported before that, when the loop has not started (`_import_numba_typing`).
+  boundary (the console's `LoopCore`, `bridge.sim_plant.SimulatedPlant.use_engine`), carrying
+  Ŵ, ∫x2 and the plant's state over. Numba's own modules are imported before that, when the
+  loop has not started (`_import_numba_typing`). At the first period after the swap the Python
+  law is evaluated beside the compiled one on the same state: their τ difference, the only step
+  the swap itself puts into the torque, is in the console's status and `ductbot bench`.
+
+`ductbot headless` (BATCH, ≈ 90 s to compile) and a controller on the wire (`headless --robot
+zenoh`) wait for a first compile instead, showing the seconds on a terminal; `--engine python`
+runs without it.
 
 A marker that lies (a cache emptied by hand) costs only time: the compiled code then compiles
 where it is first called, as it did before markers existed.
+
+What is compiled, and what holds it to the Python reference (tests):
+- `robot_description.compiled`: M̄ (composite-rigid-body algorithm) and M̄ q̈r + C̄ q̇r + Ḡ (one
+  recursive Newton–Euler pass) on the reduced coordinates' subspaces — Pinocchio to 1e-12;
+- `bridge.plant_compiled`: the plant period (RK4 sub-steps, friction, d̄(t)) — the Python
+  period over 50 open-loop periods to 1e-12;
+- `controller.law_compiled`: the law, both discretisations, M̄⁻¹ by Cholesky and the
+  gain-limited scaling's λ_max by Householder tridiagonalisation and Newton's method from
+  Gershgorin's bound (up to four 5 × 5 problems a period; ≈ 5× faster than the Jacobi rotations
+  it replaced) — the Python law along closed-loop runs (τ, d̂, Ŵ to 1e-10), λ_max to LAPACK's to
+  1e-14 on double and nearly double eigenvalues;
+- `app.batch`: the whole headless loop — `simulate(..., engine="python")`: signals to 1e-6,
+  noise streams to 1e-12, the same divergence message.
+`SimulatedPlant(engine="compiled")` and `AdaptiveRobustController(engine="compiled")` are the
+defaults; each falls back to Python where there is no compiled form (the paper's sigmoid network,
+a friction or disturbance model of one's own, a joint other than planar or principal-axis
+revolute); `engine="pinocchio"` / `"python"` forces the reference.
 """
 
 from __future__ import annotations

@@ -15,6 +15,15 @@ edge, where integrator damping can hide or create chatter (NOTES.md). RK4 adds a
 damping at h·λ ≪ 1; `ductbot bench` measures its accuracy against a 64-sub-step reference, and
 tests check 4th-order convergence and agreement with SciPy's DOP853.
 
+Why 2 sub-steps (the default). In a stiff PD loop at 1 kHz (rates ≈ 500 s⁻¹, smoothed Coulomb
+friction, the paper's d(t): `bridge.sim_accuracy`) the state error after 1 s against 64 sub-steps
+is 3.6e-7 (1 sub-step), 2.8e-8 (2) and 3.8e-9 (4) rad — close to 4th order. Against DOP853 at
+rtol 1e-12 over 1 s of open-loop motion with 4 sub-steps: 3.9e-8 without friction, 3.9e-5 with the
+smoothed Coulomb law (its tanh has large higher derivatives where a velocity crosses zero). The
+unforced frictionless plant drifts 4e-10 in energy (relative) over 5 s with 2 sub-steps (test
+bound 1e-6). Two sub-steps cost 2× one, and the paper scenario's results do not change between 2
+and 4 (`ductbot headless --compare` runs both).
+
 Not thread-safe: one control loop owns a plant.
 """
 

@@ -5,11 +5,13 @@ returns it with the platform pose from the robot's odometry — or, if the robot
 from wheel odometry integrated here (eq. 4). `send_torque()` publishes a command that echoes the
 state it answers, with a sequence number and a validity.
 
-Link safety on this side: no new state within `state_timeout_s` (100 ms) → `LinkLostError`: the
-loop stops commanding, and the controller state (weights, integral) is not stepped, so adaptation
-and integral action are frozen. When states come back the link stays *disarmed* — `read_state`
-keeps raising until `rearm()` (the operator's decision). Malformed states are dropped and
-counted.
+Link safety on this side: no new state within `state_timeout_s` (100 ms), or the robot's
+liveliness token gone → `LinkLostError`: the loop stops commanding, and the controller state
+(weights, integral) is not stepped, so adaptation and integral action are frozen. When states
+come back the link stays *disarmed* — `read_state` keeps raising until `rearm()` (the
+operator's decision). Malformed states are dropped and counted. Measured in
+`tests/test_zenoh.py` (two processes on loopback): `kill -9` of the robot detected in 13 ms,
+SIGSTOP in 101 ms.
 """
 
 from __future__ import annotations

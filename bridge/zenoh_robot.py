@@ -15,6 +15,26 @@ Safety at the boundary:
   dropped and counted, never raised;
 - a liveliness token `<ns>/ductbot/alive/robot`; the link's figures are published as JSON on
   `<ns>/ductbot/link` at 10 Hz.
+
+Which side was late: the link figures carry `worst_command_age_ms`, the oldest answer that arrived
+(stale ones included), and `last_stale`, when the last stale command came and how late; the
+controller's side (`bridge.zenoh_client`) reports `slowest_answer_ms`, the longest time from a
+state's arrival to the command answering it going out. The difference is the transport's and this
+node's share. (A lockstep paper run, 2-core VM: worst age 15.6 ms, slowest answer 7.3 ms; about a
+third of full test-suite runs there saw one answer in ≈ 20 000 more than 50 ms late — a process
+held by the machine — which this node refused, applying zero torque for that period.)
+
+The answer wait (`answer_wait`, `--answer-wait`, default 0.6 of a period). In real time the link's
+delay is in the loop: an answer that misses the wait is applied from the next period, so that
+period runs with one period of delay. With the round trip at 0.55–0.8 ms median on that VM many
+answers miss a 0.6 ms wait: the paper scenario's worst joint's RMS error is 2.3× the in-process
+one at 1 kHz (4–42× when a period's work cost several times more; 1430× once). Waiting 0.9 of a
+period helps (1.39×) but leaves 0.1 ms for publishing and the plant step, so the default stays
+0.6. The paper's gains close the loop near the sampled-data stability edge
+(`controller.stability`), where a period of delay and the round trip's tail matter: ≤ 1.2× in
+real time at 1 kHz needs a round trip well inside the period — a faster link than two Python
+processes on two cores, or a lower rate. `--lockstep` (one period per answered state) removes
+the delay.
 """
 
 from __future__ import annotations

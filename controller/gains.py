@@ -121,7 +121,8 @@ PAPER_EXP = Gains(
 )
 
 # Sec. 5.1's α, Λ, P with ductbot's K_d, δ, μ, K1, for discretisation="gain-limited" (README
-# "Controller"): one set for 500 Hz – 2 kHz, used by the paper scenario.
+# "The model and its departures from the paper"): one set for 500 Hz – 2 kHz, used by the paper
+# scenario.
 # - δ = 20 keeps d̂ ≈ (K_d/δ) x2, a gain that barely moves with ‖x2‖, so joint 3's friction chatter
 #   (‖x2‖ ≈ 2) does not modulate the other joints' gains; K_d/δ = (2.5, 3.25, 5.35, 8.5, 5) is the
 #   paper's K_d over δ = 2 on the first four joints; more on joint 3 made joint 2 worse.

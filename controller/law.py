@@ -11,7 +11,8 @@ gains and the controller state (Ŵ, ∫x2):
     Ŵ⁺ = exact solution over h of Ŵ̇ = K1 σ x2ᵀ − μ ‖x2‖ Ŵ                   (18)
     ∫x2⁺ = ∫x2 + h x2
 
-Departures from the printed law, each for the sampled-data loop (README "Controller"):
+Departures from the printed law, each for the sampled-data loop (README "The model and its
+departures from the paper"):
 - δ > 0: the printed d̂ = K_d x2/‖x2‖ is discontinuous at x2 = 0 and chatters at any finite rate.
 - Eq. (18) is integrated exactly for σ, x2 held over the period:
   Ŵ⁺ = a Ŵ + (1 − a)/(μ‖x2‖) K1 σ x2ᵀ, a = exp(−μ‖x2‖h). The leakage can never overshoot

@@ -17,6 +17,18 @@ sampled along the reference, with a margin stated as a slowest decay rate −ln(
 [1/s] (a margin on ρ itself would depend on the rate f). Ignored: C̄ (small at the reference's
 speeds), the friction and disturbance (inputs, not feedback), the mismatch between nominal and
 real masses.
+
+What being linear misses, on the paper scenario. The printed friction m3 g cos θ̇3 on joint 3 has a
+slope down to −39 N·m·s/rad, steeper than Λ3 = 27: wherever joint 3's reference speed exceeds
+≈ 1 rad/s its velocity runs away within milliseconds and is pulled back — a relaxation chatter
+that no fixed-gain sampled law removes at 1 kHz (at 2 kHz it mostly goes), that couples into
+arm_joint2 and makes the torques chatter there (±50 N·m on joint 3), where the paper's Fig. 14
+(its experiment) shows smooth torques. With Coulomb + viscous friction they are smooth. The
+check accepts the paper scenario's gains at 500 Hz – 2 kHz (48 configurations) and refuses them
+at 250 Hz, marginally (ρ = 1.0002: an 11 Hz mode of the network's integral action on the
+wheels); run anyway, that loop misbehaves without running away — RMS errors 5–20× the 1 kHz
+ones, ‖Ŵ‖ bursting to ≈ 300, 1.8 % of periods saturated — and without the printed friction it
+would be fine.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ the batch headless loop) calls without going back to Python: a Pinocchio call fr
 more in call overhead than the computation does compiled (q̈1 ≈ 9 µs through Pinocchio's Python
 binding here; a whole plant period of 8 evaluations ≈ 7.5 µs compiled).
 
-How it is made fast (measured with perf, see README "Compiled code"): the passes (`kinematics`,
+How it is made fast (measured with perf, see README "Measured figures"): the passes (`kinematics`,
 `mass_matrix`, `rnea`) are inlined into `forward_dynamics` and `reduced_terms_into`, which are
 compiled without Numba's reference counting (`_nrt=False`: they allocate nothing; their scratch
 is the model's `work_` arrays) — with it, each inlined pass took and released a reference to

@@ -21,6 +21,26 @@ axisymmetric, so no dynamic quantity depends on their angles: the dynamics are e
 wheel angles at zero (a fixed part of the configuration the inner loops never rewrite); the
 kinematics (`frame_pose`) take the actual angles.
 
+Gravity is whatever Pinocchio computes from the URDF; it equals the closed form
+    G2 = −(½m2 + m3) g l2 sin θ2 − ½ m3 g l3 sin(θ2+θ3),   G3 = −½ m3 g l3 sin(θ2+θ3)
+(θ2 = θ3 = 0 upright), not the printed G1, whose ½ m2 g l2 cos θ2 term is physically
+inconsistent. Tests check: M̄ symmetric positive definite over 300 random configurations;
+dM̄/dt − 2C̄ skew-symmetric by a central difference along q̇ = S(q) q̇1 (Property 2); Ḡ equal to
+the closed form; B̄ = I; yourdfpy and Pinocchio forward kinematics equal to 1e-12 on every link;
+S(q) equal to Pinocchio's base velocity; energy conserved by the unforced plant.
+
+The URDF's limits, against what the paper's scenario needs (q1 order). Positions ±3.1, ±1.75,
+±2.5 rad on the arm (the reference needs ±1); velocities 20 rad/s per wheel (1 m/s) and 5 rad/s
+per arm joint (the reference needs 2); efforts 20, 20, 20, 80, 80 N·m. Along the paper's
+reference, with its printed friction and d(t), inverse dynamics needs at most
+(6.8, 6.2, 3.6, 11.4, 41.9) N·m — 41.9 because the printed friction puts m3 g ≈ 39 N·m on joint 3
+— so the effort limits leave ≥ 1.9× headroom. The default duct section (0.5 × 0.4 m,
+`robot_description/layouts/default.json`) is sized for this arm: from the centre line the brush
+reaches both walls from 0.06 to 0.26 m above the floor and the ceiling within 0.12 m either side
+of the centre line, inside the URDF limits (tests solve the kinematics for those points, and check
+that a wall point 0.32 m from the shoulder is out of reach). Upright the arm (0.46 m) is taller
+than the duct: it works folded.
+
 Joints are always mapped by name: Pinocchio orders them depth-first (arm before wheels for this
 URDF), yourdfpy in file order.
 

@@ -6,7 +6,8 @@ runs (dynamics, kinematics, the plant, the viewer) reads the generated URDF
 
 Units: kg, m, kg·m², rad, rad/s, N·m.
 
-Modelling choices (the paper leaves them open; see README "Model"):
+Modelling choices (the paper leaves them open; see README "The model and its departures from
+the paper"):
 - base frame at the drive-axle midpoint on the ground, platform centre of mass above it
   (the paper: "the centric of the mobile platform is at the center of drive axis");
 - wheels massless (Table 1 gives them no mass); the tracks are the equivalent differential drive;

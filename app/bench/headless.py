@@ -1,5 +1,12 @@
 """Bench: the paper scenario headless (compiled loop against the Python loop) and one
-closed-loop step against a bare Pinocchio RK4 plant step."""
+closed-loop step against a bare Pinocchio RK4 plant step.
+
+Where a headless period goes (2-core VM, 2026-12-15, one run): ≈ 12 µs in all, the plant period
+≈ 7.5 µs of it (8 dynamics evaluations) and the law with the recording ≈ 5 µs; the Python loop
+takes ≈ 270 µs (≈ 38 µs compiled before the compiled code lost its reference counting: issue #7,
+`robot_description.compiled`). From Python, per call, the plant period costs ≈ 21 µs against
+≈ 124 µs for the bare Pinocchio RK4.
+"""
 
 from __future__ import annotations
 

@@ -8,6 +8,24 @@ process A pings at 1 kHz and times each answer. ductbot: `ductbot robot --sim` i
 and a `ZenohRobot` loop here answering each state with a command (no control law: the link
 only); the robot node measures each round trip from publishing the state to receiving the
 command that answers it, and reports it on its link topic.
+
+Where the round trip goes (2-core VM, 2026-12, both processes' CLOCK_MONOTONIC, which is
+system-wide): state published → seen by the controller (rosbags decoding JointState and
+Odometry) 0.36–0.40 ms median, the controller's work 15 µs, its `put` 90–150 µs, command → seen
+by the robot 0.23–0.29 ms; in all 0.47–0.72 ms median (p99 1.4–2.2 ms) against 0.35–0.44 ms
+(p99 0.95–1.4 ms) for the bare echo: 1.17–2.0× median, 1.04–1.8× p99 over several runs.
+What helped: both polling threads at a 1 µs timer slack (`bridge.zenoh_session`; a
+`sleep(20 µs)` took 110 µs at the default 50 µs slack, 60 µs after): 1.6–2.6× → 1.5–2.0×.
+What did not: a robot-side callback that only timestamps arrivals (slower: the callback thread
+waits for the interpreter lock); spinning instead of sleeping (two cores); waiting on an event
+set by a subscriber callback instead of polling (controller side 0.54–0.56 vs 0.58–0.61 ms
+median in three alternating rounds, within the noise of five more; robot side 0.68–1.04 ms,
+worse).
+
+The closed loop over the wire: with `--lockstep` the paper scenario's RMS errors equal the
+in-process ones to three digits (ratio 1.000 over 20 s, a test) — the wire, the name mapping,
+the time alignment (the controller samples the reference at the state's own stamp) and the
+safety logic add nothing. In real time see `bridge.zenoh_robot` (the answer wait).
 """
 
 from __future__ import annotations

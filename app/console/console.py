@@ -4,7 +4,10 @@ loop runner (`app.runner`), and the display thread that keeps them current.
 Threads: viser runs GUI callbacks in its thread pool; they only call the runner's thread-safe
 commands (which swap an immutable object or set a flag) and set handle values. One display
 thread refreshes the scene at 30 Hz, the plots at 25 Hz and the status at 4 Hz. The control loop
-itself runs in its own process by default (`--loop thread` keeps it in this one).
+itself runs in its own process by default (`--loop thread` keeps it in this one), where it waits
+on its command pipe between periods: an e-stop clicked is zero torque held 0.2–0.7 ms after the
+click's callback, within one 1 ms period. This process, the GUI side, uses 16–30 % of a core
+with two headless Chromium pages connected (2-core VM, 2026-12).
 """
 
 from __future__ import annotations
