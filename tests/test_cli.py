@@ -5,28 +5,17 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
 import socket
 import subprocess
-import sys
 import time
 import urllib.request
 from pathlib import Path
 
 import numpy as np
 import pytest
+from ductbot_cli import ductbot_command  # tests/ductbot_cli.py
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def ductbot_command() -> list[str]:
-    script = Path(sys.executable).with_name("ductbot")
-    if script.exists():
-        return [str(script)]
-    found = shutil.which("ductbot")
-    if found is None:
-        pytest.fail("the ductbot console script is not installed: pip install -e .")
-    return [found]
 
 
 def run(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:

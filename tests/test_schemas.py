@@ -5,14 +5,13 @@ path, what is allowed there and the value received."""
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
-import sys
 import tomllib
 from pathlib import Path
 
 import jsonschema
 import pytest
+from ductbot_cli import ductbot_command  # tests/ductbot_cli.py
 
 from app.scenario import ScenarioError, ScenarioFile, parse_scenario
 from controller.planning import PathFile, PathSettings, PlanningError, Sketch
@@ -23,17 +22,6 @@ SCENARIOS = sorted((REPO / "app/scenarios").glob("*.toml"))
 PATH_FILES = sorted((REPO / "app/scenarios").glob("*.json"))
 LAYOUTS = sorted((REPO / "robot_description/layouts").glob("*.json"))
 DEMO_PATH = REPO / "app/scenarios/demo-wall-pass.json"
-
-
-def ductbot_command() -> list[str]:
-    """The venv's `ductbot` script (as tests/test_cli.py finds it)."""
-    script = Path(sys.executable).with_name("ductbot")
-    if script.exists():
-        return [str(script)]
-    found = shutil.which("ductbot")
-    if found is None:
-        pytest.fail("the ductbot console script is not installed: pip install -e .")
-    return [found]
 
 
 def test_there_are_packaged_files_of_each_format():
