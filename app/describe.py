@@ -17,7 +17,7 @@ def describe(*, layout_path: str | None, urdf_path_only: bool) -> int:
     try:
         layout = load_layout(layout_path) if layout_path else default_layout()
     except (DuctLayoutError, OSError) as error:
-        print(f"ductbot describe: bad layout {layout_path}: {error}", file=sys.stderr)
+        print(f"ductbot describe: bad layout: {error}", file=sys.stderr)  # it names the file
         return 2
     robot = DuctRobot.load()
     lim = robot.limits
