@@ -61,7 +61,7 @@ from pathlib import Path
 
 LOOP, BATCH = "loop", "batch"
 PARTS = (LOOP, BATCH)
-EXPECTED_COMPILE_S = {LOOP: 80.0, BATCH: 100.0}  # this 2-core VM, 2026-12 (status messages)
+EXPECTED_LOOP_COMPILE_S = 80.0  # the first compile of LOOP on this 2-core VM, 2026-12 (the status)
 LOAD_SWITCH_INTERVAL_S = 1e-4  # the GIL switch interval while a thread loads the cache
 GATE_WAIT_S = 0.05  # the load waits this long at most for a period to end (a stuck loop)
 
@@ -189,7 +189,7 @@ class BackgroundCompile:
         if self.phase == "compiling":
             return (
                 f"compiling the control code in the background (first run on this machine: "
-                f"{elapsed:.0f} s of ≈ {EXPECTED_COMPILE_S[LOOP]:.0f} s)"
+                f"{elapsed:.0f} s of ≈ {EXPECTED_LOOP_COMPILE_S:.0f} s)"
             )
         if self.phase == "loading":
             return f"loading the compiled control code ({elapsed:.0f} s)"
