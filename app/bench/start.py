@@ -208,8 +208,8 @@ def engine_swap(timeout_s: float = 120.0) -> dict:
 
 def measure_start_up(quick: bool, browser_reason: str | None) -> list[Figure]:
     """Time to controls (console) and to state on the wire (robot), cold and warm, and the
-    engine swap (`app.bench_start`). With Chromium the console's figure is to Start moving the
-    robot in a page; without, to the console's own ready line."""
+    engine swap (the functions above), each naming the engine it started on. With Chromium the
+    console's figure is to Start moving the robot in a page; without, to its ready line."""
     from app.assembly import compile_ahead
     from app.scenario import load_scenario
 
@@ -233,8 +233,9 @@ def measure_start_up(quick: bool, browser_reason: str | None) -> list[Figure]:
                 figures.append(Figure(f"console start, {cache}: {result['error']}", math.nan, ""))
                 continue
             figures.append(Figure(f"console start, {cache}: port open", result["port_s"], "s"))
+            engine = "Python" if "engine Python" in result["ready_line"] else "compiled"
             ready = Figure(
-                f"console start, {cache}: ready line (loop running, panels built)",
+                f"console start, {cache}: ready line (loop running on {engine}, panels built)",
                 result["ready_s"],
                 "s",
             )
@@ -255,7 +256,10 @@ def measure_start_up(quick: bool, browser_reason: str | None) -> list[Figure]:
                 )
                 figures.append(with_goal(controls, controls.value <= goal_s, f"≤ {goal_s:g} s"))
             else:
-                ready.name = f"time to controls, {cache} (the console's ready line; no Chromium)"
+                ready.name = (
+                    f"time to controls, {cache} (the console's ready line, loop on {engine}; "
+                    "no Chromium)"
+                )
                 figures.append(with_goal(ready, ready.value <= goal_s, f"≤ {goal_s:g} s"))
             if result.get("swap_s") is not None:
                 figures.append(
@@ -275,8 +279,11 @@ def measure_start_up(quick: bool, browser_reason: str | None) -> list[Figure]:
         if "error" in result:
             figures.append(Figure(f"robot --sim start, {cache}: {result['error']}", math.nan, ""))
             continue
+        plant = "Python" if result["python_first"] else "compiled"
         state = Figure(
-            f"robot --sim, {cache}: command → first state on the wire", result["state_s"], "s"
+            f"robot --sim, {cache}: command → first state on the wire (plant on {plant})",
+            result["state_s"],
+            "s",
         )
         figures.append(with_goal(state, state.value <= goal_s, f"≤ {goal_s:g} s"))
     swap = engine_swap()
