@@ -65,8 +65,9 @@ def simulate(
     engine "compiled" (default) runs the whole in-process loop in compiled code (`app.batch`)
     when the controller and plant have compiled forms; "python" runs `ControlLoop.tick` with
     `controller.law` and `SimulatedPlant.step` with Pinocchio, period by period: the reference
-    implementation, all Python. (The console's loop and a run against a remote robot go period
-    by period with the compiled law and plant.)"""
+    implementation, all Python. (A run against a remote robot goes period by period with the
+    compiled law; the console's loop does too, on Python until a first compile is ready:
+    `app.loop_core`.)"""
     if engine not in ("compiled", "python"):
         raise ValueError(f"engine must be 'compiled' or 'python', got {engine!r}")
     nominal = DuctRobot.load()
