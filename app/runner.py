@@ -30,7 +30,8 @@ import time
 import numpy as np
 
 from app.assembly import GainsChecker
-from app.loop_core import CONTROLLERS, HISTORY_RATE_HZ, LoopCore, Snapshot, history_arrays
+from app.loop_core import CONTROLLERS, LoopCore, Snapshot
+from app.loop_history import HISTORY_RATE_HZ, history_arrays
 from app.scenario import Scenario
 from bridge.clock import FixedRateClock, Timing
 from bridge.zenoh_client import LinkSpec
@@ -232,9 +233,9 @@ def _process_main(
             core.tick()
             now = time.perf_counter()
             if now >= next_status:
-                new_rows = min(core.history_count - sent_history, len(core.history))
+                new_rows = min(core.history.count - sent_history, len(core.history))
                 rows = list(core.history)[len(core.history) - new_rows :] if new_rows > 0 else []
-                sent_history = core.history_count
+                sent_history = core.history.count
                 # raw period records: the statistics (percentiles over 20 000 periods, ≈ 1 ms
                 # of work) are computed in the console's process, not in the loop's
                 clock_records = (*clock.take_new(), clock.missed, clock.periods, clock.started)

@@ -210,7 +210,7 @@ def test_three_clicks_on_the_floor_become_waypoints_and_the_robot_drives_through
             before = app.sketch.clicks
             page.mouse.click(*_screen_point(client, canvas, (x, y, 0.0)))
             wait_until(lambda b=before: app.sketch.clicks > b, timeout=30, what=f"click {k}")
-        placed = np.array(app.sketch.waypoints)
+        placed = np.array(app.sketch.points.lists()[0])
         assert placed.shape == (3, 2), app.sketch.message.content
         np.testing.assert_allclose(placed, wanted, atol=0.01)
         page.wait_for_function(

@@ -58,7 +58,7 @@ def test_core_history_is_at_100_hz(scenario):
     core.command("start")
     for _ in range(1000):
         core.tick()
-    assert len(core.history) == 100 and core.history_count == 100
+    assert len(core.history) == 100 and core.history.count == 100
     t = np.array([row[0] for row in core.history])
     np.testing.assert_allclose(np.diff(t), 0.01)
 
@@ -136,7 +136,7 @@ def test_core_started_on_python_swaps_to_compiled_mid_run_without_a_step_in_tau(
     assert swap is not None and swap["sim_t_s"] > 0  # it swapped while running
     assert swap["tau_engine_diff_Nm"] <= 1e-9, swap
     assert swapping.plant.uses_compiled_engine
-    assert all(c.engine == "compiled" for c in swapping._controllers.values())
+    assert all(c.engine == "compiled" for c in swapping.controllers.values())
     assert largest <= 1e-6, largest  # Python and compiled, closed loop, side by side
     np.testing.assert_allclose(
         swapping.plant.true_state().q, compiled.plant.true_state().q, atol=1e-9

@@ -6,7 +6,7 @@ pass" fills a wall patch given by two clicked corners. Run path plans from the r
 that moment and hands the plan to the loop, which blends into it. Paths save to and load from
 JSON files.
 
-Callbacks run in viser's thread pool: the sketch's lists are guarded by one lock.
+Callbacks run in viser's thread pool: the sketch's points (`SketchPoints`) are guarded by one lock.
 """
 
 from __future__ import annotations
@@ -41,10 +41,7 @@ class SketchPanel:
         self.server, self.console = server, console
         self.duct, self.robot, self.runner = console.duct, console.robot, console.runner
         self.arm = ArmGeometry.from_robot(self.robot)
-        self._lock = threading.RLock()
-        self.waypoints: list[np.ndarray] = []  # (2,) each
-        self.targets: list[np.ndarray] = []  # (3,) each
-        self._order: list[str] = []  # "waypoint" / "target", for undo
+        self.points = SketchPoints()
         self._corners: list[tuple] = []  # wall pass: (point, surface)
         self.drawing = SketchDrawing(server.scene, self._dragged)
         self.clicks = 0  # scene clicks handled (tests wait on it)
@@ -90,15 +87,12 @@ class SketchPanel:
             if hit is None:
                 self._say("the click missed the duct")
                 return
-            with self._lock:
-                if self.click_kind.value == "wall pass corners":
-                    self._wall_pass_corner(hit)
-                elif hit.surface == Surface.FLOOR:
-                    self.waypoints.append(hit.point_world_m[:2].copy())
-                    self._order.append("waypoint")
-                else:
-                    self.targets.append(hit.point_world_m + BRUSH_STANDOFF_M * hit.normal_world)
-                    self._order.append("target")
+            if self.click_kind.value == "wall pass corners":
+                self._wall_pass_corner(hit)
+            elif hit.surface == Surface.FLOOR:
+                self.points.add("waypoint", hit.point_world_m[:2])
+            else:
+                self.points.add("target", hit.point_world_m + BRUSH_STANDOFF_M * hit.normal_world)
             self._refresh()
         finally:
             self.clicks += 1
@@ -132,22 +126,17 @@ class SketchPanel:
         here = self.duct.station_of([*self.runner.snapshot().state.base_pose[:2], 0.0])
         for point in waypoints:  # only waypoints ahead of the robot
             if self.duct.station_of([*point, 0.0]) > here + 0.02:
-                self.waypoints.append(np.asarray(point, dtype=float))
-                self._order.append("waypoint")
+                self.points.add("waypoint", point)
         for point in targets:
-            self.targets.append(np.asarray(point, dtype=float))
-            self._order.append("target")
+            self.points.add("target", point)
 
     def _undo(self) -> None:
-        with self._lock:
-            if self._order:
-                kind = self._order.pop()
-                (self.waypoints if kind == "waypoint" else self.targets).pop()
+        self.points.undo()
         self._refresh()
 
     def _clear(self) -> None:
-        with self._lock:
-            self.waypoints, self.targets, self._order, self._corners = [], [], [], []
+        self.points.replace([], [])
+        self._corners = []
         self._refresh()
 
     def _dragged(self, kind: str, index: int, event) -> None:
@@ -157,11 +146,10 @@ class SketchPanel:
         hit = self.duct.raycast(camera, direction, surfaces=surfaces, front_facing_only=True)
         if hit is None or (kind == "target" and hit.surface == Surface.FLOOR):
             return
-        with self._lock:
-            if kind == "waypoint" and index < len(self.waypoints):
-                self.waypoints[index] = hit.point_world_m[:2].copy()
-            elif kind == "target" and index < len(self.targets):
-                self.targets[index] = hit.point_world_m + BRUSH_STANDOFF_M * hit.normal_world
+        if kind == "waypoint":
+            self.points.move(kind, index, hit.point_world_m[:2])
+        else:
+            self.points.move(kind, index, hit.point_world_m + BRUSH_STANDOFF_M * hit.normal_world)
         if event.phase == "end":
             self._refresh()
         else:
@@ -173,8 +161,7 @@ class SketchPanel:
         from controller.planning import PathSettings
 
         state = self.runner.snapshot().state
-        with self._lock:
-            waypoints, targets = list(self.waypoints), list(self.targets)
+        waypoints, targets = self.points.lists()
         return Sketch(
             start_pose=state.base_pose,
             start_q1=state.q1,
@@ -188,7 +175,7 @@ class SketchPanel:
         """Plan the sketch from the robot's state now; None (with a message naming the
         waypoint, marked red) if refused."""
         self.last_plan, self.last_error = None, None
-        if not self.waypoints and not self.targets:
+        if not self.points:
             return None
         try:
             self.last_plan = plan_path(self.sketch(), self.robot, self.duct, arm=self.arm)
@@ -210,8 +197,7 @@ class SketchPanel:
         )
 
     def _draw_markers(self) -> tuple[list, list]:
-        with self._lock:
-            waypoints, targets = list(self.waypoints), list(self.targets)
+        waypoints, targets = self.points.lists()
         self.drawing.markers(waypoints, targets, self.last_error)
         return waypoints, targets
 
@@ -255,12 +241,54 @@ class SketchPanel:
         except PathFileError as error:
             self._say(f"**not loaded:** {error}")
             return
-        with self._lock:
-            self.waypoints = [np.array(p) for p in sketch.platform_waypoints]
-            self.targets = [np.array(p) for p in sketch.brush_targets]
-            self._order = ["waypoint"] * len(self.waypoints) + ["target"] * len(self.targets)
+        self.points.replace(sketch.platform_waypoints, sketch.brush_targets)
         self.speed.value = sketch.settings.platform_speed_mps
         self._refresh()
+
+
+class SketchPoints:
+    """The sketch being edited: platform waypoints (2,) and brush targets (3,) [m, world], in
+    the order they were added (for undo). Guarded by one lock: viser's callbacks run in a
+    thread pool."""
+
+    def __init__(self):
+        self._lock = threading.RLock()
+        self.waypoints: list[np.ndarray] = []
+        self.targets: list[np.ndarray] = []
+        self._order: list[str] = []  # "waypoint" / "target"
+
+    def add(self, kind: str, point) -> None:
+        with self._lock:
+            (self.waypoints if kind == "waypoint" else self.targets).append(
+                np.array(point, dtype=float)
+            )
+            self._order.append(kind)
+
+    def move(self, kind: str, index: int, point) -> None:
+        with self._lock:
+            points = self.waypoints if kind == "waypoint" else self.targets
+            if index < len(points):
+                points[index] = np.array(point, dtype=float)
+
+    def undo(self) -> None:
+        with self._lock:
+            if self._order:
+                kind = self._order.pop()
+                (self.waypoints if kind == "waypoint" else self.targets).pop()
+
+    def replace(self, waypoints, targets) -> None:
+        with self._lock:
+            self.waypoints = [np.array(p, dtype=float) for p in waypoints]
+            self.targets = [np.array(p, dtype=float) for p in targets]
+            self._order = ["waypoint"] * len(self.waypoints) + ["target"] * len(self.targets)
+
+    def lists(self) -> tuple[list, list]:
+        """Copies of (waypoints, targets)."""
+        with self._lock:
+            return list(self.waypoints), list(self.targets)
+
+    def __bool__(self) -> bool:
+        return bool(self._order)
 
 
 class SketchDrawing:
