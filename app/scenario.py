@@ -319,13 +319,22 @@ def _given(table: FileModel, *, exclude: set[str]) -> dict[str, Any]:
     }
 
 
+def _refused_in(table: str, error: Exception) -> ScenarioError:
+    """A model's refusal ("Lambda must be …") in the file's style, under its table:
+    "controller.gains.Lambda: must be …" (any other message after "controller.gains: ")."""
+    name, predicate, reason = str(error).partition(" must be ")
+    if predicate and name.replace(".", "").replace("_", "").isalnum():
+        return ScenarioError(f"{table}.{name}: must be {reason}")
+    return ScenarioError(f"{table}: {error}")
+
+
 def _gains(gains: str | GainsTable) -> Gains:
     try:
         if isinstance(gains, str):
             return preset(gains)
         return preset(gains.preset).replace(**_given(gains, exclude={"preset"}))
     except ControllerError as error:
-        raise ScenarioError(f"controller.gains: {error}") from None
+        raise _refused_in("controller.gains", error) from None
 
 
 def _reference(table):
@@ -339,7 +348,7 @@ def _reference(table):
             offset_rad=_vector(table.offset_rad),
         )
     except ControllerError as error:
-        raise ScenarioError(f"reference.{error}") from None
+        raise _refused_in("reference", error) from None
     return reference, table.period_s
 
 
@@ -354,7 +363,7 @@ def _disturbance(table):
         if isinstance(table, StepDisturbanceTable):
             return StepDisturbance(times_s=table.times_s, values_Nm=_rows(table.values_Nm))
     except (ValueError, TypeError) as error:
-        raise ScenarioError(f"disturbance.{error}") from None
+        raise _refused_in("disturbance", error) from None
     return NoDisturbance() if table.kind == "none" else PaperDisturbance()
 
 
@@ -366,7 +375,7 @@ def _friction(table):
     try:
         return CoulombViscousFriction(**_given(table, exclude={"kind"}))
     except ValueError as error:
-        raise ScenarioError(f"friction.{error}") from None
+        raise _refused_in("friction", error) from None
 
 
 def parse_scenario(data: dict, *, name: str, source: str = "") -> Scenario:
@@ -379,7 +388,7 @@ def parse_scenario(data: dict, *, name: str, source: str = "") -> Scenario:
     duration = file.duration_s
     if file.transient_s >= duration:
         raise ScenarioError(
-            f"transient_s must be < duration_s = {duration:g}, got {file.transient_s:g}"
+            f"transient_s: must be < duration_s = {duration:g}, got {file.transient_s:g}"
         )
     uncertainty = file.uncertainty
     changes = []

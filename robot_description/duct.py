@@ -278,7 +278,7 @@ def _segment_data(segment: object, path: str) -> dict[str, Any]:
     if isinstance(segment, Elbow):
         return {"type": "elbow", "turn": segment.turn, "radius_m": _plain(segment.radius_m)}
     raise DuctLayoutError(
-        f"{path} must be a Straight or an Elbow, got {segment!r}", field_path=path
+        f"{path}: must be a Straight or an Elbow, got {segment!r}", field_path=path
     )
 
 

@@ -6,12 +6,12 @@ on `FileModel`. `refusal` turns a pydantic `ValidationError` into the field's pa
 and a reason that says what is allowed there (read from the JSON Schema `ductbot schema`
 prints, units from the key's suffix: `_m` m, `_mps` m/s, …) and the value received:
 
-    width_m must be in [0.1, 5] m, got 0.05
-    segments[1].type must be one of 'straight' or 'elbow', got 'bend'
+    width_m: must be in [0.1, 5] m, got 0.05
+    segments[1].type: must be one of 'straight' or 'elbow', got 'bend'
+    settings.platform_speed_mps: must be in (0, 1] m/s, got 3
     durration_s: unknown key 'durration_s' (allowed keys: name, duration_s, …)
 
-`PlanningError` (path files) puts its usual colon after the field:
-`settings.platform_speed_mps: must be in (0, 1] m/s, got 3`. Imports nothing of ductbot.
+Imports nothing of ductbot.
 """
 
 from __future__ import annotations
@@ -77,10 +77,7 @@ class Refusal(NamedTuple):
     reason: str
 
     def __str__(self) -> str:
-        """A reason that is no predicate follows a colon ("colour: unknown key …")."""
-        if not self.path:
-            return self.reason
-        return f"{self.path}{' ' if self.reason.startswith('must ') else ': '}{self.reason}"
+        return f"{self.path}: {self.reason}" if self.path else self.reason
 
 
 def refusal(

@@ -486,9 +486,9 @@ def test_bad_layouts_name_the_field(data: dict, expected: list[str]) -> None:
 
 
 def test_bad_layouts_built_directly() -> None:
-    with pytest.raises(DuctLayoutError, match=r"segments\[0\]\.length_m must be in"):
+    with pytest.raises(DuctLayoutError, match=r"segments\[0\]\.length_m: must be in"):
         DuctLayout(segments=(Straight(-1.0),))
-    with pytest.raises(DuctLayoutError, match=r"segments\[1\] must be a Straight or an Elbow"):
+    with pytest.raises(DuctLayoutError, match=r"segments\[1\]: must be a Straight or an Elbow"):
         DuctLayout(segments=(Straight(1.0), {"type": "straight"}))  # type: ignore[arg-type]
     with pytest.raises(DuctLayoutError, match=r"segments\[0\]\.radius_m") as info:
         DuctLayout(width_m=1.0, segments=(Elbow("left", 0.45),))

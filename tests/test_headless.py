@@ -73,35 +73,35 @@ def test_an_empty_scenario_is_the_paper_scenario():
     ("toml", "field"),
     [
         ("durration_s = 3.0", "durration_s: unknown key"),
-        ('duration_s = "long"', "duration_s must be a number"),
-        ("duration_s = -1.0", r"duration_s must be in \(0, 3600\]"),
-        ("[controller]\nkind = 'pid'", "controller.kind must be one of"),
+        ('duration_s = "long"', "duration_s: must be a number"),
+        ("duration_s = -1.0", r"duration_s: must be in \(0, 3600\]"),
+        ("[controller]\nkind = 'pid'", "controller.kind: must be one of"),
         ("[controller]\ngains = 'fast'", "controller.gains: unknown gains preset"),
-        ("[controller.gains]\nLambda = [1, 2, 3]", r"controller.gains.Lambda must be 5 numbers"),
+        ("[controller.gains]\nLambda = [1, 2, 3]", r"controller.gains.Lambda: must be 5 numbers"),
         (
             "[controller.gains]\nLambda = [1, 2, 0, 4, 5]",
-            "controller.gains: Lambda must be diagonal with every entry > 0",
+            "controller.gains.Lambda: must be diagonal with every entry > 0",
         ),
-        ("[controller.gains]\nP = [1, 2, 3, 4, -5]", "controller.gains: P must be diagonal"),
+        ("[controller.gains]\nP = [1, 2, 3, 4, -5]", "controller.gains.P: must be diagonal"),
         ("[controller.gains]\ngamma = 1.0", "controller.gains.gamma: unknown key"),
         (
             "[reference]\nkind = 'sinusoids'\namplitude_rad = [0.1, 0, 0, 0, 0]\n"
             "omega_radps = [1, 1, 1]",
-            "reference.omega_radps must be",
+            "reference.omega_radps: must be",
         ),
         (
             "[disturbance]\nkind = 'steps'\ntimes_s = [1.0]\nvalues_Nm = [[1, 2]]",
-            "disturbance.values_Nm must be",
+            "disturbance.values_Nm: must be",
         ),
         (
             "[friction]\nkind = 'coulomb-viscous'\ncoulomb_Nm = [1, 1, 1, 1, -1]",
-            "friction.coulomb_Nm must be ≥ 0",
+            "friction.coulomb_Nm: must be ≥ 0",
         ),
-        ("[initial]\nq1 = [0, 0, 0]", "initial.q1 must be 5 numbers"),
-        ("[uncertainty]\npayload_kg = 50", r"uncertainty.payload_kg must be in \[0, 20\]"),
+        ("[initial]\nq1 = [0, 0, 0]", "initial.q1: must be 5 numbers"),
+        ("[uncertainty]\npayload_kg = 50", r"uncertainty.payload_kg: must be in \[0, 20\]"),
         ("[[uncertainty.changes]]\ntime_s = 99.0", r"uncertainty.changes\[0\].time_s"),
-        ("transient_s = 30.0", "transient_s must be < duration_s"),
-        ("[network]\nn_hidden = 0", r"network.n_hidden must be an integer in \[1, 5000\]"),
+        ("transient_s = 30.0", "transient_s: must be < duration_s"),
+        ("[network]\nn_hidden = 0", r"network.n_hidden: must be an integer in \[1, 5000\]"),
     ],
 )
 def test_bad_scenarios_name_the_field(toml, field):
@@ -149,7 +149,7 @@ def test_cli_bad_scenario_exits_2_and_writes_nothing(tmp_path):
         timeout=120,
     )
     assert result.returncode == 2
-    assert "controller.gains: Lambda must be diagonal" in result.stderr
+    assert "controller.gains.Lambda: must be diagonal" in result.stderr
     assert not out.exists()
 
 

@@ -75,20 +75,20 @@ def test_ductbot_schema_refuses_an_unknown_format_with_exit_code_2():
 @pytest.mark.parametrize(
     ("toml", "message"),
     [
-        ("rate_hz = 5.0", "rate_hz must be in [10, 100000] Hz, got 5.0"),
-        ("seed = 1.5", "seed must be an integer in [0, 4294967295], got 1.5"),
-        ("[noise]\nq_rad = true", "noise.q_rad must be a number in [0, 1] rad, got True"),
+        ("rate_hz = 5.0", "rate_hz: must be in [10, 100000] Hz, got 5.0"),
+        ("seed = 1.5", "seed: must be an integer in [0, 4294967295], got 1.5"),
+        ("[noise]\nq_rad = true", "noise.q_rad: must be a number in [0, 1] rad, got True"),
         (
             "[friction]\nkind = 'dry'",
-            "friction.kind must be one of 'paper', 'none' or 'coulomb-viscous', got 'dry'",
+            "friction.kind: must be one of 'paper', 'none' or 'coulomb-viscous', got 'dry'",
         ),
         ("[reference]\nkind = 'sinusoids'", "reference.amplitude_rad: missing"),
         (
             "[[uncertainty.changes]]\nmass_scale = 0.0",
-            "uncertainty.changes[0].mass_scale must be in (0, 10], got 0.0",
+            "uncertainty.changes[0].mass_scale: must be in (0, 10], got 0.0",
         ),
         ("[network]\nwidth = 2.0", "network.width: unknown key 'width' (allowed keys: n_hidden,"),
-        ("controller = 'arc'", "controller must be a table, got 'arc'"),
+        ("controller = 'arc'", "controller: must be a table, got 'arc'"),
     ],
 )
 def test_scenario_refusals_name_the_path_the_range_and_the_value(toml, message):
@@ -150,27 +150,27 @@ def default_layout_with(change) -> dict:
     [
         (
             lambda d: d.update(height_m=0.05),
-            "height_m must be in [0.1, 5] m, got 0.05",
+            "height_m: must be in [0.1, 5] m, got 0.05",
             "height_m",
         ),
         (
             lambda d: d["segments"][2].update(length_m=-2),
-            "segments[2].length_m must be in (0, 1000] m, got -2",
+            "segments[2].length_m: must be in (0, 1000] m, got -2",
             "segments[2].length_m",
         ),
         (
             lambda d: d["segments"][1].update(turn="up"),
-            "segments[1].turn must be one of 'left' or 'right', got 'up'",
+            "segments[1].turn: must be one of 'left' or 'right', got 'up'",
             "segments[1].turn",
         ),
         (
             lambda d: d["segments"][0].update(type="bend"),
-            "segments[0].type must be one of 'straight' or 'elbow', got 'bend'",
+            "segments[0].type: must be one of 'straight' or 'elbow', got 'bend'",
             "segments[0].type",
         ),
         (  # the check after the schema, against this layout's width: same style
             lambda d: d["segments"][1].update(radius_m=0.2),
-            "segments[1].radius_m must be in [0.25, 100] m, got 0.2",
+            "segments[1].radius_m: must be in [0.25, 100] m, got 0.2",
             "segments[1].radius_m",
         ),
         (
