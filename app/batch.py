@@ -35,8 +35,8 @@ STATUS_OK, STATUS_BOUND, STATUS_NONFINITE, STATUS_SINGULAR = 0, 1, 2, 3
 
 @njit(cache=True)
 def run_periods(
-    law, gains, plant_model, friction_kind, friction_params, sines, step_times, step_values,
-    half_r, r_over_R, substeps, dt_s, t_s, q1d, dq1d, ddq1d, noise_q, noise_dq,
+    law, gains, plant_model, friction_kind, friction_params, joint_stops, sines, step_times,
+    step_values, half_r, r_over_R, substeps, dt_s, t_s, q1d, dq1d, ddq1d, noise_q, noise_dq,
     x, W_hat, integral_x2, k_start, k_stop, bound_rad,
     out_q, out_dq, out_signals, out_weight_norm, out_saturated,
 ):  # fmt: skip
@@ -104,7 +104,8 @@ def run_periods(
         try:
             rk4_period_into(
                 plant_model, x, out[OUT_TAU_CMD], t_s[k], dt_s, substeps, friction_kind,
-                friction_params, sines, step_times, step_values, half_r, r_over_R, x_next,
+                friction_params, joint_stops, sines, step_times, step_values, half_r, r_over_R,
+                x_next,
             )  # fmt: skip
         except Exception:  # Numba raises the ValueError of a singular M̄ as an Exception
             return k, STATUS_SINGULAR, 0, x, W_a, integral

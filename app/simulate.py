@@ -197,8 +197,9 @@ def _simulate_compiled(scenario, nominal, controller, plant, stability, progress
                 )
             stop = next(s for s in stops if s > k)
             k_before = k
+            plant._use_stops(dt / plant.substeps)  # for the inertias now
             k, status, joint, x, W_hat, integral = run_periods(
-                law, gains, plant._compiled_model(), kind, params, sines, step_times,
+                law, gains, plant._compiled_model(), kind, params, plant._stops, sines, step_times,
                 step_values, robot._half_r, robot._r_over_R, plant.substeps, dt, t, q1d, dq1d,
                 ddq1d, noise_q, noise_dq, x, W_hat, integral, k, stop,
                 scenario.divergence_bound_rad, q, dq, signals, weight_norm, saturated,

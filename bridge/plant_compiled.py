@@ -6,7 +6,8 @@ with its friction and disturbance, without going back to Python between sub-step
 `bridge.disturbance`) and the robot's model is one `robot_description.compiled` supports; the
 plain Python/Pinocchio period stays as the reference (`engine="pinocchio"`), and the tests hold
 the two to each other. The arithmetic is the same classical RK4 with the torque held over the
-period (zero-order hold), d̄(t) evaluated at each stage's time. `rk4_period_into` is the period,
+period (zero-order hold), d̄(t) evaluated at each stage's time, the joint stops (`joint_stops`)
+acting past the URDF's position limits. `rk4_period_into` is the period,
 compiled without reference counting (see `robot_description.compiled`); `rk4_period` wraps it
 with a fresh array for Python.
 """
@@ -31,6 +32,39 @@ from robot_description.numba_cache import configure as configure_numba_cache
 
 configure_numba_cache()  # before any njit(cache=True): see robot_description.numba_cache
 FRICTION_NONE, FRICTION_PAPER, FRICTION_COULOMB_VISCOUS = 0, 1, 2
+STOP_STIFFNESS_MAX_NmPrad = 10000.0  # a joint stop's spring, at most (`joint_stops`)
+STOP_DAMPING_RATIO = 0.7
+
+
+def joint_stops(robot, h_s: float) -> np.ndarray:
+    """The URDF's position limits as stiff one-sided spring–dampers, for an RK4 step of h_s:
+    (4, 5) rows lower [rad], upper [rad], stiffness K [N·m/rad], damping C [N·m·s/rad] per q1
+    joint (wheels: ±inf, no stop). Past a limit by p the joint feels −K p − C q̇, never pulling
+    it back into the stop (a contact pushes only).
+
+    K is 10⁴ N·m/rad unless the step is too long for it: the stop's frequency √(K/I) is kept ≤
+    0.5/h_s with I half the joint's diagonal of M̄ at q = 0 (the yaw's 0.01 kg·m² is the least),
+    so RK4 stays well inside its stability region (|h λ| ≲ 2.8) and a stop never makes the plant
+    diverge; C gives a damping ratio of 0.7. At 1 kHz with 2 sub-steps every arm joint gets the
+    full 10⁴ N·m/rad but the yaw (5000): gravity's ≈ 5 N·m presses a pitch joint 0.5 mrad past its
+    limit."""
+    limits = robot.limits
+    inertia = 0.5 * np.diag(robot.mass_matrix(np.zeros(6)))
+    stiffness = np.minimum(STOP_STIFFNESS_MAX_NmPrad, inertia * (0.5 / h_s) ** 2)
+    limited = np.isfinite(limits.lower_rad) | np.isfinite(limits.upper_rad)
+    stiffness = np.where(limited, stiffness, 0.0)
+    damping = 2.0 * STOP_DAMPING_RATIO * np.sqrt(stiffness * inertia)
+    return np.array([limits.lower_rad, limits.upper_rad, stiffness, damping], dtype=float)
+
+
+@njit(cache=True, inline="always")
+def stop_force(stops, j, q, dq):
+    """The joint stop's generalised force on q1 joint j at (q, q̇) (`joint_stops`)."""
+    if q > stops[1, j]:
+        return min(0.0, -stops[2, j] * (q - stops[1, j]) - stops[3, j] * dq)
+    if q < stops[0, j]:
+        return max(0.0, -stops[2, j] * (q - stops[0, j]) - stops[3, j] * dq)
+    return 0.0
 
 
 def compiled_friction(friction) -> tuple[int, np.ndarray] | None:
@@ -128,16 +162,20 @@ def friction_reduced(kind, params, dq1, half_r_cos, r_over_R, F):
 
 @njit(cache=True, inline="always", _nrt=False)
 def state_derivative(
-    model, x, tau_Nm, d_Nm, d_row, friction_kind, friction_params, half_r, r_over_R, xdot, row
+    model, x, tau_Nm, d_Nm, d_row, friction_kind, friction_params, stops, half_r, r_over_R,
+    xdot, row,
 ):  # fmt: skip
     """ẋ (13,) into xdot[row] (returns nothing) of the state x (13,) = (x, y, θ, θL, θR, θ1,
-    θ2, θ3, q̇1) under τ, with d̄ = d_Nm[d_row] given."""
+    θ2, θ3, q̇1) under τ, with d̄ = d_Nm[d_row] given and the joint stops `stops`."""
     cos_theta, sin_theta = np.cos(x[2]), np.sin(x[2])
     dq1 = x[8:13]
     force = xdot[row, 8:13]  # τ − F̄ − d̄, then q̈1 in its place
     friction_reduced(friction_kind, friction_params, dq1, half_r * cos_theta, r_over_R, force)
     for j in range(5):
         force[j] = tau_Nm[j] - force[j] - d_Nm[d_row, j]
+        q = x[3 + j]
+        if q > stops[1, j] or q < stops[0, j]:
+            force[j] += stop_force(stops, j, q, dq1[j])
     forward_dynamics(model, x[0], x[1], cos_theta, sin_theta, x[5:8], dq1, force, force)
     forward = half_r * dq1[0] + half_r * dq1[1]
     xdot[row, 0] = forward * cos_theta
@@ -149,7 +187,7 @@ def state_derivative(
 
 @njit(cache=True, _nrt=False)
 def rk4_period_into(
-    model, x, tau_Nm, t_s, dt_s, substeps, friction_kind, friction_params,
+    model, x, tau_Nm, t_s, dt_s, substeps, friction_kind, friction_params, stops,
     sines, step_times, step_values, half_r, r_over_R, x_out,
 ):  # fmt: skip
     """x after one control period dt_s of `substeps` classical RK4 steps, τ held, into x_out
@@ -169,7 +207,8 @@ def rk4_period_into(
         for i in range(13):
             x_stage[i] = x_out[i]
         state_derivative(
-            model, x_stage, tau_Nm, d, 0, friction_kind, friction_params, half_r, r_over_R, k, 0
+            model, x_stage, tau_Nm, d, 0, friction_kind, friction_params, stops, half_r,
+            r_over_R, k, 0,
         )  # fmt: skip
         for stage in range(1, 4):
             weight = h if stage == 3 else 0.5 * h
@@ -177,7 +216,7 @@ def rk4_period_into(
                 x_stage[i] = x_out[i] + weight * k[stage - 1, i]
             state_derivative(
                 model, x_stage, tau_Nm, d, 2 if stage == 3 else 1, friction_kind,
-                friction_params, half_r, r_over_R, k, stage,
+                friction_params, stops, half_r, r_over_R, k, stage,
             )  # fmt: skip
         for i in range(13):
             x_out[i] = x_out[i] + (h / 6.0) * (k[0, i] + 2.0 * k[1, i] + 2.0 * k[2, i] + k[3, i])
@@ -188,13 +227,13 @@ def rk4_period_into(
 
 @njit(cache=True)
 def rk4_period(
-    model, x, tau_Nm, t_s, dt_s, substeps, friction_kind, friction_params,
+    model, x, tau_Nm, t_s, dt_s, substeps, friction_kind, friction_params, stops,
     sines, step_times, step_values, half_r, r_over_R,
 ):  # fmt: skip
     """`rk4_period_into` as a new array (13,)."""
     x_out = np.empty(13)
     rk4_period_into(
-        model, x, tau_Nm, t_s, dt_s, substeps, friction_kind, friction_params,
+        model, x, tau_Nm, t_s, dt_s, substeps, friction_kind, friction_params, stops,
         sines, step_times, step_values, half_r, r_over_R, x_out,
     )  # fmt: skip
     return x_out

@@ -1,7 +1,11 @@
 """The simulated plant: eq. (5) of the paper integrated in time, behind `RobotInterface`.
 
-    M̄(q) q̈1 + C̄(q, q̇) q̇1 + Ḡ(q) + F̄(q, q̇) + d̄(t) = τ          (eq. 5, B̄ = I)
+    M̄(q) q̈1 + C̄(q, q̇) q̇1 + Ḡ(q) + F̄(q, q̇) + d̄(t) = τ + τ_stop(q1, q̇1)   (eq. 5, B̄ = I)
     (ẋ, ẏ, θ̇) = first three rows of S(q) q̇1                        (eq. 4)
+
+τ_stop: the URDF's position limits as stiff spring–damper stops (`bridge.plant_compiled.
+joint_stops`; not in the paper, whose plant has no limits: without them an arm left at zero torque
+falls through its limits). Zero inside the limits, so a run that stays inside is unchanged.
 
 State: base pose (x, y, θ), q1 (5,), q̇1 (5,) — 13 numbers. The torque is held constant over each
 control period (zero-order hold, as a real drive applies it) and the period is integrated with
@@ -36,7 +40,13 @@ import numpy as np
 from bridge.disturbance import DisturbanceModel, NoDisturbance
 from bridge.friction import FrictionModel, NoFriction
 from bridge.interface import PlantDivergedError, RobotState, TorqueCommandError
-from bridge.plant_compiled import compiled_disturbance, compiled_friction, rk4_period
+from bridge.plant_compiled import (
+    compiled_disturbance,
+    compiled_friction,
+    joint_stops,
+    rk4_period,
+    stop_force,
+)
 from robot_description import Q1_JOINT_NAMES, DuctRobot
 from robot_description.compiled import UnsupportedModel, compiled_model
 
@@ -60,6 +70,9 @@ class SimulatedPlant:
         measurement_noise: standard deviation of Gaussian noise added by `read_state` to q1 [rad]
             and q̇1 [rad/s] (0 = exact); drawn from a generator seeded with `seed`.
         initial_state: the state at t = 0 (default: at rest at the origin, arm upright).
+        joint_stops: the URDF's position limits as stiff spring–damper stops (default); False
+            for the paper's plant, which has none (the integration-accuracy tests use it: a
+            stop dissipates energy and is not smooth).
     """
 
     def __init__(
@@ -73,6 +86,7 @@ class SimulatedPlant:
         seed: int = 0,
         initial_state: RobotState | None = None,
         engine: str = "compiled",
+        joint_stops: bool = True,
     ):
         if engine not in ENGINES:
             raise ValueError(f"engine must be one of {list(ENGINES)}, got {engine!r}")
@@ -101,6 +115,9 @@ class SimulatedPlant:
         self._tau_cmd_Nm = np.zeros(5)
         self._t_s = 0.0
         self._x = np.zeros(STATE_SIZE)
+        self.joint_stops = bool(joint_stops)
+        self._stops_key = None
+        self._use_stops(1e-3 / substeps)  # until the first step says its period
         self.reset(initial_state)
 
     # ------------------------------------------------------------------------- compiled path
@@ -159,6 +176,28 @@ class SimulatedPlant:
                 self._friction_compiled = None  # this robot: the Python path from now on
                 return None
         return self._kernel_model[1]
+
+    def _use_stops(self, h_s: float) -> None:
+        """The joint stops (`bridge.plant_compiled.joint_stops`) for an RK4 step of h_s and the
+        robot's inertias now; rebuilt only when either changed."""
+        key = (h_s, self.robot.payload_kg, self.robot.mass_scale)
+        if key != self._stops_key:
+            self._stops = joint_stops(self.robot, h_s)
+            if not self.joint_stops:  # no limits: never in contact
+                self._stops[0], self._stops[1] = -np.inf, np.inf
+            self._upper_list = self._stops[1].tolist()
+            self._lower_list = self._stops[0].tolist()
+            self._stops_key = key
+
+    def _stop_forces(self, q1, dq1):
+        """The joint stops' generalised forces (5,) at q1, q̇1 (lists), or None if no joint is
+        past a limit (the common case: nothing is added, so nothing changes)."""
+        if all(map(float.__le__, q1, self._upper_list)) and all(
+            map(float.__ge__, q1, self._lower_list)
+        ):
+            return None
+        stops = self._stops
+        return np.array([stop_force.py_func(stops, j, q1[j], dq1[j]) for j in range(5)])
 
     # ---------------------------------------------------------------------------------- state
     def reset(self, state: RobotState | None = None) -> None:
@@ -261,8 +300,12 @@ class SimulatedPlant:
             F = fast(dq1, rates, (half_r_cos, half_r_sin, r_over_R))
         else:
             F = friction.reduced(x[_Q_OF_X], dq1, robot.S_world(theta))
+        force = tau_Nm - F - disturbance_Nm
+        stop = self._stop_forces(state[3:8], rates)
+        if stop is not None:
+            force += stop
         ddq1 = robot._forward_dynamics_planar(
-            x_m, y_m, cos_theta, sin_theta, arm1, arm2, arm3, dq1, tau_Nm - F - disturbance_Nm
+            x_m, y_m, cos_theta, sin_theta, arm1, arm2, arm3, dq1, force
         )
         # (ẋ, ẏ, θ̇) = the first three rows of S(q) q̇1 (eq. 4), then q̇1 and q̈1.
         state[0] = half_r_cos * rate_left + half_r_cos * rate_right
@@ -279,6 +322,10 @@ class SimulatedPlant:
         dq1 = x[8:13]
         S = robot.S_world(x[2])
         generalised_force = tau_Nm - self.friction.reduced(q, dq1, S) - self.disturbance.at(t_s)
+        if np.all(np.isfinite(x[3:13])):
+            stop = self._stop_forces(x[3:8].tolist(), x[8:13].tolist())
+            if stop is not None:
+                generalised_force = generalised_force + stop
         xdot = np.empty(STATE_SIZE)
         xdot[0:3] = S[0:3] @ dq1
         xdot[3:8] = dq1
@@ -295,6 +342,7 @@ class SimulatedPlant:
             raise ValueError(f"dt_s must be in (0, 0.1] s, got {dt_s}")
         if self._pending_engine is not None:
             self._apply_pending_engine()
+        self._use_stops(dt_s / self.substeps)
         model = self._compiled_model()
         if model is not None:
             x, t = self._period_compiled(model, dt_s)
@@ -340,7 +388,7 @@ class SimulatedPlant:
         try:
             x = rk4_period(
                 model, self._x, self._tau_cmd_Nm, self._t_s, dt_s, self.substeps, kind, params,
-                sines, step_times, step_values, robot._half_r, robot._r_over_R,
+                self._stops, sines, step_times, step_values, robot._half_r, robot._r_over_R,
             )  # fmt: skip
         except ValueError as error:
             raise PlantDivergedError(f"singular mass matrix at t = {self._t_s:.6f} s") from error

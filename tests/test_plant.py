@@ -38,7 +38,7 @@ def total_energy(plant: SimulatedPlant) -> float:
 
 
 def test_unforced_frictionless_plant_conserves_energy():
-    plant = SimulatedPlant(initial_state=moving_state())
+    plant = SimulatedPlant(initial_state=moving_state(), joint_stops=False)
     E0 = total_energy(plant)
     worst = 0.0
     for _ in range(50):
@@ -94,7 +94,11 @@ def test_plant_agrees_with_scipy_dop853(friction, atol):
     """Open loop under constant torque and the paper's disturbance, 4 RK4 sub-steps per
     period, against SciPy's adaptive DOP853 at tight tolerance."""
     plant = SimulatedPlant(
-        friction=friction, disturbance=PaperDisturbance(), substeps=4, initial_state=moving_state()
+        friction=friction,
+        disturbance=PaperDisturbance(),
+        substeps=4,
+        initial_state=moving_state(),
+        joint_stops=False,
     )
     tau = np.array([0.5, -0.3, 0.2, 1.0, 0.4])
     plant.send_torque(tau)
@@ -286,3 +290,41 @@ def test_bad_plant_options_name_the_field(make, field):
 def test_no_friction_is_zero():
     q = np.zeros(6)
     assert not NoFriction().reduced(q, np.ones(5), np.zeros((6, 5))).any()
+
+
+@pytest.mark.parametrize("rate_hz", [1000.0, 20.0])
+def test_joint_stops_catch_a_falling_arm_on_both_engines(rate_hz):
+    """Zero torque from θ2 = 0.3, θ3 = 0.6 rad with Coulomb + viscous friction: the arm falls
+    onto arm_joint2's stop (1.75 rad) and rests there, on both engines alike; without stops it
+    passed 2.7 rad within a second."""
+    upper = DuctRobot.load().limits.upper_rad
+    runs = {}
+    for engine in ("pinocchio", "compiled"):
+        plant = SimulatedPlant(
+            friction=CoulombViscousFriction(),
+            engine=engine,
+            initial_state=RobotState(0.0, np.zeros(3), np.array([0, 0, 0, 0.3, 0.6]), np.zeros(5)),
+        )
+        q1 = []
+        for _ in range(round(2.0 * rate_hz)):
+            plant.step(1.0 / rate_hz)
+            q1.append(plant.true_state().q1)
+        runs[engine] = np.array(q1)
+    q1 = runs["pinocchio"]
+    # at 20 Hz a contact's 25 ms steps amplify the engines' roundings (yaw 4e-9 vs −6e-10
+    # becomes 0.02 rad a second later): alike, not to the bit
+    np.testing.assert_allclose(runs["compiled"], q1, atol=1e-9 if rate_hz >= 1000 else 0.1)
+    assert q1[:, 3].max() > 1.74  # it did fall onto the stop
+    overshoot = 0.03 if rate_hz >= 1000 else 0.4  # a 25 ms step allows only a soft stop
+    assert q1[:, 3].max() < upper[3] + overshoot
+    assert abs(q1[-1, 3] - upper[3]) < (0.003 if rate_hz >= 1000 else 0.2)
+    assert np.all(np.abs(q1[:, 2:]) < upper[2:] + overshoot)
+
+
+def test_joint_stops_add_nothing_inside_the_limits():
+    plant = SimulatedPlant()
+    assert plant._stop_forces([0.0, 0.0, 3.0, 1.7, -2.4], [0.0, 0.0, 5.0, 5.0, 5.0]) is None
+    past = plant._stop_forces([0.0, 0.0, 0.0, 1.76, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0])
+    assert past[3] < 0 and np.all(past[[0, 1, 2, 4]] == 0)  # pushes back, only that joint
+    leaving = plant._stop_forces([0.0, 0.0, 0.0, 1.76, 0.0], [0.0, 0.0, 0.0, -50.0, 0.0])
+    assert leaving[3] == 0.0  # a contact never pulls the joint back in
