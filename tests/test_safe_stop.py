@@ -1,0 +1,74 @@
+"""The controlled stop's hold law (controller.safe_stop) against the simulated plant."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bridge.friction import CoulombViscousFriction
+from bridge.interface import RobotState
+from bridge.sim_plant import SimulatedPlant
+from controller.exceptions import ControllerError
+from controller.safe_stop import ControlledStop
+from robot_description import DuctRobot
+
+
+def held(payload_kg: float, dq1, seconds: float = 2.0):
+    """Hold from θ2 = 0.3, θ3 = 0.6 moving at dq1, against a plant with Coulomb + viscous
+    friction and an unknown payload: (largest brush drop [m], final state, torques)."""
+    nominal = DuctRobot.load()
+    plant = SimulatedPlant(
+        friction=CoulombViscousFriction(),
+        engine="pinocchio",
+        initial_state=RobotState(
+            0.0, np.zeros(3), np.array([0, 0, 0, 0.3, 0.6]), np.array(dq1, float)
+        ),
+    )
+    plant.set_payload(payload_kg)
+    stop = ControlledStop(nominal)
+    state = plant.read_state()
+    hold = stop.start(state.q, 0.0)
+    z0 = nominal.brush_position(state.q)[2]
+    drops, torques = [], []
+    for _ in range(round(seconds * 1000)):
+        state = plant.read_state()
+        tau = stop.torque(hold, state.q, state.dq1)
+        torques.append(tau)
+        plant.send_torque(tau)
+        plant.step(1e-3)
+        drops.append(z0 - nominal.brush_position(plant.true_state().q)[2])
+    return max(drops), plant.true_state(), np.array(torques)
+
+
+@pytest.mark.parametrize("payload_kg", [0.0, 1.5])
+def test_the_arm_holds_against_gravity_and_the_wheels_brake(payload_kg):
+    drop_m, final, torques = held(payload_kg, [4, 4, 0.5, -0.5, 0.5])
+    assert drop_m < 0.005  # zero torque drops it 131 mm in 200 ms
+    assert ControlledStop.settled(final.dq1)
+    assert np.linalg.norm(final.base_pose[:2]) < 0.01  # braked from 0.2 m/s
+    limits = DuctRobot.load().limits.effort_Nm
+    assert np.all(np.abs(torques) <= limits + 1e-12)
+    assert np.abs(torques[:, :2]).max() == pytest.approx(limits[0])  # braking at the limit
+
+
+def test_a_stop_at_rest_holds_still():
+    drop_m, final, _ = held(0.0, np.zeros(5), seconds=1.0)
+    assert drop_m < 1e-4 and ControlledStop.settled(final.dq1)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"bandwidth_radps": 0.0}, r"bandwidth_radps must be in \[1, 1000\]"),
+        ({"damping_ratio": float("nan")}, "damping_ratio must be a number"),
+        ({"wheel_brake_Nms": -1.0}, "wheel_brake_Nms must be in"),
+    ],
+)
+def test_bad_hold_settings_name_the_field(kwargs, field):
+    with pytest.raises(ControllerError, match=field):
+        ControlledStop(DuctRobot.load(), **kwargs)
+
+
+def test_a_non_finite_pose_is_refused():
+    with pytest.raises(ControllerError, match="q must be 6 finite numbers"):
+        ControlledStop(DuctRobot.load()).start([0, 0, 0, np.nan, 0, 0], 0.0)
