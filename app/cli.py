@@ -27,22 +27,25 @@ def _add_robot_choice(p) -> None:
         "--robot",
         choices=("sim", "zenoh"),
         default="sim",
-        help="sim: the simulated plant in-process (default); zenoh: any robot serving the wire",
+        help="sim: the simulated plant in-process (default); zenoh: a robot side over Zenoh "
+        "(`ductbot robot --sim`, or the agent `ductbot robot --hardware ros2`)",
     )
     _add_link(p)
 
 
-def _add_link(p) -> None:
-    """The Zenoh options every side of the wire takes."""
+def _add_link(p, *, ros_keys: bool = False) -> None:
+    """The Zenoh options every side of the wire takes (ros_keys: and a ROS robot's keys)."""
     g = p.add_argument_group("Zenoh link (README 'The Zenoh wire')")
-    g.add_argument(
-        "--profile",
-        choices=("ros2dds", "rmw_zenoh"),
-        default="ros2dds",
-        help="key and attachment layout (default ros2dds)",
-    )
-    g.add_argument("--namespace", default="", help="ROS namespace of the robot's topics")
-    g.add_argument("--domain", type=int, default=0, help="ROS domain id (rmw_zenoh keys)")
+    if ros_keys:
+        g.add_argument(
+            "--profile",
+            choices=("ros2dds", "rmw_zenoh"),
+            default=None,
+            help="--stock / --hardware: the ROS robot's key and attachment layout "
+            "(default ros2dds)",
+        )
+        g.add_argument("--domain", type=int, default=0, help="ROS domain id (rmw_zenoh keys)")
+    g.add_argument("--namespace", default="", help="the robot's namespace: keys under it")
     g.add_argument(
         "--listen",
         action="append",
@@ -178,11 +181,34 @@ def build_parser() -> argparse.ArgumentParser:
     _add_headless(sub)
     robot = sub.add_parser(
         "robot",
-        help="serve the robot side of the Zenoh wire (--sim: the simulated plant)",
+        help="the robot side of the Zenoh wire: --sim, --sim --stock, or the agent "
+        "(--hardware ros2)",
         description="Serve the robot side of the Zenoh wire. --sim runs the simulated plant "
-        "as its own process. Listens on tcp/127.0.0.1:7448 unless told otherwise.",
+        "as its own process, guarded; --sim --stock as a stock ROS 2 effort-controlled robot "
+        "(no guard); --hardware ros2 runs the agent beside a real ROS 2 robot reached through "
+        "--connect. Listens for consoles on tcp/127.0.0.1:7448 unless told otherwise.",
     )
     robot.add_argument("--sim", action="store_true", help="the simulated plant")
+    robot.add_argument(
+        "--stock",
+        action="store_true",
+        help="with --sim: a stock ROS 2 robot (joint_state_broadcaster + "
+        "JointGroupEffortController: the last effort applied forever)",
+    )
+    robot.add_argument(
+        "--hardware",
+        choices=("ros2",),
+        default=None,
+        help="the agent: guard a ROS 2 robot reached through --connect, serve consoles on --listen",
+    )
+    robot.add_argument(
+        "--hold-timeout",
+        type=float,
+        default=10.0,
+        metavar="SECONDS",
+        help="a lost link: hold the arm this long (controlled stop), then zero torque once at "
+        "rest, in [0, 3600] (default 10)",
+    )
     robot.add_argument("--scenario", default="paper", help="'paper' or a scenario .toml file")
     robot.add_argument("--duration", type=float, default=None, help="stop after SECONDS")
     robot.add_argument(
@@ -199,7 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
         "answering its state before it steps, as a fraction of the period, in (0, 0.95] "
         "(default 0.6); a later answer is applied from the next period",
     )
-    _add_link(robot)
+    _add_link(robot, ros_keys=True)
     _add_bench(sub)
     _add_describe(sub)
     _add_schema(sub)

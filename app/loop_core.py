@@ -20,14 +20,15 @@ from app.assembly import background_compile, build_controller, build_plant, warm
 from app.compiled_code import LOOP, BackgroundCompile, is_cached
 from app.loop import ControlLoop, advance_desired_pose, tick_signals
 from app.loop_history import BrushErrorStats, LoopHistory
-from app.loop_reference import ReferenceSwitch
+from app.loop_reference import PATH_BLEND_S, ReferenceSwitch
 from app.scenario import Scenario
 from bridge.disturbance import NoDisturbance, PaperDisturbance
 from bridge.interface import LinkLostError, PlantDivergedError, RobotState
 from bridge.zenoh_client import LinkSpec
 from controller.gains import Gains
 from controller.planning import ArmGeometry
-from controller.reference import BlendedReference, ReferenceSample
+from controller.reference import BlendedReference, DelayedReference, ReferenceSample
+from controller.safe_stop import ControlledStop
 from robot_description import DuctRobot
 
 CONTROLLERS = ("arc", "baseline")
@@ -48,6 +49,7 @@ class Snapshot:
     saturated: np.ndarray
     running: bool
     estopped: bool
+    stopped: bool  # a controlled stop holds the robot (Stop; a remote robot's Pause)
     controller: str
     disturbance_on: bool
     payload_kg: float
@@ -79,6 +81,7 @@ class Snapshot:
             saturated=last.output.saturated if last else np.zeros(5, bool),
             running=core.running,
             estopped=core.estopped,
+            stopped=core.stopped_at_s is not None,
             controller=core.controller,
             disturbance_on=core.disturbance_on,
             payload_kg=core.payload_kg,
@@ -130,6 +133,7 @@ class LoopCore:
         }
         self.base_controllers = dict(self.controllers)
         self._arm = ArmGeometry.from_robot(self._nominal)
+        self._stopper = ControlledStop(self._nominal)
         self.gains = scenario.gains
         self.controller = scenario.controller
         self.disturbance_on = scenario.disturbance_kind != "none"
@@ -172,6 +176,7 @@ class LoopCore:
         )
         self.running = False
         self.estopped = False
+        self.stopped_at_s, self.hold = None, None  # a controlled stop: since, its HoldState
         self.error = ""
         self.sim_t_s = 0.0
         self.last = None
@@ -180,8 +185,47 @@ class LoopCore:
         self.reference_changed("paper")
 
     def reference_changed(self, kind: str) -> None:
+        if self.stopped_at_s is not None:  # a new reference while stopped starts at Start
+            self.stopped_at_s = self._now_s()
         self.reference.changed(kind, self.sim_t_s)
         self.brush.reset(self.sim_t_s)
+
+    def _stop(self) -> None:
+        """The controlled stop (stop category 1): the robot side holds a remote robot; the
+        simulated one is held here, the plant running on (`_tick`)."""
+        if self.stopped_at_s is None:
+            self.stopped_at_s = self._now_s()
+        if self.remote is not None:
+            self.remote.send_control("stop")
+        elif self.hold is None:
+            self.hold = self._stopper.start(self.plant.read_state(), self.sim_t_s)
+
+    def _resume(self) -> None:
+        """Start after a stop: the reference goes on from where it was when the stop began,
+        blended in from where the robot is now (no jump in the torque)."""
+        if self.remote is not None:
+            self.remote.rearm()
+        self.sim_t_s = now = self._now_s()
+        delay = max(0.0, now - self.stopped_at_s)
+        state = self.plant.true_state()
+        here = ReferenceSample(state.q1.copy(), state.dq1.copy(), np.zeros(5))
+        self.loop.reference = BlendedReference(
+            DelayedReference(self.loop.reference, delay), now, here, blend_s=PATH_BLEND_S
+        )
+        self.stopped_at_s, self.hold = None, None
+
+    def _now_s(self) -> float:
+        """The loop's time now: a remote robot's clock runs while the loop does not."""
+        if self.remote is not None:
+            return self.remote.true_state().t_s
+        return self.sim_t_s
+
+    def _hold_tick(self) -> None:
+        """A period of the controlled stop on the simulated plant."""
+        tau, self.hold = self._stopper.torque(self.hold, self.plant.read_state())
+        self.plant.send_torque(tau)
+        self.plant.step(self.dt_s)
+        self.sim_t_s += self.dt_s
 
     def _disturbance_model(self):
         if not self.disturbance_on:
@@ -197,12 +241,25 @@ class LoopCore:
         Linux), to measure the e-stop's latency.
         """
         if name == "start":
-            self.running = not self.estopped
+            if not self.estopped:
+                if self.stopped_at_s is not None:
+                    self._resume()
+                self.running = True
         elif name == "pause":
             self.running = False
-            self.plant.send_torque(np.zeros(5))
+            if self.remote is not None:  # the robot runs on: it holds (a controlled stop)
+                self._stop()
+            else:  # the simulation is frozen
+                self.plant.send_torque(np.zeros(5))
+        elif name == "stop":
+            if not self.estopped:
+                self.running = False
+                self._stop()
         elif name == "estop":
+            if self.remote is not None:
+                self.remote.send_control("estop")
             self.estopped, self.running = True, False
+            self.stopped_at_s, self.hold = None, None
             self.plant.send_torque(np.zeros(5))
             if sent_at is not None:
                 self.estop_latency_s = time.perf_counter() - sent_at
@@ -263,6 +320,8 @@ class LoopCore:
         if not self.running:
             if self.remote is not None:
                 self.remote.idle()
+            elif self.hold is not None:
+                self._hold_tick()
             return
         plant = self.plant
         remote = self.remote is not None

@@ -1,8 +1,19 @@
-"""`ductbot robot --sim`: the simulated plant as its own process, serving the Zenoh wire.
+"""`ductbot robot`: the robot side of the Zenoh wire, in three forms.
 
-The same `SimulatedPlant` as in-process, built from the same scenario options (friction,
-disturbance, payload, initial state); `bridge.zenoh_robot.RobotNode` does the serving and the
-link safety. Runs until Ctrl-C / SIGTERM (or --duration).
+- `--sim`: the simulated plant as its own process, serving ductbot's wire (`bridge.wire`, profile
+  "ductbot") with the guard built in (`bridge.zenoh_robot.RobotNode`: sequence numbers,
+  deadlines, the controlled stop on a lost link, e-stop). The same `SimulatedPlant` as in-process,
+  built from the same scenario options (friction, disturbance, payload, initial state).
+- `--sim --stock`: the simulated plant as a stock ROS 2 robot (`bridge.stock_robot`): its
+  `joint_states` and an effort controller that applies the last effort forever.
+- `--hardware ros2`: the agent, on the robot's computer beside a stock ROS 2 robot. Two Zenoh
+  sessions kept apart: one `--connect`s to the robot's own Zenoh (zenoh-bridge-ros2dds or
+  rmw_zenoh, `--profile`) and is the only thing that commands its effort controller; the other
+  `--listen`s for consoles on ductbot's own keys, guarded by a `RobotNode` paced by the robot's
+  joint states. A console never reaches the robot's topics: its session is not the one that
+  connects to the robot, no key it may publish on is a ROS topic, and scouting is off.
+
+Runs until Ctrl-C / SIGTERM (or --duration).
 """
 
 from __future__ import annotations
@@ -14,38 +25,64 @@ import threading
 
 
 def main(args) -> int:
-    from app.assembly import build_plant, warm_up_compiled
-    from app.compiled_code import LOOP, is_cached
     from app.scenario import ScenarioError, load_scenario
-    from bridge.wire import Wire, WireError
-    from bridge.zenoh_robot import RobotNode
-    from bridge.zenoh_session import DEFAULT_ENDPOINT, ZenohConfigError, make_config, open_session
-    from robot_description import Q1_JOINT_NAMES
+    from bridge.wire import ROS_PROFILES, Wire, WireError
+    from bridge.zenoh_session import DEFAULT_ENDPOINT, ZenohConfigError, make_config
 
-    if not args.sim:
-        print(
-            "ductbot robot: only --sim is built in; a real robot serves the wire itself "
-            "(README 'The Zenoh wire')",
-            file=sys.stderr,
-        )
-        return 2
+    hardware = getattr(args, "hardware", None)
+    stock = getattr(args, "stock", False)
+    if not args.sim and hardware is None:
+        return _refuse("say what to serve: --sim, --sim --stock, or --hardware ros2")
+    if args.sim and hardware is not None:
+        return _refuse("--sim and --hardware exclude each other")
+    if stock and not args.sim:
+        return _refuse("--stock goes with --sim (a simulated stock robot)")
     answer_wait = getattr(args, "answer_wait", 0.6)
     if not (math.isfinite(answer_wait) and 0.0 < answer_wait <= 0.95):
-        print(
-            f"ductbot robot: --answer-wait must be in (0, 0.95], got {answer_wait}", file=sys.stderr
-        )
-        return 2
+        return _refuse(f"--answer-wait must be in (0, 0.95], got {answer_wait}")
+    hold_timeout = getattr(args, "hold_timeout", 10.0)
+    if not (math.isfinite(hold_timeout) and 0.0 <= hold_timeout <= 3600.0):
+        return _refuse(f"--hold-timeout must be in [0, 3600] s, got {hold_timeout}")
+    profile = args.profile
+    if profile is not None and not (stock or hardware):
+        return _refuse("--profile names a ROS robot's keys: it goes with --stock or --hardware")
+    if hardware is not None and not args.connect:
+        return _refuse("--hardware ros2 needs --connect <the robot's local Zenoh endpoint>")
     try:
         scenario = load_scenario(args.scenario)
-        wire = Wire(args.profile, args.namespace, args.domain)
-        config = make_config(
-            listen=args.listen or ([] if args.connect else [DEFAULT_ENDPOINT]),
-            connect=args.connect or [],
-            config_file=args.zenoh_config,
-        )
+        ros_wire = Wire(profile or ROS_PROFILES[0], args.namespace, args.domain)
+        ductbot_wire = Wire("ductbot", args.namespace)
+        listen = args.listen or ([] if (args.connect and not hardware) else [DEFAULT_ENDPOINT])
+        if hardware is not None:
+            configs = (
+                make_config(listen=[], connect=args.connect, config_file=args.zenoh_config),
+                make_config(listen=listen, connect=[], config_file=args.zenoh_config),
+            )
+        else:
+            connect = args.connect or []
+            configs = (make_config(listen=listen, connect=connect, config_file=args.zenoh_config),)
     except (ScenarioError, WireError, ZenohConfigError) as error:
-        print(f"ductbot robot: {error}", file=sys.stderr)
-        return 2
+        return _refuse(str(error))
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    if hardware is not None:
+        return _serve_agent(args, scenario, ros_wire, ductbot_wire, configs, stop, answer_wait)
+    return _serve_sim(args, scenario, ros_wire if stock else ductbot_wire, configs[0], stop)
+
+
+def _refuse(message: str) -> int:
+    print(f"ductbot robot: {message}", file=sys.stderr)
+    return 2
+
+
+def _serve_sim(args, scenario, wire, config, stop) -> int:
+    from app.assembly import build_plant, warm_up_compiled
+    from app.compiled_code import LOOP, is_cached
+    from bridge.stock_robot import StockEffortRobot
+    from bridge.zenoh_robot import RobotNode
+    from bridge.zenoh_session import ZenohConfigError, open_session
+    from robot_description import Q1_JOINT_NAMES, DuctRobot
+
     background = None
     if is_cached(LOOP):
         warm_up_compiled(scenario)  # from the disk cache: no stall in the first period
@@ -53,27 +90,33 @@ def main(args) -> int:
     else:  # a first run on this machine: serve at once on Python, compiled when it is ready
         plant = build_plant(scenario, engine="pinocchio")
         background = _swap_when_compiled(scenario, plant)
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
         session = open_session(config)
     except ZenohConfigError as error:
-        print(f"ductbot robot: {error}", file=sys.stderr)
-        return 2
+        return _refuse(str(error))
     with session:
-        node = RobotNode(
-            plant,
-            session,
-            wire,
-            joint_names=Q1_JOINT_NAMES,
-            rate_hz=scenario.rate_hz,
-            lockstep=args.lockstep,
-            answer_wait=answer_wait,
-        )
+        if args.stock:
+            node = StockEffortRobot(
+                plant, session, wire, joint_names=Q1_JOINT_NAMES, rate_hz=scenario.rate_hz
+            )
+            what = "simulated STOCK robot (no link fields, no watchdog: the last effort stays)"
+        else:
+            node = RobotNode(
+                plant,
+                session,
+                wire,
+                nominal=DuctRobot.load(),
+                joint_names=Q1_JOINT_NAMES,
+                rate_hz=scenario.rate_hz,
+                lockstep=args.lockstep,
+                answer_wait=getattr(args, "answer_wait", 0.6),
+                hold_timeout_s=getattr(args, "hold_timeout", 10.0),
+            )
+            what = "simulated robot"
         print(
-            f"ductbot robot: simulated robot ({scenario.name}) serving {wire.profile} keys "
+            f"ductbot robot: {what} ({scenario.name}) serving {wire.profile} keys "
             f"{wire.joint_states()} / {wire.commands()} at {scenario.rate_hz:g} Hz"
-            + (" (lockstep)" if args.lockstep else "")
+            + (" (lockstep)" if getattr(args, "lockstep", False) else "")
             + (f"; plant on Python, {background.status()}" if background else ""),
             flush=True,
         )
@@ -85,6 +128,57 @@ def main(args) -> int:
             node.close()
             if background is not None:
                 background.close()
+    return 0
+
+
+def _serve_agent(args, scenario, ros_wire, ductbot_wire, configs, stop, answer_wait) -> int:
+    from bridge.interface import LinkLostError
+    from bridge.zenoh_client import ZenohRobot
+    from bridge.zenoh_robot import RobotNode
+    from bridge.zenoh_session import ZenohConfigError, open_session
+    from robot_description import Q1_JOINT_NAMES, DuctRobot
+
+    nominal = DuctRobot.load()
+    try:
+        robot_session = open_session(configs[0])
+        console_session = open_session(configs[1])
+    except ZenohConfigError as error:
+        return _refuse(str(error))
+    with robot_session, console_session:
+        hardware = ZenohRobot(robot_session, ros_wire, nominal, role="agent")
+        print(
+            f"ductbot robot: agent waiting for the robot's {ros_wire.joint_states()} on "
+            f"{', '.join(args.connect)}",
+            flush=True,
+        )
+        try:
+            hardware.wait_for_robot(timeout_s=60.0)
+        except LinkLostError as error:
+            return _refuse(str(error))
+        node = RobotNode(
+            hardware,
+            console_session,
+            ductbot_wire,
+            nominal=nominal,
+            joint_names=Q1_JOINT_NAMES,
+            rate_hz=scenario.rate_hz,
+            answer_wait=answer_wait,
+            hold_timeout_s=getattr(args, "hold_timeout", 10.0),
+            hold_until_commanded=False,
+            paced=True,
+        )
+        print(
+            f"ductbot robot: agent — robot {ros_wire.profile} {ros_wire.commands()} ← the "
+            f"guard ← consoles on {ductbot_wire.commands()} (control: console)",
+            flush=True,
+        )
+        try:
+            node.run(stop, duration_s=args.duration)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            node.close()
+            hardware.close()
     return 0
 
 

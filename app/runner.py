@@ -57,6 +57,11 @@ class _RunnerApi:
     def pause(self) -> None:
         self._send("pause")
 
+    def stop(self) -> None:
+        """The controlled stop (category 1): wheels brake, the arm holds against gravity,
+        until Start (which resumes the reference from where it stopped)."""
+        self._send("stop")
+
     def estop(self) -> None:
         """Zero torque, latched until `reset()`."""
         self._send("estop")

@@ -2,10 +2,17 @@
 fields. Every key is built here, in one place.
 
 Profiles (README "The Zenoh wire"):
-- "ros2dds" (default): keys as zenoh-bridge-ros2dds exposes ROS 2 topics — the topic name without
-  its leading "/" under an optional namespace: `<ns>/joint_states`, `<ns>/odom`,
-  `<ns>/effort_controller/commands`; payload the CDR bytes with their 4-byte encapsulation header;
-  no attachment.
+- "ductbot" (the default): the wire between a console (or `headless --robot zenoh`) and
+  ductbot's robot side — the agent (`ductbot robot --hardware ros2`) or the simulated robot
+  (`ductbot robot --sim`). The same messages under keys of ductbot's own, `<ns>/ductbot/…`:
+  `joint_states`, `odom`, `torque` (the command, with its link fields), `control` (e-stop, stop,
+  re-arm as JSON: `encode_control`), `link` (the robot side's figures), `alive/<role>`. No ROS
+  topic is among them, so a console can never publish on a robot's effort controller.
+- "ros2dds": a stock ROS 2 robot's topics, as the agent's hardware side (or the simulated stock
+  robot, `ductbot robot --sim --stock`) reaches them: keys as zenoh-bridge-ros2dds exposes ROS 2
+  topics — the topic name without its leading "/" under an optional namespace:
+  `<ns>/joint_states`, `<ns>/odom`, `<ns>/effort_controller/commands`; payload the CDR bytes with
+  their 4-byte encapsulation header; no attachment.
 - "rmw_zenoh": the same messages under rmw_zenoh's keys (Jazzy):
   `<domain>/<topic>/<type with ::msg::dds_:: and a trailing _>/RIHS01_<sha256>`, with the 33-byte
   attachment every rmw_zenoh subscriber requires (int64 sequence number, int64 source timestamp
@@ -26,6 +33,7 @@ synchronisation is needed and the robot measures the round trip as now − state
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import struct
@@ -33,7 +41,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-PROFILES = ("ros2dds", "rmw_zenoh")
+PROFILES = ("ductbot", "ros2dds", "rmw_zenoh")
+ROS_PROFILES = ("ros2dds", "rmw_zenoh")  # a ROS 2 robot's own topics
+CONTROL_OPS = ("estop", "stop", "rearm")
 JOINT_STATE = "sensor_msgs/msg/JointState"
 ODOMETRY = "nav_msgs/msg/Odometry"
 FLOAT64_MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"
@@ -62,7 +72,7 @@ def typestore():
 class Wire:
     """The keys of one robot on one profile."""
 
-    profile: str = "ros2dds"
+    profile: str = "ductbot"
     namespace: str = ""  # e.g. "ductbot1": keys under it
     domain_id: int = 0  # rmw_zenoh only
 
@@ -81,6 +91,8 @@ class Wire:
         return f"{self.namespace}/{name}" if self.namespace else name
 
     def key(self, name: str, msgtype: str, *, subscribe: bool = False) -> str:
+        if self.profile == "ductbot":
+            return self.topic(f"ductbot/{'torque' if name.endswith('commands') else name}")
         topic = self.topic(name)
         if self.profile == "ros2dds":
             return topic
@@ -106,6 +118,10 @@ class Wire:
     def telemetry(self) -> str:
         """The robot node's link figures (JSON) at 10 Hz."""
         return self.topic("ductbot/link")
+
+    def control(self) -> str:
+        """The operator's e-stop, stop and re-arm (JSON, `encode_control`)."""
+        return self.topic("ductbot/control")
 
 
 # ------------------------------------------------------------------ rmw_zenoh attachment
@@ -280,3 +296,51 @@ def decode_command(data, limits_Nm) -> CommandSample:
         )
     seq, stamp, valid = (int(g) for g in match.groups())
     return CommandSample(tau, seq, stamp, valid)
+
+
+# ------------------------------------------------------------------------ control
+MAX_CONTROL_BYTES = 256
+
+
+@dataclass(frozen=True)
+class ControlSample:
+    op: str  # one of CONTROL_OPS
+    seq: int  # increases by one per control message of a sender
+    state_stamp_ns: int  # the newest joint state the sender had seen (0: none)
+
+
+def encode_control(op: str, seq: int, state_stamp_ns: int) -> bytes:
+    """`{"op": …, "seq": …, "state_stamp_ns": …}` as UTF-8 JSON."""
+    if op not in CONTROL_OPS:
+        raise WireError(f"op must be one of {list(CONTROL_OPS)}, got {op!r}")
+    return json.dumps({"op": op, "seq": int(seq), "state_stamp_ns": int(state_stamp_ns)}).encode()
+
+
+def decode_control(data) -> ControlSample:
+    """A control message; anything else is a WireError naming what is wrong."""
+    raw = bytes(data)
+    if not 2 <= len(raw) <= MAX_CONTROL_BYTES:
+        raise WireError(f"control: payload of {len(raw)} bytes (2..{MAX_CONTROL_BYTES})")
+    try:
+        message = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as error:
+        raise WireError(f"control: not JSON ({error})") from None
+    if not isinstance(message, dict) or set(message) != {"op", "seq", "state_stamp_ns"}:
+        raise WireError("control: must be an object with keys op, seq, state_stamp_ns")
+    op, seq, stamp = message["op"], message["seq"], message["state_stamp_ns"]
+    if op not in CONTROL_OPS:
+        raise WireError(f"control.op: must be one of {list(CONTROL_OPS)}, got {op!r}")
+    for name, value in (("seq", seq), ("state_stamp_ns", stamp)):
+        if type(value) is not int or not 0 <= value < 2**63:
+            raise WireError(f"control.{name}: must be an integer in [0, 2^63), got {value!r}")
+    return ControlSample(op, seq, stamp)
+
+
+def decode_effort(data) -> np.ndarray:
+    """A stock effort controller's reading of a command: the five values of `data`, whatever
+    the layout says (ros2_control's JointGroupEffortController reads no link fields)."""
+    msg = _deserialize(data, FLOAT64_MULTI_ARRAY)
+    tau = np.asarray(msg.data, dtype=float)
+    if tau.shape != (5,) or not np.all(np.isfinite(tau)):
+        raise WireError(f"{FLOAT64_MULTI_ARRAY}: data must be 5 finite values, got {tau.tolist()}")
+    return tau

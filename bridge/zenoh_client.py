@@ -30,6 +30,7 @@ from bridge.wire import (
     decode_joint_state,
     decode_odometry,
     encode_command,
+    encode_control,
     rmw_attachment,
 )
 from bridge.zenoh_session import (
@@ -95,6 +96,11 @@ class ZenohRobot:
         self._pub = session.declare_publisher(
             wire.commands(), congestion_control=zenoh.CongestionControl.DROP, express=True
         )
+        # e-stop, stop, re-arm: never dropped under congestion
+        self._control = session.declare_publisher(
+            wire.control(), congestion_control=zenoh.CongestionControl.BLOCK, express=True
+        )
+        self._control_seq = 0
         self._subs = [
             session.declare_subscriber(
                 wire.joint_states(subscribe=True), zenoh.handlers.FifoChannel(4096)
@@ -280,11 +286,20 @@ class ZenohRobot:
         answer_ms = (time.monotonic() - self._joint_arrived) * 1e3
         self.slowest_answer_ms = max(self.slowest_answer_ms, answer_ms)
 
+    def send_control(self, op: str) -> None:
+        """The operator's "estop", "stop" or "rearm" to the robot side (`bridge.link_guard`);
+        sent whatever the link's state (an e-stop most of all)."""
+        self._control_seq += 1
+        stamp = self._joint.stamp_ns if self._joint is not None else 0
+        self._control.put(encode_control(op, self._control_seq, stamp))
+
     def rearm(self) -> None:
-        """The operator's go-ahead after a lost link: command again from the next state."""
+        """The operator's go-ahead after a lost link or a stop: the robot side re-arms, and
+        this side commands again from the next state."""
         self.armed = True
         if self.link_state in ("disarmed", "lost"):
             self.link_state = "waiting"
+        self.send_control("rearm")
 
     def close(self) -> None:
         for sub in self._subs:
@@ -297,7 +312,7 @@ class LinkSpec:
     """Where a controller finds a robot over Zenoh (`serve`/`headless --robot zenoh`);
     picklable, so the console's loop process opens its own session."""
 
-    profile: str = "ros2dds"
+    profile: str = "ductbot"
     namespace: str = ""
     domain: int = 0
     connect: tuple[str, ...] = ()
@@ -321,9 +336,9 @@ class LinkSpec:
     def from_args(cls, args) -> LinkSpec:
         """From the command line's Zenoh options (`app.cli`)."""
         return cls(
-            profile=args.profile,
+            profile=getattr(args, "profile", "ductbot"),
             namespace=args.namespace,
-            domain=args.domain,
+            domain=getattr(args, "domain", 0),
             connect=tuple(args.connect or ()),
             listen=tuple(args.listen or ()),
             config_file=args.zenoh_config,

@@ -1,16 +1,23 @@
 """`ductbot robot`: the robot side of the Zenoh wire (`bridge.wire`), serving a `RobotInterface`.
 
-Each period (fixed rate, default 1 kHz):
+Each period (fixed rate, default 1 kHz; or paced by a robot whose `read_state` waits for its
+next state — the agent's hardware side):
     state = robot.read_state()                 → publish JointState (+ Odometry)
     wait up to `answer_wait` of the period for the command answering this state
-    apply the newest valid command, or zero torque
+    apply what the guard (`bridge.link_guard.LinkGuard`) says: the newest valid command, or the
+    controlled stop, or zero torque (e-stop)
     robot.step(dt)                              (the simulated plant; a real robot runs itself)
 
 Safety at the boundary:
 - a command is valid only if its sequence number is newer than the last one applied (never an
   out-of-order or repeated command) and it answers a state published at most `valid_ns` and at
   most `command_timeout_s` (50 ms) ago on this node's clock — so a stale command is never applied;
-- no valid command within `command_timeout_s` → zero torque, until a valid one arrives;
+- no valid command → the controlled stop (wheels brake, the arm holds against gravity); none for
+  `link_timeout_s` (100 ms), or the controller's liveliness token gone → the link is lost: the
+  stop goes on, commands are refused until a re-arm, and after `hold_timeout_s` (10 s) at rest,
+  zero torque (`LinkGuard`);
+- the operator's E-STOP (`<ns>/ductbot/control`, `bridge.wire.encode_control`) applies zero
+  torque the moment it is read, Stop the controlled stop; both hold until a re-arm;
 - malformed payloads (wrong size, wrong type, NaN, beyond the effort limits, garbage) are
   dropped and counted, never raised;
 - a liveliness token `<ns>/ductbot/alive/robot`; the link's figures are published as JSON on
@@ -49,16 +56,19 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bridge.clock import FixedRateClock
-from bridge.interface import TorqueCommandError
+from bridge.interface import LinkLostError, TorqueCommandError
+from bridge.link_guard import HOLD_TIMEOUT_S, LINK_TIMEOUT_S, LinkGuard
 from bridge.wire import (
     Wire,
     WireError,
     decode_command,
+    decode_control,
     encode_joint_state,
     encode_odometry,
     rmw_attachment,
 )
 from bridge.zenoh_session import POLL_S, reduce_timer_slack
+from controller.safe_stop import ControlledStop
 
 COMMAND_TIMEOUT_S = 0.05
 
@@ -74,7 +84,12 @@ class LinkCounters:
     out_of_order: int = 0
     malformed: int = 0
     refused: int = 0  # well-formed but the plant refused it (e.g. a limit)
+    refused_stopped: int = 0  # valid, but the guard was stopped, lost or e-stopped
     zero_torque_periods: int = 0
+    hold_periods: int = 0  # the controlled stop applied
+    controls_received: int = 0
+    controls_malformed: int = 0
+    robot_states_lost: int = 0  # a paced robot's read_state found no state (its own link)
     worst_command_age_ms: float = 0.0  # the oldest answer that arrived (stale ones included)
     last_stale: str = ""  # when the last stale command came, and how late
     last_error: str = ""
@@ -89,7 +104,11 @@ class LinkCounters:
 
 
 class RobotNode:
-    """Serve `robot` (with `read_state`, `send_torque`, `step`, `robot.limits`) on `wire`."""
+    """Serve `robot` (with `read_state`, `send_torque`, `step`, `applied_torque_Nm`) on `wire`.
+    `nominal`: the model the controlled stop holds with and whose effort limits commands are
+    checked against (a DuctRobot of the URDF, not the plant's: it knows no payload). `paced`:
+    the robot's `read_state` waits for its next state (a robot reached over its own link), so
+    the node keeps no clock of its own."""
 
     def __init__(
         self,
@@ -97,17 +116,26 @@ class RobotNode:
         session,
         wire: Wire,
         *,
+        nominal,
         joint_names,
         rate_hz: float = 1000.0,
         command_timeout_s: float = COMMAND_TIMEOUT_S,
+        link_timeout_s: float = LINK_TIMEOUT_S,
+        hold_timeout_s: float = HOLD_TIMEOUT_S,
         answer_wait: float = 0.6,
         publish_odometry: bool = True,
         hold_until_commanded: bool = True,
         lockstep: bool = False,
+        paced: bool = False,
     ):
         import zenoh
 
         self.robot, self.session, self.wire = robot, session, wire
+        self.nominal = nominal
+        self.paced = paced
+        self.guard = LinkGuard(
+            ControlledStop(nominal), link_timeout_s=link_timeout_s, hold_timeout_s=hold_timeout_s
+        )
         self.names = tuple(joint_names)
         self.dt_s = 1.0 / rate_hz
         self.command_timeout_ns = int(command_timeout_s * 1e9)
@@ -120,7 +148,7 @@ class RobotNode:
         # command time-out, then zero torque as always — before stepping one period. The loop
         # then sees no transport delay, as in-process; the sim runs at the controller's pace.
         self.lockstep = lockstep
-        self.limits_Nm = np.asarray(robot.robot.limits.effort_Nm, dtype=float)
+        self.limits_Nm = np.asarray(nominal.limits.effort_Nm, dtype=float)
         self.counters = LinkCounters()
         self._lock = threading.Lock()
         self._command = None  # (tau, received_ns, state_stamp_ns, valid_until_ns)
@@ -140,6 +168,12 @@ class RobotNode:
         self._sub = session.declare_subscriber(
             wire.commands(subscribe=True), zenoh.handlers.FifoChannel(4096)
         )
+        self._control_sub = session.declare_subscriber(
+            wire.control(), zenoh.handlers.FifoChannel(256)
+        )
+        self._last_control_seq = 0
+        self._gone: list[str] = []  # controllers whose token went away (the callback's news)
+        self._started_ns = time.monotonic_ns()
         self._token = session.liveliness().declare_token(wire.liveliness("robot"))
         self.peers_alive: set[str] = set()  # controller, console: their liveliness tokens
         self._peers = session.liveliness().declare_subscriber(
@@ -170,11 +204,42 @@ class RobotNode:
                 self.peers_alive.add(role)
             else:
                 self.peers_alive.discard(role)
+                self._gone.append(role)
+
+    def _now_s(self) -> float:
+        return (time.monotonic_ns() - self._started_ns) * 1e-9
 
     def _poll_commands(self) -> None:
-        """Take every command that has arrived."""
+        """Take every control message and command that has arrived (control first: an e-stop
+        is applied here, the moment it is read)."""
+        while (sample := self._control_sub.try_recv()) is not None:
+            self._on_control(sample)
         while (sample := self._sub.try_recv()) is not None:
             self._on_command(sample)
+
+    def _on_control(self, sample) -> None:
+        c = self.counters
+        try:
+            control = decode_control(sample.payload.to_bytes())
+        except WireError as error:
+            c.controls_malformed += 1
+            c.last_error = str(error)[:200]
+            return
+        c.controls_received += 1
+        now_s = self._now_s()
+        if control.op == "estop":  # never refused: an e-stop late is still an e-stop
+            self.guard.estop(now_s)
+            self.robot.send_torque(np.zeros(5))
+        elif control.op == "stop":
+            self.guard.operator_stop(now_s)
+        elif control.seq > self._last_control_seq:  # re-arm: in order, for a recent state
+            published_ns = self._published.get(control.state_stamp_ns)
+            if published_ns is not None and time.monotonic_ns() - published_ns < 1e9:
+                self.guard.rearm(now_s)
+                self._last_seq = 0  # the re-armed controller may start its sequence anew
+            else:
+                c.stale += 1
+        self._last_control_seq = max(self._last_control_seq, control.seq)
 
     def _on_command(self, sample) -> None:
         now = time.monotonic_ns()
@@ -219,7 +284,8 @@ class RobotNode:
         return tau
 
     # ---------------------------------------------------------------------------- loop
-    def _publish_state(self) -> int:
+    def _publish_state(self):
+        """Read the robot's state and publish it: (stamp, state)."""
         state = self.robot.read_state()
         stamp = self._epoch_ns + round(state.t_s * 1e9)
         if stamp <= self._last_stamp_ns:  # a robot standing still (brakes): time goes on
@@ -235,7 +301,7 @@ class RobotNode:
             while len(self._published) > 200:
                 self._published.popitem(last=False)
         if self.publish_odometry:  # first, so a controller has it with the joint state
-            r, R = self.robot.robot.wheel_radius_m, self.robot.robot.wheel_separation_m
+            r, R = self.nominal.wheel_radius_m, self.nominal.wheel_separation_m
             v = r / 2 * (state.dq1[0] + state.dq1[1])
             omega = r / R * (state.dq1[1] - state.dq1[0])
             self._pub_odom.put(
@@ -245,7 +311,7 @@ class RobotNode:
         with self._lock:  # the round trip starts when the state has gone out
             self._published[stamp] = time.monotonic_ns()
         self.counters.states_published += 1
-        return stamp
+        return stamp, state
 
     def run(self, stop: threading.Event, duration_s: float | None = None) -> None:
         reduce_timer_slack()  # this thread polls the command channel
@@ -255,7 +321,13 @@ class RobotNode:
         while not stop.is_set():
             if duration_s is not None and time.monotonic() - started >= duration_s:
                 break
-            stamp = self._publish_state()
+            try:
+                stamp, state = self._publish_state()
+            except LinkLostError as error:  # a paced robot's own link: nothing to command with
+                self.counters.robot_states_lost += 1
+                self.counters.last_error = f"robot: {error}"[:200]
+                time.sleep(0.01)
+                continue
             wait_s = self.command_timeout_ns * 1e-9 if self.lockstep else self.answer_wait_s
             wait_until = time.monotonic_ns() + int(wait_s * 1e9)
             while True:  # wait briefly for the command answering this state
@@ -265,13 +337,7 @@ class RobotNode:
                 if time.monotonic_ns() >= wait_until:
                     break
                 time.sleep(POLL_S)
-            tau = self._torque_now(time.monotonic_ns())
-            if tau is None:
-                self.counters.zero_torque_periods += 1
-                tau = np.zeros(5)
-            else:
-                self.counters.commands_applied += 1
-                self.engaged = True
+            tau = self._guarded_torque(state)
             try:
                 self.robot.send_torque(tau)
             except TorqueCommandError as error:  # checked already; never keep a bad one
@@ -285,13 +351,40 @@ class RobotNode:
                 with self._lock:
                     figures = self.counters.to_dict()
                     figures["peers_alive"] = sorted(self.peers_alive)
+                figures["mode"], figures["mode_reason"] = self.guard.mode, self.guard.reason
                 self._pub_link.put(json.dumps(figures))
                 next_link = now + 0.1
-            if not self.lockstep:
+            if not (self.lockstep or self.paced):
                 clock.wait(idle=self._idle)  # keep taking commands: each timed on arrival
         self.robot.send_torque(np.zeros(5))
 
+    def _guarded_torque(self, state) -> np.ndarray:
+        """This period's torque: the newest valid command if the guard takes commands, else
+        the controlled stop or zero (`LinkGuard`)."""
+        with self._lock:
+            gone, self._gone = self._gone, []
+        now_s = self._now_s()
+        for role in gone:
+            if role in ("controller", "console"):
+                self.guard.controller_gone(f"the {role}'s liveliness token went away", now_s)
+        command = self._torque_now(time.monotonic_ns())
+        if command is not None and not self.guard.accepts_commands:
+            self.counters.refused_stopped += 1
+            self._command = None
+            command = None
+        tau = self.guard.torque(now_s, state, command)
+        c = self.counters
+        if self.guard.mode == "commanded":
+            c.commands_applied += 1
+            self.engaged = True
+        elif tau.any():
+            c.hold_periods += 1
+        else:
+            c.zero_torque_periods += 1
+        return tau
+
     def close(self) -> None:
+        self._control_sub.undeclare()
         self._peers.undeclare()
         self._token.undeclare()
         self._sub.undeclare()

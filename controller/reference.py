@@ -195,3 +195,19 @@ def sample_many(reference: Reference, t_s: np.ndarray) -> tuple[np.ndarray, np.n
         np.array([getattr(s, name) for s in samples]).reshape(len(t), 5)
         for name in ("q1d", "dq1d", "ddq1d")
     )
+
+
+@dataclass(frozen=True)
+class DelayedReference:
+    """`inner` later by delay_s: q1d(t) = inner(t − delay_s). What a reference resumes as after
+    a controlled stop of delay_s, so it goes on from where it was when the stop began."""
+
+    inner: Reference
+    delay_s: float
+
+    def __post_init__(self):
+        if not (math.isfinite(self.delay_s) and self.delay_s >= 0.0):
+            raise InvalidReference(f"delay_s must be finite and ≥ 0 s, got {self.delay_s!r}")
+
+    def sample(self, t_s: float) -> ReferenceSample:
+        return self.inner.sample(t_s - self.delay_s)

@@ -7,7 +7,7 @@ arm: with Coulomb + viscous friction, from θ2 = 0.3, θ3 = 0.6 rad it drops the
 50 ms and 131 mm in 200 ms, and the arm falls onto its stops within a second. The hold law:
 
     τ_arm   = Ḡ_arm(q) + K_p (θ_hold − θ) − K_d θ̇           (θ = θ1, θ2, θ3; Ḡ of eq. 5)
-    τ_wheel = −b φ̇                                         (φ̇ the wheel rates)
+    τ_wheel = −b φ̇ + k (φ_park − φ)                         (φ, φ̇ the wheel angles, rates)
 
 each joint clipped to its URDF effort limit, so braking and holding stay within what the drives
 give. Ḡ is the nominal model's (the URDF), so what it does not know — a payload, the friction —
@@ -15,7 +15,10 @@ is held by the PD term: K_p and K_d are set per joint from the nominal M̄'s dia
 pose for a natural frequency ω (60 rad/s) and a damping ratio ζ (1): K_p = I ω², K_d = 2 ζ I ω.
 A 1.5 kg payload the model does not know (≈ 3 N·m more on arm_joint3) then costs ≈ 20 mrad,
 ≈ 4 mm at the brush. b (default 5 N·m·s/rad) brakes a wheel turning at 4 rad/s (0.2 m/s on
-0.05 m wheels) with its full 20 N·m.
+0.05 m wheels) with its full 20 N·m; φ_park follows the wheel while it turns faster than
+0.5 rad/s and stays where it is below, so the spring k (20 N·m/rad) parks the wheel once it is
+slow — a damper alone lets a constant force (the paper's F̄ has one at rest, m0 g cos 0) creep
+the platform along at F/b for ever.
 
 Why PD about where the stop began and not a pure damper: a damper lets gravity's error (the
 payload) pull the arm down at a steady rate; the spring stops it.
@@ -24,7 +27,7 @@ payload) pull the arm down at a steady rate; the spring stops it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -33,19 +36,22 @@ from controller.exceptions import ControllerError
 HOLD_BANDWIDTH_RADPS = 60.0
 HOLD_DAMPING_RATIO = 1.0
 WHEEL_BRAKE_NMS = 5.0
-AT_REST_RADPS = 0.02  # every joint slower than this: settled (`ControlledStop.settled`)
+WHEEL_PARK_NMPRAD = 20.0
+PARK_BELOW_RADPS = 0.5  # a wheel slower than this is parked where it is
+AT_REST_RADPS = 0.02  # every arm joint slower than this (and the wheels parked): settled
 
 
 @dataclass(frozen=True)
 class HoldState:
     """A controlled stop in progress: the arm angles it holds θ_hold (3,) [rad], its gains
-    K_p (3,) [N·m/rad] and K_d (3,) [N·m·s/rad] (from the pose where it began), and when it
-    began (t_s, the caller's clock)."""
+    K_p (3,) [N·m/rad] and K_d (3,) [N·m·s/rad] (from the pose where it began), the wheel
+    angles it parks at φ_park (2,) [rad], and when it began (t_s, the caller's clock)."""
 
     theta_hold_rad: np.ndarray
     stiffness_Nmprad: np.ndarray
     damping_Nmsprad: np.ndarray
     started_s: float
+    wheel_park_rad: np.ndarray
 
 
 class ControlledStop:
@@ -75,31 +81,40 @@ class ControlledStop:
         self.wheel_brake_Nms = float(wheel_brake_Nms)
         self.effort_Nm = np.asarray(nominal.limits.effort_Nm, dtype=float)
 
-    def start(self, q, t_s: float) -> HoldState:
-        """Begin holding the arm at the angles of q (6,) = (x, y, θ, θ1, θ2, θ3)."""
-        q = np.asarray(q, dtype=float)
-        if q.shape != (6,) or not np.all(np.isfinite(q)):
+    def start(self, state, t_s: float) -> HoldState:
+        """Begin holding at `state` (a RobotState: q (6,), q1 (5,)): the arm where it is."""
+        q, q1 = np.asarray(state.q, dtype=float), np.asarray(state.q1, dtype=float)
+        if q.shape != (6,) or not np.all(np.isfinite(q)) or not np.all(np.isfinite(q1)):
             raise ControllerError(f"q must be 6 finite numbers, got {q.tolist()}")
         inertia = np.diag(self.nominal.mass_matrix(q))[2:]
         w, zeta = self.bandwidth_radps, self.damping_ratio
-        return HoldState(q[3:].copy(), inertia * w * w, 2.0 * zeta * inertia * w, float(t_s))
+        return HoldState(
+            q[3:].copy(), inertia * w * w, 2.0 * zeta * inertia * w, float(t_s), q1[:2].copy()
+        )
 
-    def torque(self, hold: HoldState, q, dq1) -> np.ndarray:
-        """τ (5,) [N·m] at q (6,), q̇1 (5,): the brake on the wheels, the hold on the arm,
-        within the effort limits."""
-        q = np.asarray(q, dtype=float)
-        dq1 = np.asarray(dq1, dtype=float)
+    def torque(self, hold: HoldState, state) -> tuple[np.ndarray, HoldState]:
+        """(τ (5,) [N·m], the hold for the next period) at `state` (RobotState): the brake on
+        the wheels, the hold on the arm, within the effort limits."""
+        q = np.asarray(state.q, dtype=float)
+        q1, dq1 = np.asarray(state.q1, dtype=float), np.asarray(state.dq1, dtype=float)
+        turning = np.abs(dq1[:2]) > PARK_BELOW_RADPS
+        park = np.where(turning, q1[:2], hold.wheel_park_rad)
+        if np.any(turning):
+            hold = replace(hold, wheel_park_rad=park)
         gravity = self.nominal.bias(q, np.zeros(5))  # Ḡ(q): C̄ q̇ left to the damper
         tau = np.empty(5)
-        tau[:2] = -self.wheel_brake_Nms * dq1[:2]
+        tau[:2] = -self.wheel_brake_Nms * dq1[:2] + WHEEL_PARK_NMPRAD * (park - q1[:2])
         tau[2:] = (
             gravity[2:]
             + hold.stiffness_Nmprad * (hold.theta_hold_rad - q[3:])
             - hold.damping_Nmsprad * dq1[2:]
         )
-        return np.clip(tau, -self.effort_Nm, self.effort_Nm)
+        return np.clip(tau, -self.effort_Nm, self.effort_Nm), hold
 
     @staticmethod
     def settled(dq1) -> bool:
-        """Every joint at rest (slower than AT_REST_RADPS)."""
-        return bool(np.all(np.abs(np.asarray(dq1, dtype=float)) < AT_REST_RADPS))
+        """The arm at rest (every joint slower than AT_REST_RADPS) and the wheels parked
+        (slower than PARK_BELOW_RADPS: the park spring holds them, a constant force may sway
+        them slowly about it)."""
+        rates = np.abs(np.asarray(dq1, dtype=float))
+        return bool(np.all(rates[2:] < AT_REST_RADPS) and np.all(rates[:2] < PARK_BELOW_RADPS))

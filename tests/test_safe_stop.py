@@ -27,12 +27,11 @@ def held(payload_kg: float, dq1, seconds: float = 2.0):
     plant.set_payload(payload_kg)
     stop = ControlledStop(nominal)
     state = plant.read_state()
-    hold = stop.start(state.q, 0.0)
+    hold = stop.start(state, 0.0)
     z0 = nominal.brush_position(state.q)[2]
     drops, torques = [], []
     for _ in range(round(seconds * 1000)):
-        state = plant.read_state()
-        tau = stop.torque(hold, state.q, state.dq1)
+        tau, hold = stop.torque(hold, plant.read_state())
         torques.append(tau)
         plant.send_torque(tau)
         plant.step(1e-3)
@@ -49,6 +48,22 @@ def test_the_arm_holds_against_gravity_and_the_wheels_brake(payload_kg):
     limits = DuctRobot.load().limits.effort_Nm
     assert np.all(np.abs(torques) <= limits + 1e-12)
     assert np.abs(torques[:, :2]).max() == pytest.approx(limits[0])  # braking at the limit
+
+
+def test_the_wheels_park_against_a_constant_force():
+    """The paper's friction pushes the wheels even at rest (m0 g cos 0): a brake that only
+    damps would let the platform creep; the park spring stops it."""
+    from bridge.friction import PaperFriction
+
+    nominal = DuctRobot.load()
+    plant = SimulatedPlant(friction=PaperFriction.from_robot(nominal), engine="pinocchio")
+    stop = ControlledStop(nominal)
+    hold = stop.start(plant.read_state(), 0.0)
+    for _ in range(3000):
+        tau, hold = stop.torque(hold, plant.read_state())
+        plant.send_torque(tau)
+        plant.step(1e-3)
+    assert ControlledStop.settled(plant.true_state().dq1)
 
 
 def test_a_stop_at_rest_holds_still():
@@ -71,4 +86,5 @@ def test_bad_hold_settings_name_the_field(kwargs, field):
 
 def test_a_non_finite_pose_is_refused():
     with pytest.raises(ControllerError, match="q must be 6 finite numbers"):
-        ControlledStop(DuctRobot.load()).start([0, 0, 0, np.nan, 0, 0], 0.0)
+        nan_pose = RobotState(0.0, np.zeros(3), np.array([0, 0, 0, np.nan, 0]), np.zeros(5))
+        ControlledStop(DuctRobot.load()).start(nan_pose, 0.0)

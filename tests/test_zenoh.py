@@ -1,5 +1,6 @@
-"""The Zenoh wire with two real processes on loopback: `ductbot robot --sim` in a subprocess and
-a controller (a `ZenohRobot` in this process, or `ductbot headless --robot zenoh`)."""
+"""The Zenoh wire with real processes on loopback: `ductbot robot --sim` (or `--sim --stock`, or
+the agent in front of it) in subprocesses and a controller (a `ZenohRobot` in this process, or
+`ductbot headless --robot zenoh`)."""
 
 from __future__ import annotations
 
@@ -101,18 +102,18 @@ def test_published_bytes_decode_as_the_named_ros2_types(robot_process):
             session.declare_subscriber(
                 key, lambda s, key=key: got.setdefault(key, bytes(s.payload.to_bytes()))
             )
-            for key in ("joint_states", "odom")
+            for key in ("ductbot/joint_states", "ductbot/odom")
         ]
         deadline = time.monotonic() + 10
         while len(got) < 2 and time.monotonic() < deadline:
             time.sleep(0.05)
         for sub in subs:
             sub.undeclare()
-    joint = ts.deserialize_cdr(got["joint_states"], JOINT_STATE)
+    joint = ts.deserialize_cdr(got["ductbot/joint_states"], JOINT_STATE)
     assert list(joint.name) == list(Q1_JOINT_NAMES)  # names from the URDF, q1 order
     assert len(joint.position) == len(joint.velocity) == len(joint.effort) == 5
     assert np.all(np.isfinite(joint.position))
-    odom = ts.deserialize_cdr(got["odom"], ODOMETRY)
+    odom = ts.deserialize_cdr(got["ductbot/odom"], ODOMETRY)
     assert odom.header.frame_id == "odom" and odom.child_frame_id == "base_footprint"
     command = encode_command(np.ones(5), 1, 2, 3)
     decoded = ts.deserialize_cdr(command, FLOAT64_MULTI_ARRAY)
@@ -121,7 +122,10 @@ def test_published_bytes_decode_as_the_named_ros2_types(robot_process):
 
 
 def test_rmw_zenoh_keys_and_attachment_match_the_jazzy_layout(robot_process):
-    robot = robot_process("--profile", "rmw_zenoh", "--namespace", "duct1", "--domain", "3")
+    """The simulated stock robot on rmw_zenoh's keys (what the agent's hardware side reads)."""
+    robot = robot_process(
+        "--stock", "--profile", "rmw_zenoh", "--namespace", "duct1", "--domain", "3"
+    )
     wire = Wire("rmw_zenoh", "duct1", 3)
     hash_js = typestore().hash_rihs01(JOINT_STATE)
     assert hash_js.startswith("RIHS01_a13ee3a3")
@@ -148,12 +152,12 @@ def test_rmw_zenoh_keys_and_attachment_match_the_jazzy_layout(robot_process):
         assert abs(stamp_ns - time.time_ns()) < 60e9 and len(gid) == 16
         sequences.append(sequence)
         message_stamps.append(decode_joint_state(payload, Q1_JOINT_NAMES).stamp_ns)
-    # One sequence number per publication: a robot held until commanded stamps each joint state
-    # 1 ns after the one before, so the numbers step exactly as the stamps do — by one, or by
-    # more where the subscriber lost samples (the robot publishes with CongestionControl.DROP;
-    # seen once on a loaded run).
+    # One sequence number per publication, one publication per 1 ms period of the robot's clock:
+    # the numbers step as the stamps do — by one, or by more where the subscriber lost samples
+    # (the robot publishes with CongestionControl.DROP; seen once on a loaded run).
     steps = np.diff(sequences)
-    assert np.all(steps >= 1) and np.array_equal(steps, np.diff(message_stamps)), steps
+    assert np.all(steps >= 1), steps
+    np.testing.assert_allclose(np.diff(message_stamps), 1e6 * steps, atol=2)
     assert np.mean(steps == 1) >= 0.9, steps
     assert wire.commands().endswith(typestore().hash_rihs01(FLOAT64_MULTI_ARRAY))
 
@@ -211,21 +215,41 @@ def test_a_killed_or_frozen_robot_is_detected_and_commanding_stops_within_100_ms
         session.close()
 
 
-def test_a_frozen_controller_makes_the_robot_zero_its_torque_within_50_ms(robot_process):
-    robot = robot_process()
-    session, controller = _controller(robot.endpoint)
-    efforts = []
-    watcher = session.declare_subscriber(  # (arrival time here, applied effort)
-        "joint_states",
-        lambda s: efforts.append(
-            (
-                time.monotonic_ns(),
-                np.array(
-                    typestore().deserialize_cdr(bytes(s.payload.to_bytes()), JOINT_STATE).effort
-                ),
-            )
-        ),
+def _watch(session, key="ductbot/joint_states"):
+    """(arrival time here [ns], q1, applied effort) of every joint state on `key`."""
+    seen = []
+
+    def on_state(sample):
+        msg = typestore().deserialize_cdr(bytes(sample.payload.to_bytes()), JOINT_STATE)
+        seen.append((time.monotonic_ns(), np.array(msg.position), np.array(msg.effort)))
+
+    return seen, session.declare_subscriber(key, on_state)
+
+
+def _link_figures(session):
+    link = {}
+    sub = session.declare_subscriber(
+        "ductbot/link", lambda s: link.update(json.loads(s.payload.to_string()))
     )
+    return link, sub
+
+
+def _wait(predicate, timeout_s: float, what: str):
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, what
+        time.sleep(0.02)
+
+
+def test_a_frozen_controller_makes_the_robot_hold_within_50_ms_then_lose_the_link(robot_process):
+    """The controller goes quiet: the robot leaves the command for the controlled stop (a
+    torque of its own, not zero: the arm holds) within the command's 50 ms validity, declares
+    the link lost at 100 ms, refuses commands until re-armed, and after --hold-timeout at rest
+    applies zero torque."""
+    robot = robot_process("--hold-timeout", "1.0")
+    session, controller = _controller(robot.endpoint)
+    efforts, watcher = _watch(session)
+    link, link_sub = _link_figures(session)
     try:
         stop = threading.Event()
         tau = np.array([0.5, 0.5, 0.2, 1.0, 1.0])
@@ -235,18 +259,57 @@ def test_a_frozen_controller_makes_the_robot_zero_its_torque_within_50_ms(robot_
         thread.join(timeout=2)
         last_sent_ns = result["last_sent_ns"]
         time.sleep(0.5)
-        after = [(stamp, e) for stamp, e in list(efforts) if stamp > last_sent_ns]
-        applied = [stamp for stamp, e in after if np.any(e)]
-        zeroed = [stamp for stamp, e in after if not np.any(e)]
-        assert any(np.allclose(e, tau) for _, e in efforts)  # it was applying the command
-        assert zeroed, "the robot never zeroed its torque"
-        # arrival of the first zero-effort state here: the robot's zeroing plus one transport
-        zero_after_ms = (zeroed[0] - last_sent_ns) * 1e-6
-        print(f"robot zeroed its torque {zero_after_ms:.1f} ms after the last command")
-        assert zero_after_ms <= 50 + 2
-        assert not applied or max(applied) <= zeroed[0]  # and never applied it again
+        after = [(t, e) for t, _, e in list(efforts) if t > last_sent_ns]
+        assert any(np.allclose(e, tau) for _, _, e in efforts)  # it was applying the command
+        held = [t for t, e in after if not np.allclose(e, tau)]
+        assert held, "the robot never left the command"
+        hold_after_ms = (held[0] - last_sent_ns) * 1e-6
+        print(f"robot held {hold_after_ms:.1f} ms after the last command")
+        assert hold_after_ms <= 50 + 2
+        assert all(not np.allclose(e, tau) for t, e in after if t >= held[0])  # never again
+        assert any(np.any(e) for t, e in after if t >= held[0])  # a hold, not zero torque
+        _wait(lambda: link.get("mode") == "lost", 2, f"link lost: {link}")
+        controller.rearm = lambda: None  # a command without a re-arm is refused
+        controller.armed, controller.link_state = True, "up"
+        controller.read_state()
+        controller.send_torque(tau)
+        _wait(lambda: link.get("refused_stopped", 0) >= 1, 2, f"refused: {link}")
+        _wait(lambda: link.get("mode") == "released", 5, f"released after 1 s: {link}")
+        time.sleep(0.2)
+        assert not np.any(efforts[-1][2])  # zero torque: a real robot's brakes take over
     finally:
         watcher.undeclare()
+        link_sub.undeclare()
+        controller.close()
+        session.close()
+
+
+def test_e_stop_zeroes_the_torque_at_once_and_holds_until_re_armed(robot_process):
+    robot = robot_process()
+    session, controller = _controller(robot.endpoint)
+    efforts, watcher = _watch(session)
+    link, link_sub = _link_figures(session)
+    tau = np.array([0.5, 0.5, 0.2, 1.0, 1.0])
+    try:
+        stop = threading.Event()
+        thread, _ = _command_loop(controller, stop, tau)
+        time.sleep(1.0)
+        sent_ns = time.monotonic_ns()
+        controller.send_control("estop")  # the loop keeps commanding: refused from now on
+        time.sleep(0.5)
+        after = [(t, e) for t, _, e in list(efforts) if t > sent_ns]
+        zeroed = [t for t, e in after if not np.any(e)]
+        assert zeroed and (zeroed[0] - sent_ns) * 1e-6 < 10  # one state later
+        assert all(not np.any(e) for t, e in after if t >= zeroed[0])
+        _wait(lambda: link.get("mode") == "estopped", 2, f"e-stopped: {link}")
+        assert link["refused_stopped"] > 100  # the commands that kept coming
+        controller.rearm()
+        _wait(lambda: link.get("mode") == "commanded", 2, f"re-armed: {link}")
+        stop.set()
+        thread.join(timeout=2)
+    finally:
+        watcher.undeclare()
+        link_sub.undeclare()
         controller.close()
         session.close()
 
@@ -279,7 +342,7 @@ def test_1000_malformed_commands_are_dropped_counted_and_the_robot_keeps_running
         sub = session.declare_subscriber(
             "ductbot/link", lambda s: link.update(json.loads(s.payload.to_string()))
         )
-        pub = session.declare_publisher("effort_controller/commands")
+        pub = session.declare_publisher(Wire().commands())
         deadline = time.monotonic() + 5
         while not pub.matching_status.matching and time.monotonic() < deadline:
             time.sleep(0.01)
@@ -440,7 +503,7 @@ def test_a_robot_on_an_empty_compile_cache_serves_at_once_on_python(
     cache = tmp_path / "numba"
     robot = robot_process(env={**os.environ, "NUMBA_CACHE_DIR": str(cache)})
     assert "plant on Python" in robot.banner and "compiling" in robot.banner, robot.banner
-    wire = Wire("ros2dds")
+    wire = Wire()
     states = []
     with session_to(robot.endpoint) as session:
         session.declare_subscriber(wire.joint_states(), lambda s: states.append(s))

@@ -110,7 +110,7 @@ def bare_echo(seconds: float = 10.0, rate_hz: float = 1000.0) -> dict:
     return _summary(rtts, int(seconds * rate_hz))
 
 
-def ductbot_round_trip(seconds: float = 10.0, profile: str = "ros2dds") -> dict:
+def ductbot_round_trip(seconds: float = 10.0) -> dict:
     """Round trips [ms] of state → command with `ductbot robot --sim` in its own process."""
     from bridge.wire import Wire
     from bridge.zenoh_client import ZenohRobot
@@ -127,8 +127,6 @@ def ductbot_round_trip(seconds: float = 10.0, profile: str = "ros2dds") -> dict:
             "--sim",
             "--listen",
             endpoint,
-            "--profile",
-            profile,
             "--duration",
             str(seconds + 20),
         ],
@@ -139,7 +137,7 @@ def ductbot_round_trip(seconds: float = 10.0, profile: str = "ros2dds") -> dict:
     try:
         robot.stdout.readline()
         with open_session(make_config(connect=[endpoint], listen=[])) as session:
-            link = ZenohRobot(session, Wire(profile), DuctRobot.load())
+            link = ZenohRobot(session, Wire(), DuctRobot.load())
             link.wait_for_robot(10)
             answered = 0
             started = time.monotonic()

@@ -1,5 +1,5 @@
-"""The console's Run folder — Start, Pause, Reset, E-STOP — and, with a robot over the wire,
-its Link folder (Re-arm)."""
+"""The console's Run folder — Start, Pause, Stop, Reset, E-STOP — and, with a robot over the
+wire, its Link folder (Re-arm)."""
 
 from __future__ import annotations
 
@@ -7,13 +7,20 @@ import viser
 
 
 class RunPanel:
-    """Start / Pause / Reset / E-STOP (zero torque now, latched until Reset); Re-arm link."""
+    """Start / Pause / Stop (the controlled stop: the arm holds against gravity) / Reset /
+    E-STOP (zero torque now, latched until Reset); Re-arm link."""
 
     def __init__(self, server: viser.ViserServer, runner, *, on_reset, link: bool):
         gui = server.gui
         with gui.add_folder("Run"):
             self.start = gui.add_button("Start", icon=viser.Icon.PLAYER_PLAY)
             self.pause = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
+            self.stop = gui.add_button(
+                "Stop",
+                color="orange",
+                icon=viser.Icon.PLAYER_STOP,
+                hint="Controlled stop: wheels brake, the arm holds against gravity; Start resumes",
+            )
             self.reset = gui.add_button("Reset", icon=viser.Icon.REFRESH)
             self.estop = gui.add_button(
                 "E-STOP",
@@ -23,6 +30,7 @@ class RunPanel:
             )
         self.start.on_click(lambda _: runner.start())
         self.pause.on_click(lambda _: runner.pause())
+        self.stop.on_click(lambda _: runner.stop())
         self.estop.on_click(lambda _: runner.estop())
         self.reset.on_click(lambda _: on_reset())
         self.rearm = None

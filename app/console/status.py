@@ -45,6 +45,8 @@ def status_text(snapshot, timing) -> str:
         state = "🛑 **E-STOPPED** — zero torque, latched: press Reset"
     elif snapshot.running:
         state = "▶ **RUNNING**"
+    elif snapshot.stopped:
+        state = "⏹ **STOPPED** — the arm holds against gravity: Start resumes"
     else:
         state = "⏸ **PAUSED**"
     lines = [
@@ -70,7 +72,9 @@ def status_text(snapshot, timing) -> str:
     )
     if snapshot.link is not None:
         link, robot = snapshot.link, snapshot.link.get("robot", {})
-
+        if robot.get("mode"):
+            reason = f" ({robot['mode_reason']})" if robot.get("mode_reason") else ""
+            lines.append(f"robot side: **{robot['mode']}**{reason}")
         lines.append(
             f"link **{link['link_state']}** (last state {ms(1e3 * link['last_state_age_s'])}"
             f" ms ago) · round trip p50 {ms(robot.get('rtt_ms_p50'))} / "
@@ -79,8 +83,8 @@ def status_text(snapshot, timing) -> str:
             f"{ms(link.get('slowest_answer_ms'))} ms) · robot: stale "
             f"{robot.get('stale', '–')}, "
             f"out of order {robot.get('out_of_order', '–')}, malformed "
-            f"{robot.get('malformed', '–')}, zero-torque periods "
-            f"{robot.get('zero_torque_periods', '–')} · here: malformed states "
+            f"{robot.get('malformed', '–')}, held periods {robot.get('hold_periods', '–')}, "
+            f"zero-torque periods {robot.get('zero_torque_periods', '–')} · here: malformed states "
             f"{link['malformed_states']}"
         )
     if snapshot.saturated.any():

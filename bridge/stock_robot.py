@@ -1,0 +1,123 @@
+"""A simulated stock ROS 2 robot: `joint_state_broadcaster` + `effort_controllers/
+JointGroupEffortController` over Zenoh (`ductbot robot --sim --stock`), to show what the agent
+guards against and to drive the agent's hardware side in tests.
+
+As ros2_control's forward command controllers do (ros2_controllers#95, open since 2020): the last
+effort received is written every cycle, forever — no command timeout, no link fields, no
+sequence numbers, no liveliness. Only a message that is not five finite values is dropped (and
+counted), and one beyond the URDF's effort limits is refused by the plant (the previous one
+stays). Publishes `<ns>/joint_states` (no odometry: a stock arm-and-tracks robot has no
+`diff_drive_controller` here) at the control rate, stamped with the robot's own clock.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+import time
+from dataclasses import asdict, dataclass
+
+from bridge.clock import FixedRateClock
+from bridge.interface import TorqueCommandError
+from bridge.wire import Wire, WireError, decode_effort, encode_joint_state, rmw_attachment
+from bridge.zenoh_session import POLL_S, reduce_timer_slack
+
+
+@dataclass
+class StockCounters:
+    states_published: int = 0
+    commands_received: int = 0
+    malformed: int = 0
+    refused: int = 0
+    last_error: str = ""
+
+
+class StockEffortRobot:
+    """Serve `plant` (a SimulatedPlant) as a stock ROS 2 effort-controlled robot on `wire`
+    (a ROS profile)."""
+
+    def __init__(self, plant, session, wire: Wire, *, joint_names, rate_hz: float = 1000.0):
+        import zenoh
+
+        if wire.profile == "ductbot":
+            raise WireError("a stock robot serves ROS topics: profile ros2dds or rmw_zenoh")
+        self.plant, self.session, self.wire = plant, session, wire
+        self.names = tuple(joint_names)
+        self.dt_s = 1.0 / rate_hz
+        self.counters = StockCounters()
+        self._gid = os.urandom(16)
+        self._seq = 0
+        self._epoch_ns = time.monotonic_ns()
+        self._pub_state = session.declare_publisher(
+            wire.joint_states(), congestion_control=zenoh.CongestionControl.DROP, express=True
+        )
+        self._sub = session.declare_subscriber(
+            wire.commands(subscribe=True), zenoh.handlers.FifoChannel(4096)
+        )
+        # what a test reads to see the hazard: the torque held and the counters (10 Hz)
+        self._pub_status = session.declare_publisher(wire.topic("stock_robot/status"))
+
+    def _poll(self) -> None:
+        while (sample := self._sub.try_recv()) is not None:
+            c = self.counters
+            try:
+                tau = decode_effort(sample.payload.to_bytes())
+            except WireError as error:
+                c.malformed += 1
+                c.last_error = str(error)[:200]
+                continue
+            c.commands_received += 1
+            try:
+                self.plant.send_torque(tau)
+            except TorqueCommandError as error:
+                c.refused += 1
+                c.last_error = str(error)[:200]
+
+    def _publish(self) -> None:
+        state = self.plant.read_state()
+        stamp = self._epoch_ns + round(state.t_s * 1e9)
+        self._seq += 1
+        attachment = None
+        if self.wire.profile == "rmw_zenoh":
+            attachment = rmw_attachment(self._seq, time.time_ns(), self._gid)
+        payload = encode_joint_state(
+            stamp, self.names, state.q1, state.dq1, self.plant.applied_torque_Nm
+        )
+        self._pub_state.put(payload, attachment=attachment)
+        self.counters.states_published += 1
+
+    def status(self) -> dict:
+        state = self.plant.true_state()
+        return {
+            **asdict(self.counters),
+            "t_s": state.t_s,
+            "q1": state.q1.tolist(),
+            "tau_Nm": self.plant.applied_torque_Nm.tolist(),
+        }
+
+    def run(self, stop: threading.Event, duration_s: float | None = None) -> None:
+        reduce_timer_slack()
+        clock = FixedRateClock(self.dt_s)
+        started = time.monotonic()
+        next_status = 0.0
+        while not stop.is_set():
+            now = time.monotonic()
+            if duration_s is not None and now - started >= duration_s:
+                break
+            self._publish()
+            self._poll()
+            self.plant.step(self.dt_s)
+            if now >= next_status:
+                self._pub_status.put(json.dumps(self.status()))
+                next_status = now + 0.1
+            clock.wait(idle=self._idle)
+
+    def _idle(self, timeout_s: float) -> None:
+        end = time.perf_counter() + timeout_s
+        while (remaining := end - time.perf_counter()) > 0:
+            self._poll()
+            time.sleep(min(POLL_S, remaining))
+
+    def close(self) -> None:
+        self._sub.undeclare()
