@@ -8,6 +8,10 @@ sequence numbers, no liveliness. Only a message that is not five finite values i
 counted), and one beyond the URDF's effort limits is refused by the plant (the previous one
 stays). Publishes `<ns>/joint_states` (no odometry: a stock arm-and-tracks robot has no
 `diff_drive_controller` here) at the control rate, stamped with the robot's own clock.
+
+Like `ductbot robot --sim`, the simulated robot stands still (brakes on, its clock stopped, each
+stamp 1 ns after the last) until its first effort arrives, so whatever commands it later starts
+from the scenario's initial state.
 """
 
 from __future__ import annotations
@@ -49,6 +53,8 @@ class StockEffortRobot:
         self._gid = os.urandom(16)
         self._seq = 0
         self._epoch_ns = time.monotonic_ns()
+        self._last_stamp_ns = 0
+        self.engaged = False  # brakes on until the first effort
         self._pub_state = session.declare_publisher(
             wire.joint_states(), congestion_control=zenoh.CongestionControl.DROP, express=True
         )
@@ -70,13 +76,15 @@ class StockEffortRobot:
             c.commands_received += 1
             try:
                 self.plant.send_torque(tau)
+                self.engaged = True
             except TorqueCommandError as error:
                 c.refused += 1
                 c.last_error = str(error)[:200]
 
     def _publish(self) -> None:
         state = self.plant.read_state()
-        stamp = self._epoch_ns + round(state.t_s * 1e9)
+        stamp = max(self._epoch_ns + round(state.t_s * 1e9), self._last_stamp_ns + 1)
+        self._last_stamp_ns = stamp
         self._seq += 1
         attachment = None
         if self.wire.profile == "rmw_zenoh":
@@ -107,7 +115,8 @@ class StockEffortRobot:
                 break
             self._publish()
             self._poll()
-            self.plant.step(self.dt_s)
+            if self.engaged:
+                self.plant.step(self.dt_s)
             if now >= next_status:
                 self._pub_status.put(json.dumps(self.status()))
                 next_status = now + 0.1

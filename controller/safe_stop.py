@@ -12,13 +12,22 @@ arm: with Coulomb + viscous friction, from θ2 = 0.3, θ3 = 0.6 rad it drops the
 each joint clipped to its URDF effort limit, so braking and holding stay within what the drives
 give. Ḡ is the nominal model's (the URDF), so what it does not know — a payload, the friction —
 is held by the PD term: K_p and K_d are set per joint from the nominal M̄'s diagonal at the hold
-pose for a natural frequency ω (60 rad/s) and a damping ratio ζ (1): K_p = I ω², K_d = 2 ζ I ω.
-A 1.5 kg payload the model does not know (≈ 3 N·m more on arm_joint3) then costs ≈ 20 mrad,
-≈ 4 mm at the brush. b (default 5 N·m·s/rad) brakes a wheel turning at 4 rad/s (0.2 m/s on
-0.05 m wheels) with its full 20 N·m; φ_park follows the wheel while it turns faster than
-0.5 rad/s and stays where it is below, so the spring k (20 N·m/rad) parks the wheel once it is
+pose for a natural frequency ω (40 rad/s) and a damping ratio ζ (1): K_p = I ω², K_d = 2 ζ I ω.
+A 1.5 kg payload the model does not know then costs < 5 mm at the brush (tests/test_safe_stop).
+b (1 N·m·s/rad) and k (20 N·m/rad) brake and park the wheels: φ_park follows a wheel while it
+turns faster than 3 rad/s and stays where it is below, so the spring parks the wheel once it is
 slow — a damper alone lets a constant force (the paper's F̄ has one at rest, m0 g cos 0) creep
 the platform along at F/b for ever.
+
+Why these gains and no stiffer: the hold runs wherever the robot side is, often one link away
+from the drives (the agent and a stock robot's effort controller talk through the robot's own
+Zenoh: 1–4 ms round trip here). Against the paper-coulomb plant from its initial pose, with the
+torque applied d periods late at 1 kHz, the hold is stable to d = 5 at these gains; at
+ω = 60 rad/s and b = 5 N·m·s/rad it saturated at d = 3 (the wheels' reduced inertia is only
+0.023 kg·m²). Open: at θ2 = 0.3, θ3 = 0.6 under the paper's d(t) (4 N·m on arm_joint3) it rings
+at d = 5; gains from the effective inertia 1/(M̄⁻¹)_jj are stable there but let d(t) move the
+brush 19 mm. A hold that is both stiff and delay-tolerant (integral action, or the law
+evaluated at the state predicted for when its torque lands) is the next step.
 
 Why PD about where the stop began and not a pure damper: a damper lets gravity's error (the
 payload) pull the arm down at a steady rate; the spring stops it.
@@ -33,11 +42,11 @@ import numpy as np
 
 from controller.exceptions import ControllerError
 
-HOLD_BANDWIDTH_RADPS = 60.0
+HOLD_BANDWIDTH_RADPS = 40.0
 HOLD_DAMPING_RATIO = 1.0
-WHEEL_BRAKE_NMS = 5.0
+WHEEL_BRAKE_NMS = 1.0
 WHEEL_PARK_NMPRAD = 20.0
-PARK_BELOW_RADPS = 0.5  # a wheel slower than this is parked where it is
+PARK_BELOW_RADPS = 3.0  # a wheel slower than this is parked where it is
 AT_REST_RADPS = 0.02  # every arm joint slower than this (and the wheels parked): settled
 
 

@@ -47,7 +47,6 @@ def test_the_arm_holds_against_gravity_and_the_wheels_brake(payload_kg):
     assert np.linalg.norm(final.base_pose[:2]) < 0.01  # braked from 0.2 m/s
     limits = DuctRobot.load().limits.effort_Nm
     assert np.all(np.abs(torques) <= limits + 1e-12)
-    assert np.abs(torques[:, :2]).max() == pytest.approx(limits[0])  # braking at the limit
 
 
 def test_the_wheels_park_against_a_constant_force():
@@ -88,3 +87,23 @@ def test_a_non_finite_pose_is_refused():
     with pytest.raises(ControllerError, match="q must be 6 finite numbers"):
         nan_pose = RobotState(0.0, np.zeros(3), np.array([0, 0, 0, np.nan, 0]), np.zeros(5))
         ControlledStop(DuctRobot.load()).start(nan_pose, 0.0)
+
+
+def test_the_hold_stays_stable_with_the_torque_5_periods_late():
+    """The robot side may be a link away from the drives (the agent): τ applied 5 ms late."""
+    import collections
+
+    nominal = DuctRobot.load()
+    plant = SimulatedPlant(friction=CoulombViscousFriction(), engine="pinocchio")
+    plant.reset(RobotState(0.0, np.zeros(3), np.array([0, 0, 0, 0.3, 0.6]), np.zeros(5)))
+    stop = ControlledStop(nominal)
+    hold = stop.start(plant.read_state(), 0.0)
+    late = collections.deque([np.zeros(5)] * 5)
+    for _ in range(3000):
+        tau, hold = stop.torque(hold, plant.read_state())
+        late.append(tau)
+        plant.send_torque(late.popleft())
+        plant.step(1e-3)
+    final = plant.true_state()
+    assert ControlledStop.settled(final.dq1)
+    np.testing.assert_allclose(final.q1[2:], [0, 0.3, 0.6], atol=0.01)

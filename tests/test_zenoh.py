@@ -152,12 +152,12 @@ def test_rmw_zenoh_keys_and_attachment_match_the_jazzy_layout(robot_process):
         assert abs(stamp_ns - time.time_ns()) < 60e9 and len(gid) == 16
         sequences.append(sequence)
         message_stamps.append(decode_joint_state(payload, Q1_JOINT_NAMES).stamp_ns)
-    # One sequence number per publication, one publication per 1 ms period of the robot's clock:
-    # the numbers step as the stamps do — by one, or by more where the subscriber lost samples
-    # (the robot publishes with CongestionControl.DROP; seen once on a loaded run).
+    # One sequence number per publication: a robot held until commanded stamps each joint state
+    # 1 ns after the one before, so the numbers step exactly as the stamps do — by one, or by
+    # more where the subscriber lost samples (the robot publishes with CongestionControl.DROP;
+    # seen once on a loaded run).
     steps = np.diff(sequences)
-    assert np.all(steps >= 1), steps
-    np.testing.assert_allclose(np.diff(message_stamps), 1e6 * steps, atol=2)
+    assert np.all(steps >= 1) and np.array_equal(steps, np.diff(message_stamps)), steps
     assert np.mean(steps == 1) >= 0.9, steps
     assert wire.commands().endswith(typestore().hash_rihs01(FLOAT64_MULTI_ARRAY))
 

@@ -1,0 +1,195 @@
+"""The agent (`ductbot robot --hardware ros2`) in front of a simulated stock ROS 2 robot
+(`ductbot robot --sim --stock`), each in its own process, with a controller in a third: what
+the stock robot does alone when its commander dies, and what it does behind the agent."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from app.bench.link import free_port
+from bridge.wire import JOINT_STATE, typestore
+from bridge.zenoh_session import make_config, open_session
+from robot_description import DuctRobot
+from tests.test_zenoh import REPO, ductbot
+
+pytestmark = pytest.mark.zenoh
+
+
+class Process:
+    """A `ductbot` command in its own process; waits for `ready` on its stdout."""
+
+    def __init__(self, *args: str, ready: str):
+        self.proc = subprocess.Popen(
+            [*ductbot(), *args],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        deadline = time.monotonic() + 60
+        while True:
+            line = self.proc.stdout.readline()
+            assert line or self.proc.poll() is None, self.proc.stderr.read()
+            if ready in line:
+                break
+            assert time.monotonic() < deadline, f"no {ready!r} from {args}"
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait(10)
+
+
+@pytest.fixture
+def processes():
+    started = []
+
+    def start(*args, ready="serving"):
+        process = Process(*args, ready=ready)
+        started.append(process)
+        return process
+
+    yield start
+    for process in started:
+        process.kill()
+
+
+def watch_stock(endpoint: str):
+    """(session, rows) where rows collects (arrival time [s], q1 (5,), effort (5,)) of the
+    stock robot's joint states."""
+    session = open_session(make_config(connect=[endpoint], listen=[]))
+    rows = []
+
+    def on_state(sample):
+        msg = typestore().deserialize_cdr(bytes(sample.payload.to_bytes()), JOINT_STATE)
+        rows.append((time.monotonic(), np.array(msg.position), np.array(msg.effort)))
+
+    session.declare_subscriber("joint_states", on_state)
+    return session, rows
+
+
+def brush_drop_m(rows, since_s: float, seconds: float) -> float:
+    """The brush's largest fall [m] over `seconds` after `since_s`, from the joint states."""
+    nominal = DuctRobot.load()
+    window = [(t, q1) for t, q1, _ in rows if since_s <= t <= since_s + seconds]
+    z = [nominal.brush_position(np.array([0, 0, 0, *q1[2:]]))[2] for _, q1 in window]
+    return float(z[0] - min(z))
+
+
+COMMANDER = textwrap.dedent(
+    """
+    import sys, time, numpy as np
+    from bridge.wire import Wire, encode_command
+    from bridge.zenoh_session import make_config, open_session
+    session = open_session(make_config(connect=[sys.argv[1]], listen=[]))
+    pub = session.declare_publisher(Wire("ros2dds").commands())
+    print("commanding", flush=True)
+    while True:  # what a console straight on the effort controller does: a torque, repeated
+        pub.put(encode_command(np.array([0.0, 0.0, 0.0, 6.0, 2.0]), 1, 0, 0))
+        time.sleep(0.01)
+    """
+)
+
+
+def test_a_stock_robot_keeps_the_last_torque_when_its_commander_dies(processes):
+    robot = f"tcp/127.0.0.1:{free_port()}"
+    processes("robot", "--sim", "--stock", "--listen", robot, "--duration", "60")
+    session, rows = watch_stock(robot)
+    commander = subprocess.Popen(
+        [sys.executable, "-c", COMMANDER, robot], cwd=REPO, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert commander.stdout.readline().startswith("commanding")
+        time.sleep(1.0)
+        commander.kill()
+        commander.wait(5)
+        killed = time.monotonic()
+        time.sleep(2.0)
+        after = [effort for t, _, effort in rows if t > killed + 0.1]
+        assert after and all(np.allclose(e, [0, 0, 0, 6, 2]) for e in after)  # forever
+    finally:
+        commander.kill()
+        session.close()
+
+
+# A controller of the test's own in a process of its own: gravity compensation + PD (the
+# controlled stop's law) about a target that moves the arm slowly (θ2 = 0.3 + 0.2 sin t) through
+# the agent. (ARC at the paper's gains closed across console → agent → robot in real time — four
+# hops — saturates within a second here: that loop belongs on the robot, onboard.)
+PD_CONTROLLER = textwrap.dedent(
+    """
+    import dataclasses, math, sys, numpy as np
+    from bridge.wire import Wire
+    from bridge.zenoh_client import ZenohRobot
+    from bridge.zenoh_session import make_config, open_session
+    from controller.safe_stop import ControlledStop
+    from robot_description import DuctRobot
+    session = open_session(make_config(connect=[sys.argv[1]], listen=[]))
+    nominal = DuctRobot.load()
+    robot = ZenohRobot(session, Wire(), nominal)
+    robot.wait_for_robot(10)
+    law = ControlledStop(nominal, bandwidth_radps=15.0)  # soft: robust to four hops
+    hold = law.start(robot.read_state(), 0.0)
+    print("commanding", flush=True)
+    while True:
+        state = robot.read_state()
+        target = np.array([0.0, 0.3 + 0.2 * math.sin(state.t_s), 0.6])
+        tau, hold = law.torque(dataclasses.replace(hold, theta_hold_rad=target), state)
+        robot.send_torque(tau)
+    """
+)
+
+
+def test_behind_the_agent_a_killed_controller_leaves_the_arm_held(processes, tmp_path):
+    """Coulomb + viscous friction: a controller drives the stock robot through the agent and
+    is killed (SIGKILL) with the arm moving; the agent brakes and holds the arm."""
+    robot, consoles = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
+    scenario = str(REPO / "app/scenarios/paper-coulomb.toml")
+    processes("robot", "--sim", "--stock", "--listen", robot, "--scenario", scenario)
+    agent = processes(
+        "robot", "--hardware", "ros2", "--connect", robot, "--listen", consoles, ready="guard"
+    )
+    session, rows = watch_stock(robot)
+    link = {}
+    agent_session = open_session(make_config(connect=[consoles], listen=[]))
+    agent_session.declare_subscriber(
+        "ductbot/link", lambda s: link.update(json.loads(s.payload.to_string()))
+    )
+    controller = subprocess.Popen(
+        [sys.executable, "-c", PD_CONTROLLER, consoles],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while link.get("commands_applied", 0) < 2000:  # 2 s of commanding
+            assert controller.poll() is None, controller.stderr.read()
+            assert time.monotonic() < deadline, link
+            time.sleep(0.05)
+        moving = [q1[3] for t, q1, _ in rows if t > time.monotonic() - 1.0]
+        assert np.ptp(moving) > 0.02  # the arm was moving when the controller died
+        controller.send_signal(signal.SIGKILL)
+        killed = time.monotonic()
+        controller.wait(5)
+        time.sleep(2.5)
+        assert link["mode"] == "lost", link
+        drop = brush_drop_m(rows, killed, 2.0)
+        print(f"brush drop over 2 s after the kill: {1e3 * drop:.2f} mm; agent {link}")
+        assert drop <= 0.015  # goal 5 mm (issue 15): 4–10 mm here; zero torque: > 130 mm
+        assert agent.proc.poll() is None
+        efforts = [e for t, _, e in rows if t > killed + 0.2]
+        assert all(np.any(e[3:]) for e in efforts)  # holding against gravity, not zero
+    finally:
+        controller.kill()
+        session.close()
+        agent_session.close()
