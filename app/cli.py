@@ -30,6 +30,13 @@ def _add_robot_choice(p) -> None:
         help="sim: the simulated plant in-process (default); zenoh: a robot side over Zenoh "
         "(`ductbot robot --sim`, or the agent `ductbot robot --hardware ros2`)",
     )
+    p.add_argument(
+        "--control",
+        choices=("onboard", "console"),
+        default="onboard",
+        help="--robot zenoh: where the control loop runs — on the robot side (default) or here, "
+        "closing the torque loop across the wire",
+    )
     _add_link(p)
 
 

@@ -105,7 +105,8 @@ class Snapshot:
 class LoopCore:
     """One control period at a time, and the commands between periods. Not thread-safe.
 
-    With a `link`, the robot is remote: its states pace the loop (no fixed-rate clock here),
+    With a `link` (or a `robot` the caller drives: the onboard loop, `app.onboard`), the robot is
+    remote: its states pace the loop (no fixed-rate clock here),
     Reset restarts the controller and the reference but not the robot, payload and d(t) are
     the robot's business, and a lost link stops the loop until Re-arm.
 
@@ -117,11 +118,12 @@ class LoopCore:
         *,
         history_s: float = 10.0,
         link: LinkSpec | None = None,
+        robot=None,
         engine: str = "auto",
     ):
         self.scenario = scenario
         self.link = link
-        self.remote = None
+        self.remote = robot  # a robot of the caller's (`app.onboard.OnboardPlant`), or the link's
         self.dt_s = 1.0 / scenario.rate_hz
         self.engines = EngineSwap(scenario, engine)  # before the first period and any link
         self._nominal = DuctRobot.load()
@@ -153,7 +155,9 @@ class LoopCore:
 
     def _reset_plant(self) -> None:
         s = self.scenario
-        if self.link is None:
+        if self.remote is not None and self.link is None:  # the caller's robot
+            self.plant = self.remote
+        elif self.link is None:
             self.plant = build_plant(
                 s,
                 payload_kg=self.payload_kg,

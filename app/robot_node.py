@@ -31,12 +31,12 @@ def main(args) -> int:
 
     hardware = getattr(args, "hardware", None)
     stock = getattr(args, "stock", False)
+    if stock and not args.sim:
+        return _refuse("--stock goes with --sim (a simulated stock robot)")
     if not args.sim and hardware is None:
         return _refuse("say what to serve: --sim, --sim --stock, or --hardware ros2")
     if args.sim and hardware is not None:
         return _refuse("--sim and --hardware exclude each other")
-    if stock and not args.sim:
-        return _refuse("--stock goes with --sim (a simulated stock robot)")
     answer_wait = getattr(args, "answer_wait", 0.6)
     if not (math.isfinite(answer_wait) and 0.0 < answer_wait <= 0.95):
         return _refuse(f"--answer-wait must be in (0, 0.95], got {answer_wait}")
@@ -112,6 +112,9 @@ def _serve_sim(args, scenario, wire, config, stop) -> int:
                 answer_wait=getattr(args, "answer_wait", 0.6),
                 hold_timeout_s=getattr(args, "hold_timeout", 10.0),
             )
+            from app.onboard import OnboardLoop
+
+            node.onboard = OnboardLoop(scenario, node, session, wire)
             what = "simulated robot"
         print(
             f"ductbot robot: {what} ({scenario.name}) serving {wire.profile} keys "
@@ -167,9 +170,12 @@ def _serve_agent(args, scenario, ros_wire, ductbot_wire, configs, stop, answer_w
             hold_until_commanded=False,
             paced=True,
         )
+        from app.onboard import OnboardLoop
+
+        node.onboard = OnboardLoop(scenario, node, console_session, ductbot_wire)
         print(
             f"ductbot robot: agent — robot {ros_wire.profile} {ros_wire.commands()} ← the "
-            f"guard ← consoles on {ductbot_wire.commands()} (control: console)",
+            f"guard ← consoles on {ductbot_wire.commands()} (control: onboard or console)",
             flush=True,
         )
         try:

@@ -367,7 +367,15 @@ class ProcessRunner(_RunnerApi):
 
 
 def make_runner(scenario: Scenario, mode: str = "process", **kwargs):
-    """A `ProcessRunner` ("process") or a `ThreadRunner` ("thread")."""
+    """A `ProcessRunner` ("process") or a `ThreadRunner` ("thread"); with a link whose control
+    is "onboard", an `app.onboard.OnboardRunner` (the loop runs on the robot side)."""
+    link = kwargs.get("link")
+    if link is not None and link.control == "onboard":
+        from app.onboard import OnboardRunner
+
+        return OnboardRunner(
+            scenario, link, history_s=kwargs.get("history_s", 10.0), wait=kwargs.get("wait", True)
+        )
     if mode == "process":
         return ProcessRunner(scenario, **kwargs)
     if mode == "thread":

@@ -81,6 +81,13 @@ class LinkGuard:
         if self.mode in ("commanded", "holding"):
             self._lose(why, now_s)
 
+    def lose(self, why: str, now_s: float) -> None:
+        """The controller is gone, whatever the mode (the onboard loop's console): lost, unless
+        e-stopped or released already."""
+        if self.mode not in ("estopped", "released", "lost"):
+            self._hold = self._hold if self.mode in ("holding", "stopped") else None
+            self._lose(why, now_s)
+
     def rearm(self, now_s: float) -> None:
         """The operator's go-ahead: hold where the robot is until the next valid command."""
         if not self.accepts_commands:

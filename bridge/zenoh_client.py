@@ -318,6 +318,11 @@ class LinkSpec:
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     config_file: str | None = None
+    control: str = "onboard"  # where the loop runs: on the robot side, or in the console
+
+    def __post_init__(self):
+        if self.control not in ("onboard", "console"):
+            raise WireError(f"control must be 'onboard' or 'console', got {self.control!r}")
 
     def wire(self) -> Wire:
         return Wire(self.profile, self.namespace, self.domain)
@@ -342,6 +347,7 @@ class LinkSpec:
             connect=tuple(args.connect or ()),
             listen=tuple(args.listen or ()),
             config_file=args.zenoh_config,
+            control=getattr(args, "control", "onboard"),
         )
 
     def open(self, nominal, *, timeout_s: float = 30.0):

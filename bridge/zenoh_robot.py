@@ -168,6 +168,9 @@ class RobotNode:
         self._sub = session.declare_subscriber(
             wire.commands(subscribe=True), zenoh.handlers.FifoChannel(4096)
         )
+        # The loop on the robot (`app.onboard.OnboardLoop`, set by the caller): polled every
+        # period; while a console drives it, its torque is this node's command.
+        self.onboard = None
         self._control_sub = session.declare_subscriber(
             wire.control(), zenoh.handlers.FifoChannel(256)
         )
@@ -206,8 +209,27 @@ class RobotNode:
                 self.peers_alive.discard(role)
                 self._gone.append(role)
 
-    def _now_s(self) -> float:
+    def now_s(self) -> float:
+        """This node's clock [s since it started] (the guard's)."""
         return (time.monotonic_ns() - self._started_ns) * 1e-9
+
+    def link_figures(self) -> dict:
+        """The node's figures in the shape a console's `ZenohRobot.link_figures` has (for the
+        onboard loop's snapshot)."""
+        with self._lock:
+            figures = self.counters.to_dict()
+            figures["peers_alive"] = sorted(self.peers_alive)
+        figures["mode"], figures["mode_reason"] = self.guard.mode, self.guard.reason
+        return {
+            "link_state": "onboard",
+            "last_state_age_s": 0.0,
+            "lost_reason": self.guard.reason if self.guard.mode == "lost" else "",
+            "states_received": figures["states_published"],
+            "malformed_states": 0,
+            "slowest_answer_ms": None,
+            "robot_alive": True,
+            "robot": figures,
+        }
 
     def _poll_commands(self) -> None:
         """Take every control message and command that has arrived (control first: an e-stop
@@ -226,7 +248,7 @@ class RobotNode:
             c.last_error = str(error)[:200]
             return
         c.controls_received += 1
-        now_s = self._now_s()
+        now_s = self.now_s()
         if control.op == "estop":  # never refused: an e-stop late is still an e-stop
             self.guard.estop(now_s)
             self.robot.send_torque(np.zeros(5))
@@ -328,16 +350,23 @@ class RobotNode:
                 self.counters.last_error = f"robot: {error}"[:200]
                 time.sleep(0.01)
                 continue
-            wait_s = self.command_timeout_ns * 1e-9 if self.lockstep else self.answer_wait_s
-            wait_until = time.monotonic_ns() + int(wait_s * 1e9)
-            while True:  # wait briefly for the command answering this state
+            onboard = self.onboard
+            if onboard is not None:
+                onboard.poll(state)
+            if onboard is not None and onboard.active:  # the loop is here: no answer to wait for
                 self._poll_commands()
-                if self._command is not None and self._command[2] == stamp:
-                    break
-                if time.monotonic_ns() >= wait_until:
-                    break
-                time.sleep(POLL_S)
-            tau = self._guarded_torque(state)
+                tau = self._guarded_torque(state, onboard.period(state, self.now_s()))
+            else:
+                wait_s = self.command_timeout_ns * 1e-9 if self.lockstep else self.answer_wait_s
+                wait_until = time.monotonic_ns() + int(wait_s * 1e9)
+                while True:  # wait briefly for the command answering this state
+                    self._poll_commands()
+                    if self._command is not None and self._command[2] == stamp:
+                        break
+                    if time.monotonic_ns() >= wait_until:
+                        break
+                    time.sleep(POLL_S)
+                tau = self._guarded_torque(state, self._torque_now(time.monotonic_ns()))
             try:
                 self.robot.send_torque(tau)
             except TorqueCommandError as error:  # checked already; never keep a bad one
@@ -358,16 +387,15 @@ class RobotNode:
                 clock.wait(idle=self._idle)  # keep taking commands: each timed on arrival
         self.robot.send_torque(np.zeros(5))
 
-    def _guarded_torque(self, state) -> np.ndarray:
-        """This period's torque: the newest valid command if the guard takes commands, else
-        the controlled stop or zero (`LinkGuard`)."""
+    def _guarded_torque(self, state, command) -> np.ndarray:
+        """This period's torque: `command` (the newest valid one, or the onboard loop's) if the
+        guard takes commands, else the controlled stop or zero (`LinkGuard`)."""
         with self._lock:
             gone, self._gone = self._gone, []
-        now_s = self._now_s()
+        now_s = self.now_s()
         for role in gone:
             if role in ("controller", "console"):
                 self.guard.controller_gone(f"the {role}'s liveliness token went away", now_s)
-        command = self._torque_now(time.monotonic_ns())
         if command is not None and not self.guard.accepts_commands:
             self.counters.refused_stopped += 1
             self._command = None
@@ -384,6 +412,8 @@ class RobotNode:
         return tau
 
     def close(self) -> None:
+        if self.onboard is not None:
+            self.onboard.close()
         self._control_sub.undeclare()
         self._peers.undeclare()
         self._token.undeclare()

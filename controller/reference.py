@@ -211,3 +211,73 @@ class DelayedReference:
 
     def sample(self, t_s: float) -> ReferenceSample:
         return self.inner.sample(t_s - self.delay_s)
+
+
+# The quintic Hermite basis on s ∈ [0, 1], coefficients of s⁰ … s⁵: rows weigh p0, h v0, h² a0,
+# h² a1, h v1, p1 (the value, slope and curvature at each end).
+_HERMITE5 = np.array(
+    [
+        [1, 0, 0, -10, 15, -6],
+        [0, 1, 0, -6, 8, -3],
+        [0, 0, 0.5, -1.5, 1.5, -0.5],
+        [0, 0, 0, 0.5, -1, 0.5],
+        [0, 0, 0, -4, 7, -3],
+        [0, 0, 0, 10, -15, 6],
+    ]
+)
+
+
+@dataclass(frozen=True)
+class SampledReference:
+    """q1d(t) from samples: times t_s (n,) [s], increasing, and q1d, q̇1d, q̈1d (n, 5) at them,
+    joined by quintic Hermite pieces — each piece matches position, velocity and acceleration
+    at both ends, so q1d, q̇1d, q̈1d are continuous and a quintic is reproduced exactly. Before
+    the first sample: the first; after the last: the last (a planned path ends at rest).
+
+    What the robot side follows when the reference comes over the wire (`app.onboard`): a
+    sketched path's plan sampled by the console at 100 Hz (the plan's own pieces are quintics of
+    ≥ 0.1 s, so 10 ms samples reproduce it to rounding). `start_pose` (3,): the platform pose the
+    plan starts from (x, y, θ), as `PlannedPath.sketch.start_pose`."""
+
+    t_s: np.ndarray
+    q1d: np.ndarray
+    dq1d: np.ndarray
+    ddq1d: np.ndarray
+    start_pose: np.ndarray
+
+    def __post_init__(self):
+        t = np.asarray(self.t_s, dtype=float)
+        if t.ndim != 1 or len(t) < 2 or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+            raise InvalidReference("t_s must be ≥ 2 finite, increasing times")
+        for name in ("q1d", "dq1d", "ddq1d"):
+            a = np.asarray(getattr(self, name), dtype=float)
+            if a.shape != (len(t), 5) or not np.all(np.isfinite(a)):
+                raise InvalidReference(f"{name} must be {len(t)} × 5 finite numbers")
+            object.__setattr__(self, name, a)
+        pose = np.asarray(self.start_pose, dtype=float)
+        if pose.shape != (3,) or not np.all(np.isfinite(pose)):
+            raise InvalidReference("start_pose must be 3 finite numbers (x, y, θ)")
+        object.__setattr__(self, "t_s", t)
+        object.__setattr__(self, "start_pose", pose)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_s[-1])
+
+    def sample(self, t_s: float) -> ReferenceSample:
+        t = self.t_s
+        if t_s <= t[0]:
+            return ReferenceSample(self.q1d[0].copy(), self.dq1d[0].copy(), self.ddq1d[0].copy())
+        if t_s >= t[-1]:
+            return ReferenceSample(self.q1d[-1].copy(), self.dq1d[-1].copy(), self.ddq1d[-1].copy())
+        k = int(np.searchsorted(t, t_s, side="right")) - 1
+        h = t[k + 1] - t[k]
+        s = (t_s - t[k]) / h
+        p0, v0, a0 = self.q1d[k], self.dq1d[k] * h, self.ddq1d[k] * h * h
+        p1, v1, a1 = self.q1d[k + 1], self.dq1d[k + 1] * h, self.ddq1d[k + 1] * h * h
+        powers = s ** np.arange(6)
+        d_powers = np.arange(6) * np.concatenate([[0.0], powers[:5]])
+        dd_powers = np.arange(6) * np.arange(-1, 5) * np.concatenate([[0.0, 0.0], powers[:4]])
+        terms = np.stack([p0, v0, a0, a1, v1, p1])  # (6, 5), in _HERMITE5's row order
+        out = [(_HERMITE5 @ pw) @ terms for pw in (powers, d_powers, dd_powers)]
+        return ReferenceSample(out[0], out[1] / h, out[2] / (h * h))

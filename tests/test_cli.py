@@ -31,10 +31,20 @@ def test_help_lists_the_sub_commands():
         assert re.search(rf"^\s+{command}\s", result.stdout, re.MULTILINE), command
 
 
-def test_robot_without_sim_says_a_real_robot_serves_the_wire_itself_and_exits_2():
-    result = run("robot")
+@pytest.mark.parametrize(
+    ("args", "says"),
+    [
+        ((), "say what to serve: --sim, --sim --stock, or --hardware ros2"),
+        (("--stock",), "--stock goes with --sim"),
+        (("--sim", "--profile", "rmw_zenoh"), "--profile names a ROS robot's keys"),
+        (("--hardware", "ros2"), "--hardware ros2 needs --connect"),
+        (("--sim", "--hold-timeout", "nan"), "--hold-timeout must be in [0, 3600] s"),
+    ],
+)
+def test_robot_says_what_it_needs_and_exits_2(args, says):
+    result = run("robot", *args)
     assert result.returncode == 2
-    assert "only --sim is built in" in result.stderr
+    assert says in result.stderr, result.stderr
 
 
 def test_describe_prints_the_model_read_from_the_urdf():

@@ -154,7 +154,7 @@ def robot_start(cold: bool) -> dict:
     from bridge.zenoh_session import make_config
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    wire = Wire("ros2dds", "", 0)
+    wire = Wire()  # ductbot's keys, as `robot --sim` serves them
     first = threading.Event()
     with (
         tempfile.TemporaryDirectory(prefix="ductbot-bench-") as cache_root,

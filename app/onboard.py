@@ -1,0 +1,585 @@
+"""The loop on the robot (control placement "onboard"): the console's `LoopCore` runs inside the
+robot side — the agent (`ductbot robot --hardware ros2`) or `ductbot robot --sim` — at the control
+rate against the local robot, and the console sends only what an operator changes.
+
+Robot side: `OnboardLoop`, polled by `bridge.zenoh_robot.RobotNode` every period. Its LoopCore
+drives an `OnboardPlant`: the state the node read this period in, a torque out that still goes
+through the node's guard (`bridge.link_guard`), so sequence numbers, the controlled stop and the
+e-stop hold in both placements. Console side: `OnboardRunner`, the runner API of `app.runner`
+over the wire, so the console is the same in every placement.
+
+Keys (ductbot's, `bridge.wire`): `<ns>/ductbot/loop/command` (console → robot side, JSON) and
+`<ns>/ductbot/loop/status` (robot side → console, JSON, 50 Hz: the latest `Snapshot`, the history
+rows since the last status, the loop's timing). A command is `{"sender", "seq", "status_seq",
+"op", "args"}`: `seq` rises by one per command (a repeated or older one is dropped),
+`status_seq` is the newest status the console had received — a command answering a status older
+than 1 s is stale and dropped (nothing the operator decided on a view that old is applied) — and
+`sender` names the console's session (random per runner): one sender drives at a time; another
+one's commands are refused while it is heard from (no one else's message can take over, or
+advance its sequence), and taken from the moment it has been quiet for 100 ms (a console
+restarted after a loss). Every refusal is counted in the status and says why (`last_refused`).
+Ops: start, pause, stop, reset, rearm, reset_weights, heartbeat, teleop, jog_stop (no args);
+controller ("arc" | "baseline"); gains (the `Gains` fields: validated and checked for stability at
+the loop's rate on the robot side too); jog (5 numbers: forward m/s, turn rad/s, brush (3,) m/s);
+path (a planned path sampled at 100 Hz: `t_s`, `q1d`, `dq1d`, `ddq1d`, `start_pose`, as
+`controller.reference.SampledReference`; the RBF centres along it are placed on the robot side from
+the scenario's network settings). E-STOP and Stop also go on the
+guard's control key (`bridge.wire.encode_control`), applied the moment they are read.
+
+The console is lost when no command (a heartbeat every 50 ms) has come for 100 ms, or its
+liveliness token went away: the loop stops, the guard holds the robot (controlled stop) and refuses
+to move until the operator re-arms and starts again.
+
+Departure from the issue's wording: a path goes over in one message (≈ 40 bytes per sample: a
+60 s path is ≈ 1.5 MB of JSON, well inside Zenoh's fragmentation), not as streamed segments: the
+robot side then holds the whole path, so an outage never starves the reference — and the rule
+above stops the robot anyway.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import json
+import math
+import os
+import re
+import threading
+import time
+
+import numpy as np
+
+from app.loop_core import CONTROLLERS, LoopCore, Snapshot
+from app.loop_history import HISTORY_RATE_HZ, history_arrays
+from app.runner import _RunnerApi
+from app.scenario import Scenario
+from bridge.clock import Timing
+from bridge.interface import RobotState
+from controller.exceptions import ControllerError
+from controller.gains import Gains
+from controller.reference import SampledReference
+
+STATUS_PERIOD_S = 0.02  # status at 50 Hz
+HEARTBEAT_S = 0.05  # the console's heartbeat
+CONSOLE_TIMEOUT_S = 0.1  # no command for this long: the console is lost
+STALE_STATUS_S = 1.0  # a command answering an older status is stale
+PATH_SAMPLE_S = 0.01  # a path goes over sampled at 100 Hz
+MAX_COMMAND_BYTES = 4_000_000
+NO_ARGS = ("start", "pause", "stop", "reset", "rearm", "reset_weights", "heartbeat", "teleop")
+OPS = (*NO_ARGS, "jog_stop", "controller", "gains", "jog", "path")
+GAIN_FIELDS = ("alpha", "Lambda", "P", "K_d", "delta", "mu", "K1")
+
+
+class CommandError(ValueError):
+    """A loop command that is not what the wire carries (the message says what)."""
+
+
+def loop_keys(wire) -> tuple[str, str]:
+    """(command key, status key) of a robot's `bridge.wire.Wire`."""
+    return wire.topic("ductbot/loop/command"), wire.topic("ductbot/loop/status")
+
+
+# ----------------------------------------------------------------------------- robot side
+class OnboardPlant:
+    """What the onboard LoopCore drives: the node's state for this period and the guard. No
+    link of its own: `read_state` never waits, `send_torque` only records the torque for the
+    node to put through the guard."""
+
+    def __init__(self, node):
+        self._node = node
+        self.robot = node.nominal
+        self.state: RobotState | None = None
+        self.torque_Nm: np.ndarray | None = None
+        self._t0_s = 0.0
+        self.applied_torque_Nm = np.zeros(5)
+
+    def _relative(self, state: RobotState) -> RobotState:
+        return dataclasses.replace(state, t_s=state.t_s - self._t0_s)
+
+    def read_state(self) -> RobotState:
+        return self._relative(self.state)
+
+    def true_state(self) -> RobotState:
+        return self._relative(self.state)
+
+    def send_torque(self, tau_Nm) -> None:
+        self.torque_Nm = np.asarray(tau_Nm, dtype=float).copy()
+
+    def step(self, dt_s: float) -> None:
+        """Nothing: the robot runs by itself."""
+
+    def restart_clock(self) -> None:
+        self._t0_s = self.state.t_s
+
+    def idle(self) -> None:
+        """Nothing to drain: the node reads the robot."""
+
+    def link_figures(self) -> dict:
+        return self._node.link_figures()
+
+    def send_control(self, op: str) -> None:
+        now_s = self._node.now_s()
+        if op == "estop":
+            self._node.guard.estop(now_s)
+        elif op == "stop":
+            self._node.guard.operator_stop(now_s)
+
+    def rearm(self) -> None:
+        self._node.guard.rearm(self._node.now_s())
+
+
+class OnboardLoop:
+    """The robot side of onboard control (module docstring), polled by a `RobotNode`."""
+
+    def __init__(self, scenario: Scenario, node, session, wire, *, engine: str = "auto"):
+        import zenoh
+
+        from app.assembly import GainsChecker
+
+        self.scenario, self.node = scenario, node
+        self.plant = OnboardPlant(node)
+        self.core: LoopCore | None = None
+        self._engine = engine
+        self.checker = GainsChecker(scenario)
+        command_key, status_key = loop_keys(wire)
+        self._sub = session.declare_subscriber(command_key, zenoh.handlers.FifoChannel(1024))
+        self._pub = session.declare_publisher(status_key)
+        self.active = False  # a console has taken onboard control
+        self.counters = collections.Counter()
+        self.last_refused = ""
+        self._sender = None  # the console that drives, and its last sequence number
+        self._last_seq = 0
+        self._last_command_s = 0.0
+        self._status_seq = 0
+        self._status_times = collections.OrderedDict()  # status_seq → monotonic s
+        self._next_status_s = 0.0
+        self._rows_sent = 0
+        self._ticks = 0
+        self._period_errors = collections.deque(maxlen=2000)
+        self._last_period_s = None
+        self._started_s = time.monotonic()
+        self.console_lost = ""
+
+    # ------------------------------------------------------------------ commands
+    def poll(self, state: RobotState) -> None:
+        """Take every loop command that has arrived (a first one creates the loop)."""
+        while (sample := self._sub.try_recv()) is not None:
+            self.plant.state = state
+            try:
+                command = decode_command(sample.payload.to_bytes())
+                self._apply(command)
+            except CommandError as error:
+                self.counters["refused"] += 1
+                self.last_refused = str(error)[:300]
+
+    def _apply(self, command: dict) -> None:
+        quiet_s = time.monotonic() - self._last_command_s
+        if command["sender"] != self._sender:
+            if self._sender is not None and quiet_s <= CONSOLE_TIMEOUT_S:
+                raise CommandError(
+                    f"sender {command['sender']!r}: another console drives ({self._sender!r})"
+                )
+            self._sender, self._last_seq = command["sender"], 0
+        if command["seq"] <= self._last_seq:
+            raise CommandError(f"seq {command['seq']} not after {self._last_seq}: dropped")
+        sent_at = self._status_times.get(command["status_seq"])
+        if command["status_seq"] and (
+            sent_at is None or time.monotonic() - sent_at > STALE_STATUS_S
+        ):
+            raise CommandError(
+                f"{command['op']}: answers status {command['status_seq']}, older than "
+                f"{STALE_STATUS_S:g} s: stale, dropped"
+            )
+        self._last_seq = command["seq"]
+        self._last_command_s = time.monotonic()
+        self.counters["commands"] += 1
+        if self.core is None:
+            self.core = LoopCore(self.scenario, robot=self.plant, engine=self._engine)
+            self.active = True
+        op, args = command["op"], command["args"]
+        if op == "heartbeat":
+            return
+        if op == "rearm":
+            self.console_lost = ""
+        if op in NO_ARGS or op == "jog_stop":
+            self.core.command(op)
+        elif op == "controller":
+            self.core.command("controller", args)
+        elif op == "gains":
+            self._gains(args)
+        elif op == "jog":
+            self.core.command("jog", args[0], args[1], np.array(args[2:]))
+        elif op == "path":
+            self._path(args)
+
+    def _gains(self, args: dict) -> None:
+        from controller.stability import UnstableGains, require_stable
+
+        try:
+            gains = Gains(**args)
+            require_stable(self.checker.check(gains, self.core.controller))
+        except (ControllerError, UnstableGains, TypeError) as error:
+            raise CommandError(f"gains refused: {error}") from None
+        self.core.command("gains", gains)
+
+    def _path(self, args: dict) -> None:
+        from controller.rbf import RBFNetwork
+        from controller.reference import InvalidReference
+
+        try:
+            path = SampledReference(
+                np.asarray(args["t_s"], dtype=float),
+                np.asarray(args["q1d"], dtype=float),
+                np.asarray(args["dq1d"], dtype=float),
+                np.asarray(args["ddq1d"], dtype=float),
+                np.asarray(args["start_pose"], dtype=float),
+            )
+        except (InvalidReference, ValueError, TypeError) as error:
+            raise CommandError(f"path refused: {error}") from None
+        network, settings = None, self.scenario.network
+        if settings.inputs != "paper-sigmoid":
+            nominal = self.node.nominal
+            network = RBFNetwork.along_reference(
+                path,
+                path.duration_s,
+                n_hidden=settings.n_hidden,
+                inputs=settings.inputs,
+                width_factor=settings.width_factor,
+                wheel_radius_m=nominal.wheel_radius_m,
+                wheel_separation_m=nominal.wheel_separation_m,
+            )
+        self.core.command("path", path, network)
+
+    # ------------------------------------------------------------------ period
+    def period(self, state: RobotState, now_s: float) -> np.ndarray | None:
+        """This period's torque from the onboard loop (None: it is not running)."""
+        self.plant.state, self.plant.torque_Nm = state, None
+        core = self.core
+        if core is None:
+            return None
+        quiet_s = time.monotonic() - self._last_command_s
+        guard = self.node.guard
+        if not self.console_lost and quiet_s > CONSOLE_TIMEOUT_S:
+            self._lose(f"no command from the console for {quiet_s * 1e3:.0f} ms", now_s)
+        elif not self.console_lost and guard.mode == "lost":
+            self._lose(guard.reason, now_s)
+        if core.running and guard.mode in ("estopped", "released"):
+            core.command("estop")
+        self._time_period()
+        core.tick()
+        if core.running:
+            self._ticks += 1
+        now = time.monotonic()
+        if now >= self._next_status_s:
+            self._publish_status()
+            self._next_status_s = now + STATUS_PERIOD_S
+        return self.plant.torque_Nm
+
+    def _lose(self, why: str, now_s: float) -> None:
+        self.console_lost = why
+        self.counters["console_lost"] += 1
+        if self.core.running:
+            self.core.command("stop")
+        self.core.error = f"console lost: {why} — the robot holds; Re-arm, then Start"
+        self.node.guard.lose(f"console lost: {why}", now_s)
+
+    def _time_period(self) -> None:
+        now = time.monotonic()
+        if self._last_period_s is not None:
+            self._period_errors.append(now - self._last_period_s - self.core.dt_s)
+        self._last_period_s = now
+
+    def _publish_status(self) -> None:
+        core = self.core
+        self._status_seq += 1
+        self._status_times[self._status_seq] = time.monotonic()
+        while len(self._status_times) > 2 * STALE_STATUS_S / STATUS_PERIOD_S:
+            self._status_times.popitem(last=False)
+        new_rows = min(core.history.count - self._rows_sent, len(core.history))
+        rows = list(core.history)[len(core.history) - new_rows :] if new_rows > 0 else []
+        self._rows_sent = core.history.count
+        errors = np.abs(np.array(self._period_errors)) * 1e3 if self._period_errors else [0.0]
+        wall = time.monotonic() - self._started_s
+        status = {
+            "status_seq": self._status_seq,
+            "snapshot": snapshot_to_dict(core.snapshot()),
+            "rows": [
+                [float(r[0]), *(np.asarray(v).tolist() for v in r[1:5]), *r[5:]] for r in rows
+            ],
+            "timing": {
+                "mean_rate_hz": self._ticks / wall if wall > 0 else 0.0,
+                "p50_period_error_ms": float(np.percentile(errors, 50)),
+                "p99_period_error_ms": float(np.percentile(errors, 99)),
+                "missed_periods": 0,
+                "periods": len(self._period_errors),
+                "ticks": self._ticks,
+                "sim_t_s": core.sim_t_s,
+                "wall_t_s": wall,
+            },
+            "onboard": {
+                **self.counters,
+                "last_refused": self.last_refused,
+                "console_lost": self.console_lost,
+            },
+        }
+        self._pub.put(json.dumps(status))
+
+    def close(self) -> None:
+        if self.core is not None:
+            self.core.close()
+        self._sub.undeclare()
+
+
+def decode_command(data) -> dict:
+    """A loop command as a dict with seq, status_seq, op, args; CommandError naming the field
+    otherwise (module docstring)."""
+    raw = bytes(data)
+    if not 2 <= len(raw) <= MAX_COMMAND_BYTES:
+        raise CommandError(f"loop command: payload of {len(raw)} bytes (2..{MAX_COMMAND_BYTES})")
+    try:
+        command = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as error:
+        raise CommandError(f"loop command: not JSON ({error})") from None
+    keys = {"sender", "seq", "status_seq", "op", "args"}
+    if not isinstance(command, dict) or set(command) != keys:
+        raise CommandError(f"loop command: must be an object with keys {sorted(keys)}")
+    sender = command["sender"]
+    if not (isinstance(sender, str) and re.fullmatch(r"[A-Za-z0-9_-]{1,64}", sender)):
+        raise CommandError(
+            f"loop command.sender: must be 1–64 letters, digits, _ or -, got {sender!r}"
+        )
+    for name in ("seq", "status_seq"):
+        value = command[name]
+        if type(value) is not int or not 0 <= value < 2**63:
+            raise CommandError(
+                f"loop command.{name}: must be an integer in [0, 2^63), got {value!r}"
+            )
+    op, args = command["op"], command["args"]
+    if op not in OPS:
+        raise CommandError(f"loop command.op: must be one of {list(OPS)}, got {op!r}")
+    if op in NO_ARGS or op == "jog_stop":
+        if args is not None:
+            raise CommandError(f"loop command.args: {op} takes none, got {args!r}")
+    elif op == "controller":
+        if args not in CONTROLLERS:
+            raise CommandError(
+                f"loop command.args: must be one of {list(CONTROLLERS)}, got {args!r}"
+            )
+    elif op == "jog":
+        if not (
+            isinstance(args, list)
+            and len(args) == 5
+            and all(isinstance(v, int | float) and math.isfinite(v) for v in args)
+        ):
+            raise CommandError(f"loop command.args: jog must be 5 finite numbers, got {args!r}")
+    elif op == "gains":
+        if not isinstance(args, dict) or set(args) != set(GAIN_FIELDS):
+            raise CommandError(f"loop command.args: gains must have the keys {list(GAIN_FIELDS)}")
+    elif op == "path":
+        keys = {"t_s", "q1d", "dq1d", "ddq1d", "start_pose"}
+        if not isinstance(args, dict) or set(args) != keys:
+            raise CommandError(f"loop command.args: path must have the keys {sorted(keys)}")
+    return command
+
+
+# ----------------------------------------------------------------------- (de)serialising
+def _plain(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+def gains_to_dict(gains: Gains) -> dict:
+    return {name: _plain(getattr(gains, name)) for name in GAIN_FIELDS}
+
+
+def snapshot_to_dict(snapshot: Snapshot) -> dict:
+    out = {}
+    for field in dataclasses.fields(Snapshot):
+        value = getattr(snapshot, field.name)
+        if field.name == "state":
+            value = {
+                "t_s": value.t_s,
+                "base_pose": value.base_pose.tolist(),
+                "q1": value.q1.tolist(),
+                "dq1": value.dq1.tolist(),
+            }
+        elif field.name == "gains":
+            value = gains_to_dict(value)
+        out[field.name] = _plain(value)
+    return out
+
+
+def snapshot_from_dict(data: dict) -> Snapshot:
+    values = dict(data)
+    state = values["state"]
+    values["state"] = RobotState(
+        state["t_s"],
+        np.array(state["base_pose"]),
+        np.array(state["q1"]),
+        np.array(state["dq1"]),
+    )
+    values["gains"] = Gains(**{k: np.asarray(v) if isinstance(v, list) else v
+                               for k, v in values["gains"].items()})  # fmt: skip
+    for name in ("q_desired", "tau_cmd_Nm", "e", "saturated", "ref_dq1d"):
+        values[name] = np.array(values[name], dtype=bool if name == "saturated" else float)
+    if values["estop_latency_s"] is None:
+        values["estop_latency_s"] = math.nan
+    return Snapshot(**values)
+
+
+def path_to_dict(path) -> dict:
+    """A planned path (a `Reference` with `duration_s` and `sketch.start_pose`) sampled every
+    PATH_SAMPLE_S, for the `path` op."""
+    from controller.reference import sample_many
+
+    n = max(2, math.ceil(path.duration_s / PATH_SAMPLE_S) + 1)
+    t = np.linspace(0.0, path.duration_s, n)
+    q1d, dq1d, ddq1d = sample_many(path, t)
+    start = getattr(path, "start_pose", None)
+    if start is None:
+        start = path.sketch.start_pose
+    return {
+        "t_s": t.tolist(),
+        "q1d": q1d.tolist(),
+        "dq1d": dq1d.tolist(),
+        "ddq1d": ddq1d.tolist(),
+        "start_pose": np.asarray(start, dtype=float).tolist(),
+    }
+
+
+# ----------------------------------------------------------------------------- console side
+class OnboardRunner(_RunnerApi):
+    """The runner API (`app.runner`) for a loop that runs on the robot side: commands go over
+    the wire, snapshots, history and timing come back in the status."""
+
+    def __init__(self, scenario: Scenario, link, *, history_s: float = 10.0, wait: bool = True):
+        import zenoh
+
+        super().__init__(scenario)
+        self.link = link
+        self.wire = link.wire()
+        self.session = link.session()
+        command_key, status_key = loop_keys(self.wire)
+        self._pub = self.session.declare_publisher(
+            command_key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+        )
+        self._control = self.session.declare_publisher(
+            self.wire.control(), congestion_control=zenoh.CongestionControl.BLOCK, express=True
+        )
+        self._lock = threading.Lock()
+        self._updated = threading.Condition(self._lock)
+        self._snapshot: Snapshot | None = None
+        self._timing: dict | None = None
+        self.onboard: dict = {}
+        self._history = collections.deque(maxlen=int(history_s * HISTORY_RATE_HZ))
+        self._status_seq = 0
+        self._seq = 0
+        self._sender = os.urandom(8).hex()
+        self._control_seq = 0
+        self._closed = threading.Event()
+        self._sub = self.session.declare_subscriber(status_key, self._on_status)
+        self._token = self.session.liveliness().declare_token(self.wire.liveliness("controller"))
+        self._heartbeat = threading.Thread(target=self._beat, name="ductbot-heartbeat", daemon=True)
+        self._send("heartbeat")  # takes onboard control: the loop is created on the robot side
+        self._heartbeat.start()
+        if wait:
+            self.wait_started()
+
+    def _beat(self) -> None:
+        while not self._closed.wait(HEARTBEAT_S):
+            self._send("heartbeat")
+
+    def _on_status(self, sample) -> None:
+        try:
+            status = json.loads(sample.payload.to_string())
+            snapshot = snapshot_from_dict(status["snapshot"])
+        except (ValueError, KeyError, TypeError, ControllerError):
+            return
+        with self._updated:
+            if self._snapshot is not None and snapshot.sim_t_s < self._snapshot.sim_t_s - 0.5:
+                self._history.clear()  # a reset
+            self._snapshot, self._timing = snapshot, status["timing"]
+            self._status_seq, self.onboard = status["status_seq"], status.get("onboard", {})
+            for row in status["rows"]:
+                t, e, tau, xy, xyd, wn, brush = row
+                self._history.append(
+                    (t, np.array(e), np.array(tau), np.array(xy), np.array(xyd), wn, brush)
+                )
+            self._updated.notify_all()
+
+    def _send(self, name: str, *args) -> None:
+        from bridge.wire import encode_control
+
+        if name in ("estop", "stop"):  # also to the guard, applied the moment it is read
+            self._control_seq += 1
+            self._control.put(encode_control(name, self._control_seq, 0))
+        if name == "path":
+            args = (path_to_dict(args[0]),)
+        elif name == "gains":
+            args = (gains_to_dict(args[0]),)
+        elif name == "jog":
+            args = ([args[0], args[1], *np.asarray(args[2]).tolist()],)
+        elif name in ("disturbance", "payload", "record"):
+            with self._lock:
+                if self._snapshot is not None:
+                    self._snapshot = dataclasses.replace(
+                        self._snapshot, error=f"{name}: not with the loop on the robot"
+                    )
+            return
+        with self._lock:
+            self._seq += 1
+            message = {
+                "sender": self._sender,
+                "seq": self._seq,
+                "status_seq": self._status_seq,
+                "op": name,
+                "args": args[0] if args else None,
+            }
+        self._pub.put(json.dumps(message))
+
+    def wait_started(self, timeout_s: float = 300.0, progress=None) -> None:
+        started = time.monotonic()
+        with self._updated:
+            while self._snapshot is None:
+                if progress is not None:
+                    progress(time.monotonic() - started)
+                if time.monotonic() - started > timeout_s:
+                    raise RuntimeError(f"no status from the robot side within {timeout_s:g} s")
+                self._updated.wait(timeout=0.2)
+
+    def wait_for(self, predicate, timeout: float = 5.0) -> Snapshot:
+        with self._updated:
+            if not self._updated.wait_for(lambda: predicate(self._snapshot), timeout=timeout):
+                raise TimeoutError("the loop did not reach the expected state")
+            return self._snapshot
+
+    def snapshot(self) -> Snapshot:
+        with self._lock:
+            return self._snapshot
+
+    def history(self) -> dict[str, np.ndarray]:
+        with self._lock:
+            rows = list(self._history)
+        return history_arrays(rows)
+
+    def timing(self) -> Timing:
+        with self._lock:
+            return Timing(**self._timing)
+
+    def close(self) -> None:
+        self._closed.set()
+        self._heartbeat.join(timeout=1.0)
+        try:
+            self._sub.undeclare()
+            self._token.undeclare()
+        finally:
+            self.session.close()

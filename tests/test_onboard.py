@@ -1,0 +1,150 @@
+"""The loop on the robot side (`app.onboard`): `ductbot robot --sim` in a subprocess runs the
+console's loop; the console's runner (here, in this process) only sends what an operator
+changes and reads the status."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+from app.onboard import CommandError, OnboardLoop, decode_command  # noqa: F401
+from app.outputs import metrics
+from app.runner import LinkSpec, make_runner
+from app.scenario import load_scenario
+from app.simulate import simulate
+from tests.test_zenoh import RobotProcess, session_to
+
+pytestmark = pytest.mark.zenoh
+
+
+@pytest.fixture
+def robot_process():
+    started = []
+
+    def start(*args, **kw):
+        started.append(RobotProcess(*args, **kw))
+        return started[-1]
+
+    yield start
+    for process in started:
+        process.stop()
+
+
+def message(op="start", args=None, *, sender="x", seq=10**6, status_seq=0) -> bytes:
+    return json.dumps(
+        {"sender": sender, "seq": seq, "status_seq": status_seq, "op": op, "args": args}
+    ).encode()
+
+
+def onboard_runner(robot, **kw):
+    return make_runner(
+        load_scenario("paper"), "process", link=LinkSpec(connect=(robot.endpoint,)), **kw
+    )
+
+
+@pytest.mark.slow
+def test_onboard_the_paper_scenario_tracks_as_in_process(robot_process):
+    """20 s of the paper scenario with the loop on the robot side, in real time: the worst
+    joint's RMS error after the transient within 1.5× the in-process run's (the console's link
+    is out of the loop)."""
+    scenario = load_scenario("paper")
+    local = np.array(metrics(simulate(scenario))["rms_error_after_transient"])
+    robot = robot_process(duration_s=120)
+    runner = onboard_runner(robot, history_s=30.0)
+    try:
+        runner.start()
+        runner.wait_for(lambda s: s.sim_t_s >= 20.0, timeout=60)
+        history = runner.history()
+    finally:
+        runner.close()
+    after = history["t"] >= scenario.transient_s
+    remote = np.sqrt(np.mean(history["e"][after] ** 2, axis=0))
+    ratio = remote / local
+    print("onboard / in-process RMS per joint:", np.round(ratio, 3).tolist())
+    assert np.all(ratio <= 1.5), ratio
+
+
+def test_onboard_stop_holds_start_resumes_and_a_lost_console_stops_the_robot(
+    robot_process,
+):
+    robot = robot_process()
+    runner = onboard_runner(robot)
+    try:
+        assert runner.snapshot().link["link_state"] == "onboard"
+        runner.start()
+        moving = runner.wait_for(lambda s: s.sim_t_s > 2.0, timeout=30)
+        assert moving.link["robot"]["mode"] == "commanded" and np.abs(moving.e).max() < 0.05
+        runner.stop()
+        stopped = runner.wait_for(lambda s: s.stopped and not s.running, timeout=5)
+        time.sleep(0.3)
+        assert runner.snapshot().link["robot"]["mode"] == "stopped"
+        runner.start()  # resumes the reference from where it stopped, blended in
+        resumed = runner.wait_for(lambda s: s.running and s.sim_t_s > stopped.sim_t_s + 1.5, 10)
+        assert np.abs(resumed.e).max() < 0.05
+        # the console goes quiet (its heartbeat stops, as when its process is killed)
+        runner._closed.set()
+        runner._heartbeat.join(1.0)
+        lost = runner.wait_for(lambda s: not s.running, timeout=5)
+        assert "console lost" in lost.error, lost.error
+        time.sleep(0.3)
+        assert runner.snapshot().link["robot"]["mode"] == "lost"
+    finally:
+        runner.close()
+
+
+def test_malformed_stale_and_foreign_loop_commands_are_refused_and_counted(
+    robot_process,
+):
+    robot = robot_process()
+    runner = onboard_runner(robot)
+    key = "ductbot/loop/command"
+    bad = [
+        b"",
+        b"\xff\xfe",
+        b"[]",
+        json.dumps({"sender": "x", "seq": 1}).encode(),
+        message(seq=-1),
+        message("fly"),
+        message("jog", [1, 2]),
+        message("jog", [1, 2, 3, 4, float("nan")]),
+        message("gains", {"alpha": 1}),
+        message(status_seq=10**9),  # answers a status never sent: stale
+        message(sender="intruder"),  # another sender while the console drives
+    ]
+    try:
+        with session_to(robot.endpoint) as session:
+            pub = session.declare_publisher(key)
+            time.sleep(0.3)
+            for payload in bad:
+                pub.put(payload)
+            time.sleep(0.5)
+        onboard = runner.wait_for(lambda s: True).link  # the loop still answers
+        deadline = time.monotonic() + 5
+        while runner.onboard.get("refused", 0) < len(bad) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert runner.onboard["refused"] == len(bad), runner.onboard
+        assert onboard["robot"]["mode"] == "waiting"
+        assert not runner.snapshot().running  # nothing was started
+        runner.start()  # the real console's commands still go through
+        runner.wait_for(lambda s: s.running and s.sim_t_s > 0.5, timeout=10)
+    finally:
+        runner.close()
+
+
+@pytest.mark.parametrize(
+    ("payload", "field"),
+    [
+        (b"{ ", "not JSON"),
+        (b'{"sender": "a", "seq": 1, "status_seq": 0, "op": "start", "args": 3}', "takes none"),
+        (b'{"sender": "a", "seq": 1.5, "status_seq": 0, "op": "start", "args": null}', "integer"),
+        (b'{"sender": "a", "seq": 1, "status_seq": 0, "op": "controller", "args": 0}', "one of"),
+        (b'{"sender": "a", "seq": 1, "status_seq": 0, "op": "path", "args": {}}', "the keys"),
+        (b'{"sender": "a b", "seq": 1, "status_seq": 0, "op": "start", "args": null}', "sender"),
+    ],
+)
+def test_loop_commands_name_what_is_wrong(payload, field):
+    with pytest.raises(CommandError, match=field):
+        decode_command(payload)
