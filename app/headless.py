@@ -8,6 +8,7 @@ the machine allows at a fixed control period (sim time, not wall time): `app.sim
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -62,6 +63,8 @@ def main(args) -> int:
     if args.compare:
         return run_compare(scenario, variants, out)
 
+    if remote and getattr(args, "control", "onboard") == "onboard":
+        return _run_onboard(scenario, args, out)
     if remote:
         return _run_remote(scenario, args, out, progress)
     run = simulate(scenario, progress=progress, engine=engine)
@@ -90,6 +93,67 @@ def main(args) -> int:
         print(f"DIVERGED: {run.divergence_reason}")
     print(f"wrote {out}/metrics.json, log.mcap and {len(result['figures'])} figures")
     return 1 if run.diverged else 0
+
+
+def _run_onboard(scenario: Scenario, args, out: Path) -> int:
+    """`--robot zenoh --control onboard`: the loop runs on the robot side (`app.onboard`); this
+    side sends the scenario's controller and gains, starts, waits for its duration on the
+    robot's clock, and writes metrics.json from the status's 100 Hz history (the errors and
+    torques per joint; no figures or MCAP log: the 1 kHz signals stay on the robot side). The
+    reference is the robot side's scenario's (`ductbot robot --scenario …`)."""
+    import json
+
+    from app.onboard import OnboardRunner
+    from bridge.wire import WireError
+    from bridge.zenoh_client import LinkSpec
+    from bridge.zenoh_session import ZenohConfigError
+
+    try:
+        runner = OnboardRunner(
+            scenario, LinkSpec.from_args(args), history_s=scenario.duration_s + 5.0, wait=False
+        )
+        runner.wait_started(timeout_s=30.0)
+    except (WireError, ZenohConfigError, RuntimeError) as error:
+        print(f"ductbot headless: {error}", file=sys.stderr)
+        return 2
+    try:
+        runner.reset()
+        runner.set_controller(scenario.controller)
+        runner.set_gains(scenario.gains)
+        runner.start()
+        snapshot = runner.wait_for(
+            lambda s: s.sim_t_s >= scenario.duration_s or s.error or s.estopped,
+            timeout=scenario.duration_s * 3 + 30.0,
+        )
+        runner.stop()
+        time.sleep(0.2)
+        history, onboard = runner.history(), dict(runner.onboard)
+        link = runner.snapshot().link
+    finally:
+        runner.close()
+    after = history["t"] >= scenario.transient_s
+    rms = np.sqrt(np.mean(history["e"][after] ** 2, axis=0)) if after.any() else np.full(5, np.nan)
+    result = {
+        "scenario": scenario.name,
+        "control": "onboard",
+        "duration_s": float(history["t"][-1]) if len(history["t"]) else 0.0,
+        "rms_error_after_transient": rms.tolist(),
+        "max_abs_error": np.abs(history["e"]).max(axis=0).tolist(),
+        "tau_rms_Nm": np.sqrt(np.mean(history["tau"] ** 2, axis=0)).tolist(),
+        "history_rate_hz": 100.0,
+        "error": snapshot.error,
+        "link": {"robot": link["robot"], "onboard": onboard},
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")
+    print(
+        f"{scenario.name} onboard: {result['duration_s']:.1f} s on the robot side; RMS error "
+        f"after {scenario.transient_s:g} s [rad]: " + ", ".join(f"{v:.2e}" for v in rms)
+    )
+    print(f"wrote {out}/metrics.json")
+    if snapshot.error:
+        print(f"STOPPED: {snapshot.error}")
+    return 1 if snapshot.error or snapshot.estopped else 0
 
 
 def _run_remote(scenario: Scenario, args, out: Path, progress: bool) -> int:

@@ -63,6 +63,7 @@ STATUS_PERIOD_S = 0.02  # status at 50 Hz
 HEARTBEAT_S = 0.05  # the console's heartbeat
 CONSOLE_TIMEOUT_S = 0.1  # no command for this long: the console is lost
 STALE_STATUS_S = 1.0  # a command answering an older status is stale
+STATUS_TIMEOUT_S = 0.3  # the console: no status for this long, the robot side is lost
 PATH_SAMPLE_S = 0.01  # a path goes over sampled at 100 Hz
 MAX_COMMAND_BYTES = 4_000_000
 NO_ARGS = ("start", "pause", "stop", "reset", "rearm", "reset_weights", "heartbeat", "teleop")
@@ -486,6 +487,7 @@ class OnboardRunner(_RunnerApi):
         self._sender = os.urandom(8).hex()
         self._control_seq = 0
         self._closed = threading.Event()
+        self._status_at, self._lost = time.monotonic(), False
         self._sub = self.session.declare_subscriber(status_key, self._on_status)
         self._token = self.session.liveliness().declare_token(self.wire.liveliness("controller"))
         self._heartbeat = threading.Thread(target=self._beat, name="ductbot-heartbeat", daemon=True)
@@ -497,6 +499,21 @@ class OnboardRunner(_RunnerApi):
     def _beat(self) -> None:
         while not self._closed.wait(HEARTBEAT_S):
             self._send("heartbeat")
+            with self._updated:
+                quiet_s = time.monotonic() - self._status_at
+                snapshot = self._snapshot
+                if snapshot is not None and quiet_s > STATUS_TIMEOUT_S and not self._lost:
+                    self._lost = True
+                    link = dict(snapshot.link or {}, link_state="lost")
+                    self._snapshot = dataclasses.replace(
+                        snapshot,
+                        running=False,
+                        link=link,
+                        error=f"link lost: no status from the robot side for "
+                        f"{quiet_s * 1e3:.0f} ms — the robot side holds the robot; Re-arm "
+                        "when it is back",
+                    )
+                    self._updated.notify_all()
 
     def _on_status(self, sample) -> None:
         try:
@@ -505,6 +522,7 @@ class OnboardRunner(_RunnerApi):
         except (ValueError, KeyError, TypeError, ControllerError):
             return
         with self._updated:
+            self._status_at, self._lost = time.monotonic(), False
             if self._snapshot is not None and snapshot.sim_t_s < self._snapshot.sim_t_s - 0.5:
                 self._history.clear()  # a reset
             self._snapshot, self._timing = snapshot, status["timing"]

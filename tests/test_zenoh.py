@@ -387,6 +387,8 @@ def test_the_paper_scenario_over_zenoh_stays_within_1_2x_the_in_process_error(
             "zenoh",
             "--connect",
             robot.endpoint,
+            "--control",
+            "console",
             "--out",
             str(over_zenoh),
             "--quiet",
@@ -419,13 +421,16 @@ def test_the_paper_scenario_over_zenoh_stays_within_1_2x_the_in_process_error(
 def test_the_console_loop_drives_the_robot_over_zenoh_and_re_arms_after_a_lost_link(
     robot_process,
 ):
-    """`ductbot serve --robot zenoh`'s loop (the same ProcessRunner the console uses)."""
+    """`ductbot serve --robot zenoh --control console`'s loop (the ProcessRunner the console
+    uses)."""
     from app.runner import LinkSpec, make_runner
     from app.scenario import load_scenario
 
     robot = robot_process()
     runner = make_runner(
-        load_scenario("paper"), "process", link=LinkSpec(connect=(robot.endpoint,))
+        load_scenario("paper"),
+        "process",
+        link=LinkSpec(connect=(robot.endpoint,), control="console"),
     )
     try:
         runner.start()
