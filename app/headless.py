@@ -100,7 +100,8 @@ def _run_onboard(scenario: Scenario, args, out: Path) -> int:
     side sends the scenario's controller and gains, starts, waits for its duration on the
     robot's clock, and writes metrics.json from the status's 100 Hz history (the errors and
     torques per joint; no figures or MCAP log: the 1 kHz signals stay on the robot side). The
-    reference is the robot side's scenario's (`ductbot robot --scenario …`)."""
+    reference: a `--path` goes over (sampled, `app.onboard`); otherwise the robot side's
+    scenario's (`ductbot robot --scenario …`)."""
     import json
 
     from app.onboard import OnboardRunner
@@ -120,6 +121,8 @@ def _run_onboard(scenario: Scenario, args, out: Path) -> int:
         runner.reset()
         runner.set_controller(scenario.controller)
         runner.set_gains(scenario.gains)
+        if hasattr(scenario.reference, "sketch"):  # --path: the plan goes over, sampled
+            runner.run_path(scenario.reference)
         runner.start()
         snapshot = runner.wait_for(
             lambda s: s.sim_t_s >= scenario.duration_s or s.error or s.estopped,
@@ -131,6 +134,9 @@ def _run_onboard(scenario: Scenario, args, out: Path) -> int:
         link = runner.snapshot().link
     finally:
         runner.close()
+    if not len(history["t"]):
+        print(f"ductbot headless: the robot side ran nothing: {snapshot.error}", file=sys.stderr)
+        return 1
     after = history["t"] >= scenario.transient_s
     rms = np.sqrt(np.mean(history["e"][after] ** 2, axis=0)) if after.any() else np.full(5, np.nan)
     result = {

@@ -172,6 +172,9 @@ class OnboardLoop:
             except CommandError as error:
                 self.counters["refused"] += 1
                 self.last_refused = str(error)[:300]
+            except Exception as error:  # a bug here must never stop the robot side
+                self.counters["refused"] += 1
+                self.last_refused = f"{type(error).__name__}: {error}"[:300]
 
     def _apply(self, command: dict) -> None:
         quiet_s = time.monotonic() - self._last_command_s
@@ -477,6 +480,7 @@ class OnboardRunner(_RunnerApi):
             self.wire.control(), congestion_control=zenoh.CongestionControl.BLOCK, express=True
         )
         self._lock = threading.Lock()
+        self._send_lock = threading.Lock()
         self._updated = threading.Condition(self._lock)
         self._snapshot: Snapshot | None = None
         self._timing: dict | None = None
@@ -553,16 +557,11 @@ class OnboardRunner(_RunnerApi):
                         self._snapshot, error=f"{name}: not with the loop on the robot"
                     )
             return
-        with self._lock:
+        payload = {"op": name, "args": args[0] if args else None}
+        with self._send_lock:  # numbered and put in one step: the heartbeat thread sends too
             self._seq += 1
-            message = {
-                "sender": self._sender,
-                "seq": self._seq,
-                "status_seq": self._status_seq,
-                "op": name,
-                "args": args[0] if args else None,
-            }
-        self._pub.put(json.dumps(message))
+            message = {"sender": self._sender, "seq": self._seq, "status_seq": self._status_seq}
+            self._pub.put(json.dumps({**message, **payload}))
 
     def wait_started(self, timeout_s: float = 300.0, progress=None) -> None:
         started = time.monotonic()
