@@ -27,11 +27,16 @@ from bridge.interface import LinkLostError, PlantDivergedError, RobotState
 from bridge.zenoh_client import LinkSpec
 from controller.gains import Gains
 from controller.planning import ArmGeometry
-from controller.reference import BlendedReference, DelayedReference, ReferenceSample
-from controller.safe_stop import ControlledStop
+from controller.reference import (
+    BlendedReference,
+    DelayedReference,
+    HoldReference,
+    ReferenceSample,
+)
 from robot_description import DuctRobot
 
 CONTROLLERS = ("arc", "baseline")
+STOP_BLEND_S = 0.2  # the loop's own controlled stop decelerates to rest over this time
 REMOTE_BLEND_S = 2.0  # a remote robot's Reset blends from where it is into the reference
 ENGINES = ("auto", "compiled", "python", "background")
 
@@ -135,7 +140,6 @@ class LoopCore:
         }
         self.base_controllers = dict(self.controllers)
         self._arm = ArmGeometry.from_robot(self._nominal)
-        self._stopper = ControlledStop(self._nominal)
         self.gains = scenario.gains
         self.controller = scenario.controller
         self.disturbance_on = scenario.disturbance_kind != "none"
@@ -180,7 +184,8 @@ class LoopCore:
         )
         self.running = False
         self.estopped = False
-        self.stopped_at_s, self.hold = None, None  # a controlled stop: since, its HoldState
+        self.stopped_at_s = None  # a controlled stop: since when (`_stop`)
+        self._stopped_reference = None  # the reference it stopped (the loop's own stop)
         self.error = ""
         self.sim_t_s = 0.0
         self.last = None
@@ -189,47 +194,64 @@ class LoopCore:
         self.reference_changed("paper")
 
     def reference_changed(self, kind: str) -> None:
-        if self.stopped_at_s is not None:  # a new reference while stopped starts at Start
+        if self.stopped_at_s is not None and self.link is None:  # a new reference ends the stop
+            self.stopped_at_s, self._stopped_reference = None, None
+        elif self.stopped_at_s is not None:  # across a link it starts at Start
             self.stopped_at_s = self._now_s()
         self.reference.changed(kind, self.sim_t_s)
         self.brush.reset(self.sim_t_s)
 
     def _stop(self) -> None:
-        """The controlled stop (stop category 1): the robot side holds a remote robot; the
-        simulated one is held here, the plant running on (`_tick`)."""
-        if self.stopped_at_s is None:
-            self.stopped_at_s = self._now_s()
-        if self.remote is not None:
+        """The controlled stop (stop category 1). Across a link (the loop here, the robot over
+        the wire): the robot side holds the robot (`bridge.link_guard`) and this loop stops.
+        Otherwise — the simulated plant, or the loop on the robot (`app.onboard`) — the law
+        itself stops the robot where it is: the reference decelerates over STOP_BLEND_S to rest
+        at q1d + q̇1d·STOP_BLEND_S/2 and is held there, so Ŵ, ∫x2 and the robust term keep
+        holding against gravity, friction and d(t) (the guard's PD hold knows none of them)."""
+        if self.stopped_at_s is not None:
+            return
+        self.stopped_at_s = self._now_s()
+        if self.link is not None:
+            self.running = False
             self.remote.send_control("stop")
-        elif self.hold is None:
-            self.hold = self._stopper.start(self.plant.read_state(), self.sim_t_s)
+            return
+        now = self.sim_t_s
+        self._stopped_reference = self.loop.reference
+        if self.running:
+            start = self.loop.reference.sample(now)
+        else:
+            state = self.plant.read_state()
+            start = ReferenceSample(state.q1.copy(), state.dq1.copy(), np.zeros(5))
+        rest = HoldReference(start.q1d + 0.5 * STOP_BLEND_S * np.asarray(start.dq1d))
+        self.loop.reference = BlendedReference(rest, now, start, blend_s=STOP_BLEND_S)
+        self.running = True
 
     def _resume(self) -> None:
         """Start after a stop: the reference goes on from where it was when the stop began,
-        blended in from where the robot is now (no jump in the torque)."""
-        if self.remote is not None:
-            self.remote.rearm()
+        blended in (no jump in the torque) from where the robot is — across a link its measured
+        state, else the held stop reference."""
         self.sim_t_s = now = self._now_s()
         delay = max(0.0, now - self.stopped_at_s)
-        state = self.plant.true_state()
-        here = ReferenceSample(state.q1.copy(), state.dq1.copy(), np.zeros(5))
+        if self.link is not None:
+            self.remote.rearm()
+            original = self.loop.reference
+        else:
+            original = self._stopped_reference
+        if self.link is None and self.running:  # the law held it: from the held reference
+            start = self.loop.reference.sample(now)
+        else:  # the robot side held it (or let it go): from where it is
+            state = self.plant.true_state()
+            start = ReferenceSample(state.q1.copy(), state.dq1.copy(), np.zeros(5))
         self.loop.reference = BlendedReference(
-            DelayedReference(self.loop.reference, delay), now, here, blend_s=PATH_BLEND_S
+            DelayedReference(original, delay), now, start, blend_s=PATH_BLEND_S
         )
-        self.stopped_at_s, self.hold = None, None
+        self.stopped_at_s, self._stopped_reference = None, None
 
     def _now_s(self) -> float:
         """The loop's time now: a remote robot's clock runs while the loop does not."""
         if self.remote is not None:
             return self.remote.true_state().t_s
         return self.sim_t_s
-
-    def _hold_tick(self) -> None:
-        """A period of the controlled stop on the simulated plant."""
-        tau, self.hold = self._stopper.torque(self.hold, self.plant.read_state())
-        self.plant.send_torque(tau)
-        self.plant.step(self.dt_s)
-        self.sim_t_s += self.dt_s
 
     def _disturbance_model(self):
         if not self.disturbance_on:
@@ -250,20 +272,21 @@ class LoopCore:
                     self._resume()
                 self.running = True
         elif name == "pause":
-            self.running = False
-            if self.remote is not None:  # the robot runs on: it holds (a controlled stop)
+            if self.remote is not None:  # the robot runs on: a controlled stop
                 self._stop()
             else:  # the simulation is frozen
+                self.running = False
                 self.plant.send_torque(np.zeros(5))
         elif name == "stop":
             if not self.estopped:
-                self.running = False
                 self._stop()
+        elif name == "halt":  # the loop on the robot hands the robot to its guard
+            self.running = False
         elif name == "estop":
             if self.remote is not None:
                 self.remote.send_control("estop")
             self.estopped, self.running = True, False
-            self.stopped_at_s, self.hold = None, None
+            self.stopped_at_s, self._stopped_reference = None, None
             self.plant.send_torque(np.zeros(5))
             if sent_at is not None:
                 self.estop_latency_s = time.perf_counter() - sent_at
@@ -324,8 +347,6 @@ class LoopCore:
         if not self.running:
             if self.remote is not None:
                 self.remote.idle()
-            elif self.hold is not None:
-                self._hold_tick()
             return
         plant = self.plant
         remote = self.remote is not None

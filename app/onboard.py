@@ -23,12 +23,14 @@ controller ("arc" | "baseline"); gains (the `Gains` fields: validated and checke
 the loop's rate on the robot side too); jog (5 numbers: forward m/s, turn rad/s, brush (3,) m/s);
 path (a planned path sampled at 100 Hz: `t_s`, `q1d`, `dq1d`, `ddq1d`, `start_pose`, as
 `controller.reference.SampledReference`; the RBF centres along it are placed on the robot side from
-the scenario's network settings). E-STOP and Stop also go on the
-guard's control key (`bridge.wire.encode_control`), applied the moment they are read.
+the scenario's network settings). E-STOP also goes on the guard's control key
+(`bridge.wire.encode_control`), zero torque the moment it is read; Stop is the loop's own
+controlled stop (`LoopCore._stop`: the law decelerates the reference to rest and holds it).
 
 The console is lost when no command (a heartbeat every 50 ms) has come for 100 ms, or its
-liveliness token went away: the loop stops, the guard holds the robot (controlled stop) and refuses
-to move until the operator re-arms and starts again.
+liveliness token went away: the loop stops the robot where it is and holds it, refuses the
+console's commands until the operator re-arms (then Start resumes), and after the guard's hold
+time-out (`--hold-timeout`, 10 s) hands the robot to the guard (its hold, then zero torque at rest).
 
 Departure from the issue's wording: a path goes over in one message (≈ 40 bytes per sample: a
 60 s path is ≈ 1.5 MB of JSON, well inside Zenoh's fragmentation), not as streamed segments: the
@@ -57,6 +59,7 @@ from bridge.clock import Timing
 from bridge.interface import RobotState
 from controller.exceptions import ControllerError
 from controller.gains import Gains
+from controller.prediction import delay_from_effort, predict_state
 from controller.reference import SampledReference
 
 STATUS_PERIOD_S = 0.02  # status at 50 Hz
@@ -93,12 +96,38 @@ class OnboardPlant:
         self.torque_Nm: np.ndarray | None = None
         self._t0_s = 0.0
         self.applied_torque_Nm = np.zeros(5)
+        self.delay_periods = 0  # how many periods later than in-process a torque takes effect
+        self._delays = collections.deque(maxlen=200)
 
     def _relative(self, state: RobotState) -> RobotState:
         return dataclasses.replace(state, t_s=state.t_s - self._t0_s)
 
     def read_state(self) -> RobotState:
-        return self._relative(self.state)
+        """The state the torque computed from it will meet: the measured one carried forward
+        over the measured delay (`controller.prediction`), at its time."""
+        state = self._relative(self.state)
+        k = self.delay_periods
+        if k == 0:
+            return state
+        in_flight = list(self._node.sent_torques)[-k:]
+        if len(in_flight) < k:
+            return state
+        dt = self._node.dt_s
+        pose, q1, dq1 = predict_state(
+            self.robot, state.base_pose, state.q1, state.dq1, in_flight, dt
+        )
+        return RobotState(state.t_s + k * dt, pose, q1, dq1)
+
+    def measure_delay(self) -> None:
+        """Update the delay from the effort the robot reports with this state (a robot that
+        reports none, or the simulated plant in this process: 0)."""
+        effort = getattr(self._node.robot, "reported_effort_Nm", None)
+        if effort is None:
+            return
+        k = delay_from_effort(effort, list(self._node.sent_torques))
+        if k is not None:
+            self._delays.append(k)
+            self.delay_periods = int(np.median(self._delays))
 
     def true_state(self) -> RobotState:
         return self._relative(self.state)
@@ -160,6 +189,7 @@ class OnboardLoop:
         self._last_period_s = None
         self._started_s = time.monotonic()
         self.console_lost = ""
+        self._lost_at_s = 0.0
 
     # ------------------------------------------------------------------ commands
     def poll(self, state: RobotState) -> None:
@@ -197,6 +227,8 @@ class OnboardLoop:
         self._last_seq = command["seq"]
         self._last_command_s = time.monotonic()
         self.counters["commands"] += 1
+        if self.console_lost and command["op"] not in ("rearm", "heartbeat"):
+            raise CommandError(f"{command['op']}: the console was lost — re-arm first")
         if self.core is None:
             self.core = LoopCore(self.scenario, robot=self.plant, engine=self._engine)
             self.active = True
@@ -258,6 +290,7 @@ class OnboardLoop:
     def period(self, state: RobotState, now_s: float) -> np.ndarray | None:
         """This period's torque from the onboard loop (None: it is not running)."""
         self.plant.state, self.plant.torque_Nm = state, None
+        self.plant.measure_delay()
         core = self.core
         if core is None:
             return None
@@ -267,8 +300,13 @@ class OnboardLoop:
             self._lose(f"no command from the console for {quiet_s * 1e3:.0f} ms", now_s)
         elif not self.console_lost and guard.mode == "lost":
             self._lose(guard.reason, now_s)
-        if core.running and guard.mode in ("estopped", "released"):
-            core.command("estop")
+        if (
+            self.console_lost and core.running and now_s - self._lost_at_s >= guard.hold_timeout_s
+        ):  # held long enough by the loop: the guard holds, then lets the brakes take over
+            core.command("halt")
+            guard.lose(f"console lost: {self.console_lost}", now_s - guard.hold_timeout_s)
+        if core.running and guard.mode in ("estopped", "released", "lost"):
+            core.command("halt")
         self._time_period()
         core.tick()
         if core.running:
@@ -280,12 +318,18 @@ class OnboardLoop:
         return self.plant.torque_Nm
 
     def _lose(self, why: str, now_s: float) -> None:
-        self.console_lost = why
+        """The console is gone: the loop stops the robot where it is and holds it (its own
+        controlled stop, `LoopCore._stop`); after the guard's hold time-out the guard takes
+        over (its hold, then zero torque once at rest: `bridge.link_guard`)."""
+        self.console_lost, self._lost_at_s = why, now_s
         self.counters["console_lost"] += 1
-        if self.core.running:
-            self.core.command("stop")
-        self.core.error = f"console lost: {why} — the robot holds; Re-arm, then Start"
-        self.node.guard.lose(f"console lost: {why}", now_s)
+        self.core.command("stop")
+        self.core.error = f"console lost: {why} — the robot holds where it stopped; Re-arm"
+
+    def console_gone(self, why: str) -> None:
+        """Its liveliness token went away (`RobotNode`)."""
+        if self.core is not None and not self.console_lost:
+            self._lose(why, self.node.now_s())
 
     def _time_period(self) -> None:
         now = time.monotonic()
@@ -322,6 +366,7 @@ class OnboardLoop:
             },
             "onboard": {
                 **self.counters,
+                "delay_periods": self.plant.delay_periods,
                 "last_refused": self.last_refused,
                 "console_lost": self.console_lost,
             },
@@ -541,7 +586,7 @@ class OnboardRunner(_RunnerApi):
     def _send(self, name: str, *args) -> None:
         from bridge.wire import encode_control
 
-        if name in ("estop", "stop"):  # also to the guard, applied the moment it is read
+        if name == "estop":  # also to the guard: zero torque the moment it is read
             self._control_seq += 1
             self._control.put(encode_control(name, self._control_seq, 0))
         if name == "path":

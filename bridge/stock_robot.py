@@ -4,7 +4,10 @@ guards against and to drive the agent's hardware side in tests.
 
 As ros2_control's forward command controllers do (ros2_controllers#95, open since 2020): the last
 effort received is written every cycle, forever — no command timeout, no link fields, no
-sequence numbers, no liveliness. Only a message that is not five finite values is dropped (and
+sequence numbers, no liveliness. As ros2_control's controller manager does (read, update, write
+once per cycle), a command that arrives during a cycle is applied from the next one: the robot's
+states then report it one period after a controller in the same process would see it act.
+Only a message that is not five finite values is dropped (and
 counted), and one beyond the URDF's effort limits is refused by the plant (the previous one
 stays). Publishes `<ns>/joint_states` (no odometry: a stock arm-and-tracks robot has no
 `diff_drive_controller` here) at the control rate, stamped with the robot's own clock.
@@ -55,6 +58,7 @@ class StockEffortRobot:
         self._epoch_ns = time.monotonic_ns()
         self._last_stamp_ns = 0
         self.engaged = False  # brakes on until the first effort
+        self._pending = None
         self._pub_state = session.declare_publisher(
             wire.joint_states(), congestion_control=zenoh.CongestionControl.DROP, express=True
         )
@@ -65,6 +69,7 @@ class StockEffortRobot:
         self._pub_status = session.declare_publisher(wire.topic("stock_robot/status"))
 
     def _poll(self) -> None:
+        """Take what has arrived: the newest well-formed effort waits for the next cycle."""
         while (sample := self._sub.try_recv()) is not None:
             c = self.counters
             try:
@@ -74,12 +79,19 @@ class StockEffortRobot:
                 c.last_error = str(error)[:200]
                 continue
             c.commands_received += 1
-            try:
-                self.plant.send_torque(tau)
-                self.engaged = True
-            except TorqueCommandError as error:
-                c.refused += 1
-                c.last_error = str(error)[:200]
+            self._pending = tau
+
+    def _write(self) -> None:
+        """The cycle's write: the newest effort received, if any came (else the last, again)."""
+        tau, self._pending = self._pending, None
+        if tau is None:
+            return
+        try:
+            self.plant.send_torque(tau)
+            self.engaged = True
+        except TorqueCommandError as error:
+            self.counters.refused += 1
+            self.counters.last_error = str(error)[:200]
 
     def _publish(self) -> None:
         state = self.plant.read_state()
@@ -115,6 +127,7 @@ class StockEffortRobot:
                 break
             self._publish()
             self._poll()
+            self._write()
             if self.engaged:
                 self.plant.step(self.dt_s)
             if now >= next_status:

@@ -92,6 +92,7 @@ class ZenohRobot:
         self._seq = 0
         self._gid = bytes(16)
         self.applied_torque_Nm = np.zeros(5)
+        self.reported_effort_Nm: np.ndarray | None = None
         self._last_state: RobotState | None = None
         self._pub = session.declare_publisher(
             wire.commands(), congestion_control=zenoh.CongestionControl.DROP, express=True
@@ -184,6 +185,7 @@ class ZenohRobot:
             time.sleep(POLL_S)
         joint = self._joint
         self._returned_stamp = joint.stamp_ns
+        self.reported_effort_Nm = joint.effort  # what the drives applied at this sample
         if not self.armed:
             self.link_state = "disarmed"
             raise LinkLostError(f"states are back after: {self.lost_reason}; re-arm to command")

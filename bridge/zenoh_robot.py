@@ -171,6 +171,7 @@ class RobotNode:
         # The loop on the robot (`app.onboard.OnboardLoop`, set by the caller): polled every
         # period; while a console drives it, its torque is this node's command.
         self.onboard = None
+        self.sent_torques: collections.deque = collections.deque(maxlen=16)  # newest last
         self._control_sub = session.declare_subscriber(
             wire.control(), zenoh.handlers.FifoChannel(256)
         )
@@ -367,6 +368,7 @@ class RobotNode:
                         break
                     time.sleep(POLL_S)
                 tau = self._guarded_torque(state, self._torque_now(time.monotonic_ns()))
+            self.sent_torques.append(tau)
             try:
                 self.robot.send_torque(tau)
             except TorqueCommandError as error:  # checked already; never keep a bad one
@@ -394,8 +396,13 @@ class RobotNode:
             gone, self._gone = self._gone, []
         now_s = self.now_s()
         for role in gone:
-            if role in ("controller", "console"):
-                self.guard.controller_gone(f"the {role}'s liveliness token went away", now_s)
+            if role not in ("controller", "console"):
+                continue
+            why = f"the {role}'s liveliness token went away"
+            if self.onboard is not None and self.onboard.active:
+                self.onboard.console_gone(why)  # the loop here stops the robot itself
+            else:
+                self.guard.controller_gone(why, now_s)
         if command is not None and not self.guard.accepts_commands:
             self.counters.refused_stopped += 1
             self._command = None

@@ -193,3 +193,76 @@ def test_behind_the_agent_a_killed_controller_leaves_the_arm_held(processes, tmp
         controller.kill()
         session.close()
         agent_session.close()
+
+
+# Coulomb + viscous friction at 750 Hz: the agent and the stock robot are two Python processes at
+# the control rate beside the console on this 2-core machine; at 1 kHz the agent misses states
+# (its loop runs at ≈ 900 Hz) and the paper's gains, near the sampled-data stability edge, chatter
+# into the effort limits even with the delay predicted (README "Limitations"); at 750 Hz the
+# paper's reference is tracked through the agent without saturating.
+STOCK_750_HZ = """
+name = "stock-750"
+rate_hz = 750.0
+[friction]
+kind = "coulomb-viscous"
+[controller]
+gains = "sim-tuned"
+"""
+
+
+def test_onboard_behind_the_agent_a_killed_console_leaves_the_robot_held(processes, tmp_path):
+    """The issue's three terminals: the stock robot (Coulomb + viscous friction), the agent, and
+    a console (`headless --robot zenoh`, control onboard) running the paper's reference — killed
+    (SIGKILL) mid-run. The loop on the agent notices (the console's liveliness token goes at
+    once; its heartbeat within 100 ms), stops the robot where it is and holds it with the law."""
+    robot, consoles = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
+    scenario = tmp_path / "stock-750.toml"
+    scenario.write_text(STOCK_750_HZ)
+    processes("robot", "--sim", "--stock", "--listen", robot, "--scenario", str(scenario))
+    agent = processes(
+        "robot", "--hardware", "ros2", "--connect", robot, "--listen", consoles,
+        "--scenario", str(scenario), ready="guard",
+    )  # fmt: skip
+    session, rows = watch_stock(robot)
+    link = {}
+    agent_session = open_session(make_config(connect=[consoles], listen=[]))
+    agent_session.declare_subscriber(
+        "ductbot/link", lambda s: link.update(json.loads(s.payload.to_string()))
+    )
+    loop = {}
+    agent_session.declare_subscriber(
+        "ductbot/loop/status", lambda s: loop.update(json.loads(s.payload.to_string()))
+    )
+    console = subprocess.Popen(
+        [*ductbot(), "headless", "--robot", "zenoh", "--connect", consoles,
+         "--scenario", str(scenario), "--out", str(tmp_path / "run")],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while link.get("commands_applied", 0) < 6000:  # 8 s into the 20 s run
+            assert console.poll() is None, console.stderr.read()
+            assert time.monotonic() < deadline, link
+            time.sleep(0.05)
+        console.send_signal(signal.SIGKILL)
+        killed = time.monotonic()
+        console.wait(5)
+        time.sleep(2.5)
+        assert loop["onboard"]["console_lost"], loop["onboard"]  # the loop noticed
+        assert loop["snapshot"]["stopped"] and link["mode"] == "commanded"  # and holds it
+        drop = brush_drop_m(rows, killed, 2.0)  # with the stop's deceleration of the arm
+        sag = brush_drop_m(rows, killed + 0.5, 2.0)  # once stopped: does it hold?
+        window = [q1 for t, q1, _ in rows if killed + 0.5 <= t <= killed + 2.0]
+        platform_travel = np.ptp([q1[:2] for q1 in window], axis=0).max() * 0.05  # r = 5 cm
+        print(
+            f"onboard, console killed: brush drop {1e3 * drop:.2f} mm over 2 s, "
+            f"{1e3 * sag:.2f} mm over 2 s once stopped (0.5 s on); wheels moved "
+            f"{1e3 * platform_travel:.1f} mm from 0.5 s on; {loop['onboard']['console_lost']}"
+        )
+        assert sag <= 0.01  # measured 2.5–7.6 mm: the paper's d(t) (4 N·m on arm_joint3) sways it
+        assert platform_travel <= 0.01  # braked and parked
+        assert agent.proc.poll() is None
+    finally:
+        console.kill()
+        session.close()
+        agent_session.close()

@@ -67,10 +67,11 @@ def test_onboard_the_paper_scenario_tracks_as_in_process(robot_process):
     assert np.all(ratio <= 1.5), ratio
 
 
-def test_onboard_stop_holds_start_resumes_and_a_lost_console_stops_the_robot(
-    robot_process,
-):
-    robot = robot_process()
+def test_onboard_stop_holds_start_resumes_and_a_lost_console_stops_the_robot(robot_process):
+    """Stop: the loop on the robot decelerates the reference to rest and holds it (the law
+    keeps commanding); Start resumes. A console gone quiet: the same stop, console commands
+    refused until a re-arm, and after --hold-timeout the guard takes the robot over."""
+    robot = robot_process("--hold-timeout", "1.0")
     runner = onboard_runner(robot)
     try:
         assert runner.snapshot().link["link_state"] == "onboard"
@@ -78,19 +79,23 @@ def test_onboard_stop_holds_start_resumes_and_a_lost_console_stops_the_robot(
         moving = runner.wait_for(lambda s: s.sim_t_s > 2.0, timeout=30)
         assert moving.link["robot"]["mode"] == "commanded" and np.abs(moving.e).max() < 0.05
         runner.stop()
-        stopped = runner.wait_for(lambda s: s.stopped and not s.running, timeout=5)
-        time.sleep(0.3)
-        assert runner.snapshot().link["robot"]["mode"] == "stopped"
+        stopped = runner.wait_for(lambda s: s.stopped, timeout=5)
+        time.sleep(1.0)
+        held = runner.snapshot()
+        assert held.link["robot"]["mode"] == "commanded"  # the law holds it, not the guard
+        assert np.abs(held.state.dq1).max() < 0.05 and np.abs(held.e).max() < 0.01  # d(t) jiggles
         runner.start()  # resumes the reference from where it stopped, blended in
-        resumed = runner.wait_for(lambda s: s.running and s.sim_t_s > stopped.sim_t_s + 1.5, 10)
+        resumed = runner.wait_for(
+            lambda s: not s.stopped and s.sim_t_s > stopped.sim_t_s + 2.5, timeout=10
+        )
         assert np.abs(resumed.e).max() < 0.05
-        # the console goes quiet (its heartbeat stops, as when its process is killed)
+        # the console goes quiet (its heartbeat stops, as when its process is frozen)
         runner._closed.set()
         runner._heartbeat.join(1.0)
-        lost = runner.wait_for(lambda s: not s.running, timeout=5)
+        lost = runner.wait_for(lambda s: s.stopped, timeout=5)
         assert "console lost" in lost.error, lost.error
-        time.sleep(0.3)
-        assert runner.snapshot().link["robot"]["mode"] == "lost"
+        time.sleep(2.0)  # past the hold time-out
+        assert runner.snapshot().link["robot"]["mode"] in ("lost", "released")
     finally:
         runner.close()
 

@@ -43,10 +43,10 @@ def status_text(snapshot, timing) -> str:
     """The status panel's markdown for a loop `Snapshot` and its `Timing`."""
     if snapshot.estopped:
         state = "🛑 **E-STOPPED** — zero torque, latched: press Reset"
+    elif snapshot.stopped:
+        state = "⏹ **STOPPED** — held where it stopped: Start resumes"
     elif snapshot.running:
         state = "▶ **RUNNING**"
-    elif snapshot.stopped:
-        state = "⏹ **STOPPED** — the arm holds against gravity: Start resumes"
     else:
         state = "⏸ **PAUSED**"
     lines = [

@@ -1,0 +1,50 @@
+"""The state a torque will meet: prediction across a known delay (not in the paper, whose loop has
+none). Pure math.
+
+When the torque computed now reaches the drives k periods later than in a loop without delay
+(the agent and a stock robot's effort controller talk through the robot's own Zenoh; the paper's
+gains at 1 kHz sit near the sampled-data stability edge, where one period of delay already makes
+the torques chatter into their limits), the law is evaluated at the state predicted for the moment
+the torque takes effect: the measured state carried k periods forward through the nominal model
+(eq. 5 without friction, disturbance or payload: `robot_description.DuctRobot`) under the torques
+already sent and still on their way, which will act meanwhile — a Smith predictor with the model
+the law already holds. The reference is sampled at the predicted time too (`t_s + k·dt`).
+
+`delay_from_effort` measures k: a ROS 2 joint state reports the effort its drives apply at the
+sample; it is the torque sent k + 1 periods before (k = 0: as in-process, a torque acts from the
+sample it answers). The effort values come back bit-exact through CDR.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+MAX_DELAY_PERIODS = 8
+
+
+def predict_state(nominal, base_pose, q1, dq1, torques_Nm, dt_s: float):
+    """(base pose (3,), q1 (5,), q̇1 (5,)) after len(torques_Nm) periods of dt_s [s] from the
+    given state, each period under its torque (k, 5) [N·m] held (semi-implicit Euler on the
+    nominal eq. 5; the platform by eq. 4 at the period's mean rates)."""
+    pose = np.array(base_pose, dtype=float)
+    q1 = np.array(q1, dtype=float)
+    dq1 = np.array(dq1, dtype=float)
+    for tau in np.asarray(torques_Nm, dtype=float).reshape(-1, 5):
+        q = np.array([pose[0], pose[1], pose[2], q1[2], q1[3], q1[4]])
+        dq1_next = dq1 + dt_s * nominal.forward_dynamics(q, dq1, tau)
+        mean = 0.5 * (dq1 + dq1_next)
+        pose = pose + dt_s * nominal.base_velocity(pose[2], mean)
+        q1 = q1 + dt_s * mean
+        dq1 = dq1_next
+    return pose, q1, dq1
+
+
+def delay_from_effort(effort_Nm, sent_Nm) -> int | None:
+    """k such that the reported effort (5,) is the torque sent k + 1 periods ago — `sent_Nm`
+    (n, 5), the newest last — or None if no torque or more than one matches (a robot that
+    scales or clamps; a torque held constant)."""
+    effort = np.asarray(effort_Nm, dtype=float)
+    sent = np.asarray(sent_Nm, dtype=float).reshape(-1, 5)
+    window = sent[::-1][: MAX_DELAY_PERIODS + 1]
+    matches = [k for k, tau in enumerate(window) if np.array_equal(tau, effort)]
+    return matches[0] if len(matches) == 1 else None
