@@ -53,7 +53,7 @@ import numpy as np
 
 from app.loop_core import CONTROLLERS, LoopCore, Snapshot
 from app.loop_history import HISTORY_RATE_HZ, history_arrays
-from app.runner import _RunnerApi
+from app.runner_api import RunnerApi
 from app.scenario import Scenario
 from bridge.clock import Timing
 from bridge.interface import RobotState
@@ -506,7 +506,7 @@ def path_to_dict(path) -> dict:
 
 
 # ----------------------------------------------------------------------------- console side
-class OnboardRunner(_RunnerApi):
+class OnboardRunner(RunnerApi):
     """The runner API (`app.runner`) for a loop that runs on the robot side: commands go over
     the wire, snapshots, history and timing come back in the status."""
 

@@ -1,0 +1,93 @@
+"""The commands every loop runner offers — `app.runner`'s thread and process runners and
+`app.onboard.OnboardRunner` (the loop on the robot side) — in one place: each implements `_send`
+and the reads (`snapshot`, `history`, `timing`). Gains and a controller change are checked for
+sampled-data stability (`GainsChecker`) in the caller's process before they are sent: a refused
+set never reaches the loop."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from app.assembly import GainsChecker
+from app.loop_core import CONTROLLERS
+from app.scenario import Scenario
+from controller.gains import Gains
+from controller.stability import StabilityReport, require_stable
+
+
+class RunnerApi:
+    """The commands every runner offers; subclasses implement `_send` and the reads."""
+
+    def __init__(self, scenario: Scenario):
+        self.scenario = scenario
+        self.rate_hz = scenario.rate_hz
+        self.checker = GainsChecker(scenario)
+
+    def start(self) -> None:
+        self._send("start")
+
+    def pause(self) -> None:
+        self._send("pause")
+
+    def stop(self) -> None:
+        """The controlled stop (category 1): wheels brake, the arm holds against gravity,
+        until Start (which resumes the reference from where it stopped)."""
+        self._send("stop")
+
+    def estop(self) -> None:
+        """Zero torque, latched until `reset()`."""
+        self._send("estop")
+
+    def reset(self) -> None:
+        """Initial state, paused, e-stop cleared, weights zeroed."""
+        self._send("reset")
+
+    def set_gains(self, gains: Gains) -> StabilityReport:
+        """Check, then swap in at the next tick; UnstableGains (old gains kept) if refused."""
+        report = require_stable(self.checker.check(gains, self.snapshot().controller))
+        self._send("gains", gains)
+        return report
+
+    def set_controller(self, name: str) -> None:
+        if name not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {list(CONTROLLERS)}, got {name!r}")
+        require_stable(self.checker.check(self.snapshot().gains, name))
+        self._send("controller", name)
+
+    def set_disturbance(self, on: bool) -> None:
+        self._send("disturbance", bool(on))
+
+    def set_payload(self, payload_kg: float) -> None:
+        if not (np.isfinite(payload_kg) and 0.0 <= payload_kg <= 20.0):
+            raise ValueError(f"payload_kg must be in [0, 20] kg, got {payload_kg}")
+        self._send("payload", float(payload_kg))
+
+    def reset_weights(self) -> None:
+        self._send("reset_weights")
+
+    def run_path(self, path, network=None) -> None:
+        """Switch to a planned path (`controller.planning.PlannedPath`, planned from the robot's
+        state now), blended in over PATH_BLEND_S; `network` the RBF centres along it."""
+        self._send("path", path, network)
+
+    def teleop(self) -> None:
+        """Switch to teleoperation (at rest until `jog`)."""
+        self._send("teleop")
+
+    def jog(self, forward_mps: float, turn_radps: float, brush_mps) -> None:
+        """The latest hold-to-move command; the loop stops 200 ms after the last one."""
+        values = [float(forward_mps), float(turn_radps), *(float(b) for b in brush_mps)]
+        if len(values) != 5 or not np.all(np.isfinite(values)):
+            raise ValueError(f"jog must be finite (forward, turn, brush (3,)), got {values}")
+        self._send("jog", values[0], values[1], np.array(values[2:]))
+
+    def jog_stop(self) -> None:
+        self._send("jog_stop")
+
+    def rearm(self) -> None:
+        """After a lost link: command the remote robot again from its next state."""
+        self._send("rearm")
+
+    def set_recording(self, path) -> None:
+        """Write the headless MCAP log to `path` from now on; None stops."""
+        self._send("record", str(path) if path else None)
