@@ -52,8 +52,8 @@ import time
 import numpy as np
 
 from app.loop_core import CONTROLLERS, LoopCore, Snapshot
-from app.loop_history import HISTORY_RATE_HZ, history_arrays
-from app.runner_api import RunnerApi
+from app.loop_history import HISTORY_RATE_HZ
+from app.runner_api import ReceivedStatus, RunnerApi
 from app.scenario import Scenario
 from bridge.clock import Timing
 from bridge.interface import RobotState
@@ -506,7 +506,7 @@ def path_to_dict(path) -> dict:
 
 
 # ----------------------------------------------------------------------------- console side
-class OnboardRunner(RunnerApi):
+class OnboardRunner(ReceivedStatus, RunnerApi):
     """The runner API (`app.runner`) for a loop that runs on the robot side: commands go over
     the wire, snapshots, history and timing come back in the status."""
 
@@ -617,21 +617,6 @@ class OnboardRunner(RunnerApi):
                 if time.monotonic() - started > timeout_s:
                     raise RuntimeError(f"no status from the robot side within {timeout_s:g} s")
                 self._updated.wait(timeout=0.2)
-
-    def wait_for(self, predicate, timeout: float = 5.0) -> Snapshot:
-        with self._updated:
-            if not self._updated.wait_for(lambda: predicate(self._snapshot), timeout=timeout):
-                raise TimeoutError("the loop did not reach the expected state")
-            return self._snapshot
-
-    def snapshot(self) -> Snapshot:
-        with self._lock:
-            return self._snapshot
-
-    def history(self) -> dict[str, np.ndarray]:
-        with self._lock:
-            rows = list(self._history)
-        return history_arrays(rows)
 
     def timing(self) -> Timing:
         with self._lock:

@@ -123,14 +123,7 @@ def _serve_sim(args, scenario, wire, config, stop) -> int:
             + (f"; plant on Python, {background.status()}" if background else ""),
             flush=True,
         )
-        try:
-            node.run(stop, duration_s=args.duration)
-        except KeyboardInterrupt:
-            pass
-        finally:
-            node.close()
-            if background is not None:
-                background.close()
+        _run(node, stop, args.duration, background)
     return 0
 
 
@@ -178,14 +171,21 @@ def _serve_agent(args, scenario, ros_wire, ductbot_wire, configs, stop, answer_w
             f"guard ← consoles on {ductbot_wire.commands()} (control: onboard or console)",
             flush=True,
         )
-        try:
-            node.run(stop, duration_s=args.duration)
-        except KeyboardInterrupt:
-            pass
-        finally:
-            node.close()
-            hardware.close()
+        _run(node, stop, args.duration, hardware)
     return 0
+
+
+def _run(node, stop, duration_s, *also_close) -> None:
+    """Serve until stopped (Ctrl-C, SIGTERM, --duration), then close the node and the rest."""
+    try:
+        node.run(stop, duration_s=duration_s)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.close()
+        for thing in also_close:
+            if thing is not None:
+                thing.close()
 
 
 def _swap_when_compiled(scenario, plant):

@@ -31,7 +31,7 @@ import numpy as np
 
 from app.loop_core import LoopCore, Snapshot
 from app.loop_history import HISTORY_RATE_HZ, history_arrays
-from app.runner_api import RunnerApi
+from app.runner_api import ReceivedStatus, RunnerApi
 from app.scenario import Scenario
 from bridge.clock import FixedRateClock, Timing
 from bridge.zenoh_client import LinkSpec
@@ -178,7 +178,7 @@ def _process_main(
         core.close()
 
 
-class ProcessRunner(RunnerApi):
+class ProcessRunner(ReceivedStatus, RunnerApi):
     """`LoopCore` in a child process; commands and status over pipes.
 
     wait=False returns as soon as the process is spawned (the console builds its scene and
@@ -255,22 +255,6 @@ class ProcessRunner(RunnerApi):
                 self._clock.started = started
                 self._history.extend(rows)
                 self._updated.notify_all()
-
-    def wait_for(self, predicate, timeout: float = 5.0) -> Snapshot:
-        """Block until a snapshot satisfies `predicate` (for tests and the console)."""
-        with self._updated:
-            if not self._updated.wait_for(lambda: predicate(self._snapshot), timeout=timeout):
-                raise TimeoutError("the loop did not reach the expected state")
-            return self._snapshot
-
-    def snapshot(self) -> Snapshot:
-        with self._lock:
-            return self._snapshot
-
-    def history(self) -> dict[str, np.ndarray]:
-        with self._lock:
-            rows = list(self._history)
-        return history_arrays(rows)
 
     def timing(self) -> Timing:
         with self._lock:

@@ -10,6 +10,7 @@ import numpy as np
 
 from app.assembly import GainsChecker
 from app.loop_core import CONTROLLERS
+from app.loop_history import history_arrays
 from app.scenario import Scenario
 from controller.gains import Gains
 from controller.stability import StabilityReport, require_stable
@@ -91,3 +92,25 @@ class RunnerApi:
     def set_recording(self, path) -> None:
         """Write the headless MCAP log to `path` from now on; None stops."""
         self._send("record", str(path) if path else None)
+
+
+class ReceivedStatus:
+    """The reads of a runner whose loop reports from elsewhere (another process, the robot
+    side): the latest `_snapshot` and the `_history` rows, under `_lock`, with `_updated` (a
+    Condition on it) notified on each report."""
+
+    def wait_for(self, predicate, timeout: float = 5.0):
+        """Block until a snapshot satisfies `predicate` (for tests and the console)."""
+        with self._updated:
+            if not self._updated.wait_for(lambda: predicate(self._snapshot), timeout=timeout):
+                raise TimeoutError("the loop did not reach the expected state")
+            return self._snapshot
+
+    def snapshot(self):
+        with self._lock:
+            return self._snapshot
+
+    def history(self) -> dict[str, np.ndarray]:
+        with self._lock:
+            rows = list(self._history)
+        return history_arrays(rows)
