@@ -18,7 +18,7 @@ than 1 s is stale and dropped (nothing the operator decided on a view that old i
 one's commands are refused while it is heard from (no one else's message can take over, or
 advance its sequence), and taken from the moment it has been quiet for 100 ms (a console
 restarted after a loss). Every refusal is counted in the status and says why (`last_refused`).
-Ops: start, pause, stop, reset, rearm, reset_weights, heartbeat, teleop, jog_stop (no args);
+Ops: start, pause, stop, estop, reset, rearm, reset_weights, heartbeat, teleop, jog_stop (no args);
 controller ("arc" | "baseline"); gains (the `Gains` fields: validated and checked for stability at
 the loop's rate on the robot side too); jog (5 numbers: forward m/s, turn rad/s, brush (3,) m/s);
 path (a planned path sampled at 100 Hz: `t_s`, `q1d`, `dq1d`, `ddq1d`, `start_pose`, as
@@ -69,7 +69,9 @@ STALE_STATUS_S = 1.0  # a command answering an older status is stale
 STATUS_TIMEOUT_S = 0.3  # the console: no status for this long, the robot side is lost
 PATH_SAMPLE_S = 0.01  # a path goes over sampled at 100 Hz
 MAX_COMMAND_BYTES = 4_000_000
-NO_ARGS = ("start", "pause", "stop", "reset", "rearm", "reset_weights", "heartbeat", "teleop")
+NO_ARGS = (
+    "start", "pause", "stop", "estop", "reset", "rearm", "reset_weights", "heartbeat", "teleop",
+)  # fmt: skip
 OPS = (*NO_ARGS, "jog_stop", "controller", "gains", "jog", "path")
 GAIN_FIELDS = ("alpha", "Lambda", "P", "K_d", "delta", "mu", "K1")
 
@@ -98,6 +100,7 @@ class OnboardPlant:
         self.applied_torque_Nm = np.zeros(5)
         self.delay_periods = 0  # how many periods later than in-process a torque takes effect
         self._delays = collections.deque(maxlen=200)
+        self._delay_counts = collections.Counter()
 
     def _relative(self, state: RobotState) -> RobotState:
         return dataclasses.replace(state, t_s=state.t_s - self._t0_s)
@@ -125,9 +128,12 @@ class OnboardPlant:
         if effort is None:
             return
         k = delay_from_effort(effort, list(self._node.sent_torques))
-        if k is not None:
+        if k is not None:  # the most frequent of the last 200 measurements
+            if len(self._delays) == self._delays.maxlen:
+                self._delay_counts[self._delays[0]] -= 1
             self._delays.append(k)
-            self.delay_periods = int(np.median(self._delays))
+            self._delay_counts[k] += 1
+            self.delay_periods = max(self._delay_counts, key=self._delay_counts.__getitem__)
 
     def true_state(self) -> RobotState:
         return self._relative(self.state)

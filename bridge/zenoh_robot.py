@@ -308,21 +308,29 @@ class RobotNode:
 
     # ---------------------------------------------------------------------------- loop
     def _publish_state(self):
-        """Read the robot's state and publish it: (stamp, state)."""
+        """Read the robot's state and publish it: (stamp, state). While the loop runs here
+        (onboard) the consoles read its status instead: the state goes out at 50 Hz only (its
+        stamp is recorded every period, for the control messages' freshness)."""
         state = self.robot.read_state()
         stamp = self._epoch_ns + round(state.t_s * 1e9)
         if stamp <= self._last_stamp_ns:  # a robot standing still (brakes): time goes on
             stamp = self._last_stamp_ns + 1
-        applied = self.robot.applied_torque_Nm
-        self._seq += 1
-        attachment = None
-        if self.wire.profile == "rmw_zenoh":
-            attachment = rmw_attachment(self._seq, time.time_ns(), self._gid)
-        payload = encode_joint_state(stamp, self.names, state.q1, state.dq1, applied)
         with self._lock:
             self._last_stamp_ns = stamp
             while len(self._published) > 200:
                 self._published.popitem(last=False)
+        onboard = self.onboard is not None and self.onboard.active
+        if onboard and self.counters.states_published % 20:
+            with self._lock:
+                self._published[stamp] = time.monotonic_ns()
+            self.counters.states_published += 1
+            return stamp, state
+        self._seq += 1
+        attachment = None
+        if self.wire.profile == "rmw_zenoh":
+            attachment = rmw_attachment(self._seq, time.time_ns(), self._gid)
+        applied = self.robot.applied_torque_Nm
+        payload = encode_joint_state(stamp, self.names, state.q1, state.dq1, applied)
         if self.publish_odometry:  # first, so a controller has it with the joint state
             r, R = self.nominal.wheel_radius_m, self.nominal.wheel_separation_m
             v = r / 2 * (state.dq1[0] + state.dq1[1])
