@@ -118,6 +118,7 @@ def _run_onboard(scenario: Scenario, args, out: Path) -> int:
         print(f"ductbot headless: {error}", file=sys.stderr)
         return 2
     try:
+        runner.rearm()  # running is the operator's go-ahead (after an earlier console's loss)
         runner.reset()
         runner.set_controller(scenario.controller)
         runner.set_gains(scenario.gains)

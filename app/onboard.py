@@ -184,6 +184,7 @@ class OnboardLoop:
         self.counters = collections.Counter()
         self.last_refused = ""
         self._sender = None  # the console that drives, and its last sequence number
+        self._sender_gone = False  # its liveliness token went away: another may take over
         self._last_seq = 0
         self._last_command_s = 0.0
         self._status_seq = 0
@@ -215,11 +216,12 @@ class OnboardLoop:
     def _apply(self, command: dict) -> None:
         quiet_s = time.monotonic() - self._last_command_s
         if command["sender"] != self._sender:
-            if self._sender is not None and quiet_s <= CONSOLE_TIMEOUT_S:
+            gone = self._sender_gone or quiet_s > CONSOLE_TIMEOUT_S
+            if self._sender is not None and not gone:
                 raise CommandError(
                     f"sender {command['sender']!r}: another console drives ({self._sender!r})"
                 )
-            self._sender, self._last_seq = command["sender"], 0
+            self._sender, self._last_seq, self._sender_gone = command["sender"], 0, False
         if command["seq"] <= self._last_seq:
             raise CommandError(f"seq {command['seq']} not after {self._last_seq}: dropped")
         sent_at = self._status_times.get(command["status_seq"])
@@ -332,8 +334,12 @@ class OnboardLoop:
         self.core.command("stop")
         self.core.error = f"console lost: {why} — the robot holds where it stopped; Re-arm"
 
-    def console_gone(self, why: str) -> None:
-        """Its liveliness token went away (`RobotNode`)."""
+    def console_gone(self, why: str, token: str) -> None:
+        """A liveliness token went away (`RobotNode`): the driving console's
+        ("controller-<sender>") is lost; an earlier console's, or a console page's, is not."""
+        if token != f"controller-{self._sender}":
+            return
+        self._sender_gone = True
         if self.core is not None and not self.console_lost:
             self._lose(why, self.node.now_s())
 
@@ -544,7 +550,9 @@ class OnboardRunner(ReceivedStatus, RunnerApi):
         self._closed = threading.Event()
         self._status_at, self._lost = time.monotonic(), False
         self._sub = self.session.declare_subscriber(status_key, self._on_status)
-        self._token = self.session.liveliness().declare_token(self.wire.liveliness("controller"))
+        self._token = self.session.liveliness().declare_token(
+            self.wire.liveliness(f"controller-{self._sender}")
+        )
         self._heartbeat = threading.Thread(target=self._beat, name="ductbot-heartbeat", daemon=True)
         self._send("heartbeat")  # takes onboard control: the loop is created on the robot side
         self._heartbeat.start()

@@ -403,12 +403,13 @@ class RobotNode:
         with self._lock:
             gone, self._gone = self._gone, []
         now_s = self.now_s()
-        for role in gone:
+        for token in gone:  # "controller", "console", or "controller-<sender>" (onboard)
+            role = token.split("-", 1)[0]
             if role not in ("controller", "console"):
                 continue
             why = f"the {role}'s liveliness token went away"
             if self.onboard is not None and self.onboard.active:
-                self.onboard.console_gone(why)  # the loop here stops the robot itself
+                self.onboard.console_gone(why, token)  # the loop here stops the robot itself
             else:
                 self.guard.controller_gone(why, now_s)
         if command is not None and not self.guard.accepts_commands:

@@ -153,3 +153,34 @@ def test_malformed_stale_and_foreign_loop_commands_are_refused_and_counted(
 def test_loop_commands_name_what_is_wrong(payload, field):
     with pytest.raises(CommandError, match=field):
         decode_command(payload)
+
+
+@pytest.mark.slow
+def test_onboard_the_console_links_delay_costs_nothing(robot_process):
+    """The console's link through a delay proxy (`app.bench.netem`): with the loop on the
+    robot side, 50 ± 20 ms one way costs no tracking — the worst joint's RMS error within 1.1×
+    the run on loopback (the issue's goal). Each run on a fresh robot (the same start)."""
+    from app.bench.netem import DelayProxy
+
+    rms = {}
+    for delay_s, jitter_s in ((0.0, 0.0), (0.050, 0.020)):
+        robot = robot_process(duration_s=60)
+        proxy = DelayProxy(f"127.0.0.1:{robot.port}", delay_s=delay_s, jitter_s=jitter_s)
+        runner = make_runner(
+            load_scenario("paper"), "process", link=LinkSpec(connect=(proxy.endpoint,)),
+            history_s=20.0,
+        )  # fmt: skip
+        try:
+            runner.start()
+            runner.wait_for(lambda s: s.sim_t_s >= 12.0, timeout=60)
+            history = runner.history()
+            assert not runner.onboard.get("console_lost"), runner.onboard
+        finally:
+            runner.close()
+            proxy.close()
+            robot.stop()
+        after = history["t"] >= 5.0
+        rms[delay_s] = np.sqrt(np.mean(history["e"][after] ** 2, axis=0))
+    ratio = rms[0.050] / rms[0.0]
+    print("onboard, 50 ± 20 ms one way / loopback RMS per joint:", np.round(ratio, 3).tolist())
+    assert np.all(ratio <= 1.1), ratio

@@ -481,7 +481,10 @@ def test_robot_controller_and_console_declare_liveliness_tokens(robot_process):
                 "ductbot/link", lambda s: link.update(json.loads(s.payload.to_string()))
             )
             deadline = time.monotonic() + 15
-            while link.get("peers_alive") != ["console", "controller"]:
+            while [p.split("-")[0] for p in link.get("peers_alive", [])] != [
+                "console",
+                "controller",
+            ]:
                 assert time.monotonic() < deadline, link.get("peers_alive")
                 time.sleep(0.1)
             replies = session.liveliness().get("ductbot/alive/*")
