@@ -15,7 +15,7 @@ import numpy as np
 
 from app.assembly import compile_ahead
 from app.compare import run_compare, variant_of, with_disturbance_toggled
-from app.outputs import write_outputs
+from app.outputs import rms_per_joint, write_outputs
 from app.scenario import Scenario
 from app.simulate import compile_headless_ahead, preflight, simulate
 from bridge.interface import LinkLostError
@@ -104,6 +104,7 @@ def _run_onboard(scenario: Scenario, args, out: Path) -> int:
     scenario's (`ductbot robot --scenario …`)."""
     import json
 
+    from app.loop_history import HISTORY_RATE_HZ
     from app.onboard import OnboardRunner
     from bridge.wire import WireError
     from bridge.zenoh_client import LinkSpec
@@ -138,16 +139,15 @@ def _run_onboard(scenario: Scenario, args, out: Path) -> int:
     if not len(history["t"]):
         print(f"ductbot headless: the robot side ran nothing: {snapshot.error}", file=sys.stderr)
         return 1
-    after = history["t"] >= scenario.transient_s
-    rms = np.sqrt(np.mean(history["e"][after] ** 2, axis=0)) if after.any() else np.full(5, np.nan)
+    rms = rms_per_joint(history["e"][history["t"] >= scenario.transient_s])
     result = {
         "scenario": scenario.name,
         "control": "onboard",
-        "duration_s": float(history["t"][-1]) if len(history["t"]) else 0.0,
-        "rms_error_after_transient": rms.tolist(),
+        "duration_s": float(history["t"][-1]),
+        "rms_error_after_transient": rms,
         "max_abs_error": np.abs(history["e"]).max(axis=0).tolist(),
-        "tau_rms_Nm": np.sqrt(np.mean(history["tau"] ** 2, axis=0)).tolist(),
-        "history_rate_hz": 100.0,
+        "tau_rms_Nm": rms_per_joint(history["tau"]),
+        "history_rate_hz": HISTORY_RATE_HZ,
         "error": snapshot.error,
         "link": {"robot": link["robot"], "onboard": onboard},
     }

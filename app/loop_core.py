@@ -217,11 +217,7 @@ class LoopCore:
             return
         now = self.sim_t_s
         self._stopped_reference = self.loop.reference
-        if self.running:
-            start = self.loop.reference.sample(now)
-        else:
-            state = self.plant.read_state()
-            start = ReferenceSample(state.q1.copy(), state.dq1.copy(), np.zeros(5))
+        start = self.reference.start_from(self)  # the reference in force, or the robot's state
         rest = HoldReference(start.q1d + 0.5 * STOP_BLEND_S * np.asarray(start.dq1d))
         self.loop.reference = BlendedReference(rest, now, start, blend_s=STOP_BLEND_S)
         self.running = True

@@ -63,6 +63,11 @@ class LoopHistory:
     def clear(self) -> None:
         self._rows.clear()
 
+    def rows_after(self, count: int) -> list:
+        """The rows appended since `count` rows had been (as many as are still kept)."""
+        new = min(self.count - count, len(self._rows))
+        return list(self._rows)[len(self._rows) - new :] if new > 0 else []
+
     def latest_brush_error_m(self) -> float:
         return self._rows[-1][6] if self._rows else 0.0
 

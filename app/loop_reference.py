@@ -65,8 +65,7 @@ class ReferenceSwitch:
         old = self.start_from(core)
         self._stack_network(core, network, old)
         core.loop.reference = BlendedReference(path, now, old, blend_s=PATH_BLEND_S)
-        start = getattr(path, "start_pose", None)  # a SampledReference; a PlannedPath's sketch
-        core.q_desired[:3] = start if start is not None else path.sketch.start_pose
+        core.q_desired[:3] = path.start_pose  # a PlannedPath, or one sampled over the wire
         self.path = path
         core.reference_changed("path")
 

@@ -180,7 +180,6 @@ class OnboardLoop:
         command_key, status_key = loop_keys(wire)
         self._sub = session.declare_subscriber(command_key, zenoh.handlers.FifoChannel(1024))
         self._pub = session.declare_publisher(status_key)
-        self.active = False  # a console has taken onboard control
         self.counters = collections.Counter()
         self.last_refused = ""
         self._sender = None  # the console that drives, and its last sequence number
@@ -197,6 +196,11 @@ class OnboardLoop:
         self._started_s = time.monotonic()
         self.console_lost = ""
         self._lost_at_s = 0.0
+
+    @property
+    def active(self) -> bool:
+        """A console has taken onboard control (its first command created the loop)."""
+        return self.core is not None
 
     # ------------------------------------------------------------------ commands
     def poll(self, state: RobotState) -> None:
@@ -239,7 +243,6 @@ class OnboardLoop:
             raise CommandError(f"{command['op']}: the console was lost — re-arm first")
         if self.core is None:
             self.core = LoopCore(self.scenario, robot=self.plant, engine=self._engine)
-            self.active = True
         op, args = command["op"], command["args"]
         if op == "heartbeat":
             return
@@ -355,8 +358,7 @@ class OnboardLoop:
         self._status_times[self._status_seq] = time.monotonic()
         while len(self._status_times) > 2 * STALE_STATUS_S / STATUS_PERIOD_S:
             self._status_times.popitem(last=False)
-        new_rows = min(core.history.count - self._rows_sent, len(core.history))
-        rows = list(core.history)[len(core.history) - new_rows :] if new_rows > 0 else []
+        rows = core.history.rows_after(self._rows_sent)
         self._rows_sent = core.history.count
         errors = np.abs(np.array(self._period_errors)) * 1e3 if self._period_errors else [0.0]
         wall = time.monotonic() - self._started_s
@@ -498,22 +500,19 @@ def snapshot_from_dict(data: dict) -> Snapshot:
 
 
 def path_to_dict(path) -> dict:
-    """A planned path (a `Reference` with `duration_s` and `sketch.start_pose`) sampled every
+    """A planned path (a `Reference` with `duration_s` and `start_pose`) sampled every
     PATH_SAMPLE_S, for the `path` op."""
     from controller.reference import sample_many
 
     n = max(2, math.ceil(path.duration_s / PATH_SAMPLE_S) + 1)
     t = np.linspace(0.0, path.duration_s, n)
     q1d, dq1d, ddq1d = sample_many(path, t)
-    start = getattr(path, "start_pose", None)
-    if start is None:
-        start = path.sketch.start_pose
     return {
         "t_s": t.tolist(),
         "q1d": q1d.tolist(),
         "dq1d": dq1d.tolist(),
         "ddq1d": ddq1d.tolist(),
-        "start_pose": np.asarray(start, dtype=float).tolist(),
+        "start_pose": np.asarray(path.start_pose, dtype=float).tolist(),
     }
 
 

@@ -12,7 +12,8 @@ from app.simulate import SIGNALS5, Run
 from robot_description import Q1_JOINT_NAMES
 
 
-def _rms(x: np.ndarray) -> list[float]:
+def rms_per_joint(x: np.ndarray) -> list[float]:
+    """The RMS of each column of x (n, 5) (nan where n = 0)."""
     return np.sqrt(np.mean(x**2, axis=0)).tolist() if len(x) else [float("nan")] * x.shape[1]
 
 
@@ -32,9 +33,9 @@ def metrics(run: Run) -> dict:
         "duration_s": duration,
         "transient_s": s.transient_s,
         "joints": list(Q1_JOINT_NAMES),
-        "rms_error": _rms(e),
+        "rms_error": rms_per_joint(e),
         "max_error": np.max(np.abs(e), axis=0).tolist(),
-        "rms_error_after_transient": _rms(after),
+        "rms_error_after_transient": rms_per_joint(after),
         "max_error_after_transient": (
             np.max(np.abs(after), axis=0).tolist() if len(after) else [float("nan")] * 5
         ),

@@ -65,9 +65,11 @@ def main(args) -> int:
         return _refuse(str(error))
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    node_options = {"answer_wait": answer_wait, "hold_timeout_s": hold_timeout}  # checked above
     if hardware is not None:
-        return _serve_agent(args, scenario, ros_wire, ductbot_wire, configs, stop, answer_wait)
-    return _serve_sim(args, scenario, ros_wire if stock else ductbot_wire, configs[0], stop)
+        return _serve_agent(args, scenario, ros_wire, ductbot_wire, configs, stop, node_options)
+    wire = ros_wire if stock else ductbot_wire
+    return _serve_sim(args, scenario, wire, configs[0], stop, node_options)
 
 
 def _refuse(message: str) -> int:
@@ -75,7 +77,7 @@ def _refuse(message: str) -> int:
     return 2
 
 
-def _serve_sim(args, scenario, wire, config, stop) -> int:
+def _serve_sim(args, scenario, wire, config, stop, node_options: dict) -> int:
     from app.assembly import build_plant, warm_up_compiled
     from app.compiled_code import LOOP, is_cached
     from bridge.stock_robot import StockEffortRobot
@@ -109,8 +111,7 @@ def _serve_sim(args, scenario, wire, config, stop) -> int:
                 joint_names=Q1_JOINT_NAMES,
                 rate_hz=scenario.rate_hz,
                 lockstep=args.lockstep,
-                answer_wait=getattr(args, "answer_wait", 0.6),
-                hold_timeout_s=getattr(args, "hold_timeout", 10.0),
+                **node_options,
             )
             from app.onboard import OnboardLoop
 
@@ -127,7 +128,7 @@ def _serve_sim(args, scenario, wire, config, stop) -> int:
     return 0
 
 
-def _serve_agent(args, scenario, ros_wire, ductbot_wire, configs, stop, answer_wait) -> int:
+def _serve_agent(args, scenario, ros_wire, ductbot_wire, configs, stop, node_options: dict) -> int:
     from bridge.interface import LinkLostError
     from bridge.zenoh_client import ZenohRobot
     from bridge.zenoh_robot import RobotNode
@@ -158,8 +159,7 @@ def _serve_agent(args, scenario, ros_wire, ductbot_wire, configs, stop, answer_w
             nominal=nominal,
             joint_names=Q1_JOINT_NAMES,
             rate_hz=scenario.rate_hz,
-            answer_wait=answer_wait,
-            hold_timeout_s=getattr(args, "hold_timeout", 10.0),
+            **node_options,
             hold_until_commanded=False,
             paced=True,
         )

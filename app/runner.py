@@ -158,8 +158,7 @@ def _process_main(
             core.tick()
             now = time.perf_counter()
             if now >= next_status:
-                new_rows = min(core.history.count - sent_history, len(core.history))
-                rows = list(core.history)[len(core.history) - new_rows :] if new_rows > 0 else []
+                rows = core.history.rows_after(sent_history)
                 sent_history = core.history.count
                 # raw period records: the statistics (percentiles over 20 000 periods, ≈ 1 ms
                 # of work) are computed in the console's process, not in the loop's

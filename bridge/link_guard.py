@@ -50,16 +50,12 @@ class LinkGuard:
         self._hold = None  # HoldState while the controlled stop holds
         self._last_command_s = 0.0
         self._lost_s = 0.0
-        self.transitions: list[tuple[float, str, str]] = []  # (t_s, mode, reason)
 
     @property
     def accepts_commands(self) -> bool:
         return self.mode in ACCEPTS_COMMANDS
 
-    def _enter(self, mode: str, reason: str, now_s: float) -> None:
-        if mode != self.mode:
-            self.transitions.append((now_s, mode, reason))
-            del self.transitions[:-50]
+    def _enter(self, mode: str, reason: str) -> None:
         self.mode, self.reason = mode, reason
 
     def _holding(self, state, now_s: float) -> np.ndarray:
@@ -71,11 +67,11 @@ class LinkGuard:
     # ------------------------------------------------------------------ events
     def estop(self, now_s: float) -> None:
         self._hold = None
-        self._enter("estopped", "E-STOP", now_s)
+        self._enter("estopped", "E-STOP")
 
     def operator_stop(self, now_s: float) -> None:
         if self.mode not in ("estopped", "released"):
-            self._enter("stopped", "Stop", now_s)
+            self._enter("stopped", "Stop")
 
     def controller_gone(self, why: str, now_s: float) -> None:
         if self.mode in ("commanded", "holding"):
@@ -92,11 +88,11 @@ class LinkGuard:
         """The operator's go-ahead: hold where the robot is until the next valid command."""
         if not self.accepts_commands:
             self._hold = None
-            self._enter("waiting", "re-armed", now_s)
+            self._enter("waiting", "re-armed")
 
     def _lose(self, why: str, now_s: float) -> None:
         self._lost_s = now_s
-        self._enter("lost", why, now_s)
+        self._enter("lost", why)
 
     # ------------------------------------------------------------------ period
     def torque(self, now_s: float, state, command_Nm: np.ndarray | None) -> np.ndarray:
@@ -108,10 +104,10 @@ class LinkGuard:
         if command_Nm is not None and mode in ACCEPTS_COMMANDS:
             self._hold = None
             self._last_command_s = now_s
-            self._enter("commanded", "", now_s)
+            self._enter("commanded", "")
             return command_Nm
         if mode == "commanded":
-            self._enter("holding", "no valid command", now_s)
+            self._enter("holding", "no valid command")
         elif mode == "holding" and now_s - self._last_command_s > self.link_timeout_s:
             gap_ms = (now_s - self._last_command_s) * 1e3
             self._lose(f"no valid command for {gap_ms:.0f} ms", now_s)
@@ -121,6 +117,6 @@ class LinkGuard:
             and self.stop.settled(state.dq1)
         ):
             self._hold = None
-            self._enter("released", f"lost for {self.hold_timeout_s:g} s: zero torque", now_s)
+            self._enter("released", f"lost for {self.hold_timeout_s:g} s: zero torque")
             return np.zeros(5)
         return self._holding(state, now_s)

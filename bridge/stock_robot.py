@@ -65,7 +65,7 @@ class StockEffortRobot:
         self._sub = session.declare_subscriber(
             wire.commands(subscribe=True), zenoh.handlers.FifoChannel(4096)
         )
-        # what a test reads to see the hazard: the torque held and the counters (10 Hz)
+        # for whoever watches the hazard: the torque held and the counters (10 Hz)
         self._pub_status = session.declare_publisher(wire.topic("stock_robot/status"))
 
     def _poll(self) -> None:

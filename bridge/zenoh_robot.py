@@ -214,13 +214,18 @@ class RobotNode:
         """This node's clock [s since it started] (the guard's)."""
         return (time.monotonic_ns() - self._started_ns) * 1e-9
 
-    def link_figures(self) -> dict:
-        """The node's figures in the shape a console's `ZenohRobot.link_figures` has (for the
-        onboard loop's snapshot)."""
+    def figures(self) -> dict:
+        """What `<ns>/ductbot/link` carries: the counters, the peers heard, the guard's mode."""
         with self._lock:
             figures = self.counters.to_dict()
             figures["peers_alive"] = sorted(self.peers_alive)
         figures["mode"], figures["mode_reason"] = self.guard.mode, self.guard.reason
+        return figures
+
+    def link_figures(self) -> dict:
+        """The node's figures in the shape a console's `ZenohRobot.link_figures` has (for the
+        onboard loop's snapshot)."""
+        figures = self.figures()
         return {
             "link_state": "onboard",
             "last_state_age_s": 0.0,
@@ -320,11 +325,14 @@ class RobotNode:
             while len(self._published) > 200:
                 self._published.popitem(last=False)
         onboard = self.onboard is not None and self.onboard.active
-        if onboard and self.counters.states_published % 20:
-            with self._lock:
-                self._published[stamp] = time.monotonic_ns()
-            self.counters.states_published += 1
-            return stamp, state
+        if not (onboard and self.counters.states_published % 20):
+            self._put_state(stamp, state)
+        with self._lock:  # the round trip starts when the state has gone out
+            self._published[stamp] = time.monotonic_ns()
+        self.counters.states_published += 1
+        return stamp, state
+
+    def _put_state(self, stamp: int, state) -> None:
         self._seq += 1
         attachment = None
         if self.wire.profile == "rmw_zenoh":
@@ -339,10 +347,6 @@ class RobotNode:
                 encode_odometry(stamp, state.base_pose, (v, omega)), attachment=attachment
             )
         self._pub_state.put(payload, attachment=attachment)
-        with self._lock:  # the round trip starts when the state has gone out
-            self._published[stamp] = time.monotonic_ns()
-        self.counters.states_published += 1
-        return stamp, state
 
     def run(self, stop: threading.Event, duration_s: float | None = None) -> None:
         reduce_timer_slack()  # this thread polls the command channel
@@ -387,11 +391,7 @@ class RobotNode:
                 self.robot.step(self.dt_s)
             now = time.monotonic()
             if now >= next_link:
-                with self._lock:
-                    figures = self.counters.to_dict()
-                    figures["peers_alive"] = sorted(self.peers_alive)
-                figures["mode"], figures["mode_reason"] = self.guard.mode, self.guard.reason
-                self._pub_link.put(json.dumps(figures))
+                self._pub_link.put(json.dumps(self.figures()))
                 next_link = now + 0.1
             if not (self.lockstep or self.paced):
                 clock.wait(idle=self._idle)  # keep taking commands: each timed on arrival

@@ -445,6 +445,11 @@ class PlannedPath:
     peak_velocity_ratio: np.ndarray  # (5,) max |q̇1d| / velocity limit
     peak_accel_ratio: np.ndarray  # (5,) max |q̈1d| / acceleration limit
 
+    @property
+    def start_pose(self) -> np.ndarray:
+        """(x, y, θ) (3,) of the platform where the path starts (as a `SampledReference`'s)."""
+        return self.sketch.start_pose
+
     def sample(self, t_s: float) -> ReferenceSample:
         t = min(max(float(t_s), 0.0), self.duration_s)
         if t <= 0.0 or t >= self.duration_s:

@@ -237,7 +237,7 @@ class SampledReference:
     What the robot side follows when the reference comes over the wire (`app.onboard`): a
     sketched path's plan sampled by the console at 100 Hz (the plan's own pieces are quintics of
     ≥ 0.1 s, so 10 ms samples reproduce it to rounding). `start_pose` (3,): the platform pose the
-    plan starts from (x, y, θ), as `PlannedPath.sketch.start_pose`."""
+    plan starts from (x, y, θ), as `PlannedPath.start_pose`."""
 
     t_s: np.ndarray
     q1d: np.ndarray
