@@ -56,3 +56,20 @@ def _compile_children(cache_dir) -> list[int]:
 def compile_children():
     """A function: the compile children (`app.compiled_code`) using a given cache directory."""
     return _compile_children
+
+
+@pytest.fixture
+def robot_process():
+    """Start `ductbot robot --sim` processes (`RobotProcess`); stopped after the test."""
+    from tests.ductbot_cli import RobotProcess
+
+    started = []
+
+    def start(*args, **kw):
+        process = RobotProcess(*args, **kw)
+        started.append(process)
+        return process
+
+    yield start
+    for process in started:
+        process.stop()

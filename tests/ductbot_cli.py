@@ -1,8 +1,12 @@
-"""The installed `ductbot` console script, for the tests that run it as a user would."""
+"""The installed `ductbot` console script, for the tests that run it as a user would, and
+`ductbot robot --sim` in a process of its own (`RobotProcess`; the `robot_process` fixture in
+conftest.py)."""
 
 from __future__ import annotations
 
 import shutil
+import signal
+import subprocess
 import sys
 from pathlib import Path
 
@@ -18,3 +22,42 @@ def ductbot_command() -> list[str]:
     if found is None:
         pytest.fail("the ductbot console script is not installed: pip install -e .")
     return [found]
+
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+class RobotProcess:
+    """`ductbot robot --sim` listening on a free loopback port."""
+
+    def __init__(self, *args: str, duration_s: float = 60.0, port: int | None = None, env=None):
+        from app.bench.link import free_port
+
+        self.port = port or free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.proc = subprocess.Popen(
+            [
+                *ductbot_command(),
+                "robot",
+                "--sim",
+                "--listen",
+                self.endpoint,
+                "--duration",
+                str(duration_s),
+                *args,
+            ],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        line = self.proc.stdout.readline()  # printed once it serves
+        assert "serving" in line, line + self.proc.stderr.read()
+        self.banner = line
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGCONT)
+            self.proc.kill()
+        self.proc.wait(timeout=10)

@@ -18,7 +18,7 @@ from app.bench.link import free_port
 from bridge.wire import JOINT_STATE, typestore
 from bridge.zenoh_session import make_config, open_session
 from robot_description import DuctRobot
-from tests.test_zenoh import REPO, ductbot
+from tests.ductbot_cli import REPO, ductbot_command
 
 pytestmark = pytest.mark.zenoh
 
@@ -28,7 +28,7 @@ class Process:
 
     def __init__(self, *args: str, ready: str):
         self.proc = subprocess.Popen(
-            [*ductbot(), *args],
+            [*ductbot_command(), *args],
             cwd=REPO,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -234,7 +234,7 @@ def test_onboard_behind_the_agent_a_killed_console_leaves_the_robot_held(process
         "ductbot/loop/status", lambda s: loop.update(json.loads(s.payload.to_string()))
     )
     console = subprocess.Popen(
-        [*ductbot(), "headless", "--robot", "zenoh", "--connect", consoles,
+        [*ductbot_command(), "headless", "--robot", "zenoh", "--connect", consoles,
          "--scenario", str(scenario), "--out", str(tmp_path / "run")],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +16,7 @@ from app.scenario import ScenarioError, load_scenario, parse_scenario
 from app.simulate import simulate
 from bridge.disturbance import StepDisturbance
 from controller.gains import PAPER_SIM
+from tests.ductbot_cli import ductbot_command
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -30,11 +30,6 @@ kind = "arc"
 q_rad = 1e-4
 dq_radps = 1e-3
 """
-
-
-def ductbot() -> list[str]:
-    script = Path(sys.executable).with_name("ductbot")
-    return [str(script)] if script.exists() else [sys.executable, "-m", "app.cli"]
 
 
 def test_paper_scenario_is_the_papers_section_5_1():
@@ -142,7 +137,7 @@ def test_cli_bad_scenario_exits_2_and_writes_nothing(tmp_path):
     bad.write_text("[controller.gains]\nLambda = [1, 2, 0, 4, 5]\n")
     out = tmp_path / "out"
     result = subprocess.run(
-        [*ductbot(), "headless", "--scenario", str(bad), "--out", str(out)],
+        [*ductbot_command(), "headless", "--scenario", str(bad), "--out", str(out)],
         capture_output=True,
         text=True,
         cwd=REPO,

@@ -15,22 +15,9 @@ from app.outputs import metrics
 from app.runner import LinkSpec, make_runner
 from app.scenario import load_scenario
 from app.simulate import simulate
-from tests.test_zenoh import RobotProcess, session_to
+from tests.test_zenoh import session_to
 
 pytestmark = pytest.mark.zenoh
-
-
-@pytest.fixture
-def robot_process():
-    started = []
-
-    def start(*args, **kw):
-        started.append(RobotProcess(*args, **kw))
-        return started[-1]
-
-    yield start
-    for process in started:
-        process.stop()
 
 
 def message(op="start", args=None, *, sender="x", seq=10**6, status_seq=0) -> bytes:

@@ -8,15 +8,12 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from app.bench.link import free_port
 from bridge.interface import LinkLostError
 from bridge.wire import (
     FLOAT64_MULTI_ARRAY,
@@ -31,62 +28,9 @@ from bridge.wire import (
 from bridge.zenoh_client import ZenohRobot
 from bridge.zenoh_session import make_config, open_session
 from robot_description import Q1_JOINT_NAMES, DuctRobot
+from tests.ductbot_cli import REPO, ductbot_command
 
 pytestmark = pytest.mark.zenoh
-REPO = Path(__file__).resolve().parents[1]
-
-
-def ductbot() -> list[str]:
-    script = Path(sys.executable).with_name("ductbot")
-    return [str(script)] if script.exists() else [sys.executable, "-m", "app.cli"]
-
-
-class RobotProcess:
-    """`ductbot robot --sim` listening on a free loopback port."""
-
-    def __init__(self, *args: str, duration_s: float = 60.0, port: int | None = None, env=None):
-        self.port = port or free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
-        self.proc = subprocess.Popen(
-            [
-                *ductbot(),
-                "robot",
-                "--sim",
-                "--listen",
-                self.endpoint,
-                "--duration",
-                str(duration_s),
-                *args,
-            ],
-            cwd=REPO,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            env=env,
-        )
-        line = self.proc.stdout.readline()  # printed once it serves
-        assert "serving" in line, line + self.proc.stderr.read()
-        self.banner = line
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGCONT)
-            self.proc.kill()
-        self.proc.wait(timeout=10)
-
-
-@pytest.fixture
-def robot_process():
-    started = []
-
-    def start(*args, **kw):
-        process = RobotProcess(*args, **kw)
-        started.append(process)
-        return process
-
-    yield start
-    for process in started:
-        process.stop()
 
 
 def session_to(endpoint: str):
@@ -373,7 +317,7 @@ def test_the_paper_scenario_over_zenoh_stays_within_1_2x_the_in_process_error(
     in_process = tmp_path / "in-process"
     over_zenoh = tmp_path / "zenoh"
     subprocess.run(
-        [*ductbot(), "headless", "--out", str(in_process), "--quiet", "--no-overlay"],
+        [*ductbot_command(), "headless", "--out", str(in_process), "--quiet", "--no-overlay"],
         cwd=REPO,
         check=True,
         capture_output=True,
@@ -381,7 +325,7 @@ def test_the_paper_scenario_over_zenoh_stays_within_1_2x_the_in_process_error(
     robot = robot_process("--lockstep", duration_s=120)
     result = subprocess.run(
         [
-            *ductbot(),
+            *ductbot_command(),
             "headless",
             "--robot",
             "zenoh",
