@@ -17,8 +17,12 @@ than 1 s is stale and dropped (nothing the operator decided on a view that old i
 `sender` names the console's session (random per runner): one sender drives at a time; another
 one's commands are refused while it is heard from (no one else's message can take over, or
 advance its sequence), and taken from the moment it has been quiet for 100 ms (a console
-restarted after a loss). Every refusal is counted in the status and says why (`last_refused`).
-Ops: start, pause, stop, estop, reset, rearm, reset_weights, heartbeat, teleop, jog_stop (no args);
+restarted after a loss). Every refusal is counted in the status and says why (`last_refused`);
+the status names the console that drives (`driver`), and another console's runner says it is
+refused.
+Ops: start, pause, stop, estop, reset, rearm, reset_weights, heartbeat, teleop, jog_stop, release
+(no args; release ends the loop here while it is not running: the console's switch to console
+placement);
 controller ("arc" | "baseline"); gains (the `Gains` fields: validated and checked for stability at
 the loop's rate on the robot side too); jog (5 numbers: forward m/s, turn rad/s, brush (3,) m/s);
 path (a planned path sampled at 100 Hz: `t_s`, `q1d`, `dq1d`, `ddq1d`, `start_pose`, as
@@ -59,7 +63,12 @@ from bridge.clock import Timing
 from bridge.interface import RobotState
 from controller.exceptions import ControllerError
 from controller.gains import Gains
-from controller.prediction import delay_from_effort, predict_state
+from controller.prediction import (
+    MAX_DELAY_PERIODS,
+    delay_from_effort,
+    predict_state,
+    velocity_residual,
+)
 from controller.reference import SampledReference
 
 STATUS_PERIOD_S = 0.02  # status at 50 Hz
@@ -72,7 +81,7 @@ MAX_COMMAND_BYTES = 4_000_000
 NO_ARGS = (
     "start", "pause", "stop", "estop", "reset", "rearm", "reset_weights", "heartbeat", "teleop",
 )  # fmt: skip
-OPS = (*NO_ARGS, "jog_stop", "controller", "gains", "jog", "path")
+OPS = (*NO_ARGS, "jog_stop", "controller", "gains", "jog", "path", "release")
 GAIN_FIELDS = ("alpha", "Lambda", "P", "K_d", "delta", "mu", "K1")
 
 
@@ -101,6 +110,8 @@ class OnboardPlant:
         self.delay_periods = 0  # how many periods later than in-process a torque takes effect
         self._delays = collections.deque(maxlen=200)
         self._delay_counts = collections.Counter()
+        self._previous: RobotState | None = None  # the last period's state, for the residual
+        self.residual_dq1 = np.zeros(5)  # what the model missed last period (`prediction`)
 
     def _relative(self, state: RobotState) -> RobotState:
         return dataclasses.replace(state, t_s=state.t_s - self._t0_s)
@@ -117,7 +128,7 @@ class OnboardPlant:
             return state
         dt = self._node.dt_s
         pose, q1, dq1 = predict_state(
-            self.robot, state.base_pose, state.q1, state.dq1, in_flight, dt
+            self.robot, state.base_pose, state.q1, state.dq1, in_flight, dt, self.residual_dq1
         )
         return RobotState(state.t_s + k * dt, pose, q1, dq1)
 
@@ -127,6 +138,7 @@ class OnboardPlant:
         effort = getattr(self._node.robot, "reported_effort_Nm", None)
         if effort is None:
             return
+        self._update_residual(effort)
         k = delay_from_effort(effort, list(self._node.sent_torques))
         if k is not None:  # the most frequent of the last 200 measurements
             if len(self._delays) == self._delays.maxlen:
@@ -134,6 +146,28 @@ class OnboardPlant:
             self._delays.append(k)
             self._delay_counts[k] += 1
             self.delay_periods = max(self._delay_counts, key=self._delay_counts.__getitem__)
+
+    def delay_counts(self) -> dict[int, int]:
+        """How many of the last 200 measured delays were k periods, by k."""
+        return {k: n for k, n in sorted(self._delay_counts.items()) if n}
+
+    def _update_residual(self, effort_Nm) -> None:
+        """The last period's velocity residual, from the previous state to this one under the
+        effort reported with this one (what the drives applied between the two samples)."""
+        previous, state = self._previous, self.state
+        self._previous = state
+        if previous is None:
+            return
+        dt = self._node.dt_s
+        periods = round((state.t_s - previous.t_s) / dt)
+        if not 1 <= periods <= MAX_DELAY_PERIODS:  # a gap (or a restart): start afresh
+            self.residual_dq1 = np.zeros(5)
+            return
+        residual = velocity_residual(
+            self.robot, previous.base_pose, previous.q1, previous.dq1, state.dq1, effort_Nm,
+            dt, periods,
+        )  # fmt: skip
+        self.residual_dq1 = residual if np.all(np.isfinite(residual)) else np.zeros(5)
 
     def true_state(self) -> RobotState:
         return self._relative(self.state)
@@ -241,9 +275,12 @@ class OnboardLoop:
         self.counters["commands"] += 1
         if self.console_lost and command["op"] not in ("rearm", "heartbeat"):
             raise CommandError(f"{command['op']}: the console was lost — re-arm first")
+        op, args = command["op"], command["args"]
+        if op == "release":
+            self._release()
+            return
         if self.core is None:
             self.core = LoopCore(self.scenario, robot=self.plant, engine=self._engine)
-        op, args = command["op"], command["args"]
         if op == "heartbeat":
             return
         if op == "rearm":
@@ -258,6 +295,18 @@ class OnboardLoop:
             self.core.command("jog", args[0], args[1], np.array(args[2:]))
         elif op == "path":
             self._path(args)
+
+    def _release(self) -> None:
+        """The console hands the robot back (the console's Link switch to console placement):
+        the loop here ends, and the node answers torque commands again — behind its guard,
+        which holds the robot until they come and wants a re-arm. Refused while it runs."""
+        if self.core is not None and self.core.running:
+            raise CommandError("release: the loop runs — Stop or Pause first")
+        if self.core is not None:
+            self.core.close()
+            self.core = None
+        self._sender, self._sender_gone = None, False
+        self.counters["released"] += 1
 
     def _gains(self, args: dict) -> None:
         from controller.stability import UnstableGains, require_stable
@@ -381,8 +430,10 @@ class OnboardLoop:
             "onboard": {
                 **self.counters,
                 "delay_periods": self.plant.delay_periods,
+                "delays_last_200": {str(k): n for k, n in self.plant.delay_counts().items()},
                 "last_refused": self.last_refused,
                 "console_lost": self.console_lost,
+                "driver": self._sender,
             },
         }
         self._pub.put(json.dumps(status))
@@ -420,7 +471,7 @@ def decode_command(data) -> dict:
     op, args = command["op"], command["args"]
     if op not in OPS:
         raise CommandError(f"loop command.op: must be one of {list(OPS)}, got {op!r}")
-    if op in NO_ARGS or op == "jog_stop":
+    if op in NO_ARGS or op in ("jog_stop", "release"):
         if args is not None:
             raise CommandError(f"loop command.args: {op} takes none, got {args!r}")
     elif op == "controller":
@@ -589,6 +640,12 @@ class OnboardRunner(ReceivedStatus, RunnerApi):
                 self._history.clear()  # a reset
             self._snapshot, self._timing = snapshot, status["timing"]
             self._status_seq, self.onboard = status["status_seq"], status.get("onboard", {})
+            driver = self.onboard.get("driver")
+            if driver and driver != self._sender:  # say so: this console's commands are refused
+                self._snapshot = dataclasses.replace(
+                    snapshot, error=f"another console drives the robot ({driver}): this one's "
+                    "commands are refused until it leaves"
+                )  # fmt: skip
             for row in status["rows"]:
                 t, e, tau, xy, xyd, wn, brush = row
                 self._history.append(
@@ -620,6 +677,10 @@ class OnboardRunner(ReceivedStatus, RunnerApi):
             self._seq += 1
             message = {"sender": self._sender, "seq": self._seq, "status_seq": self._status_seq}
             self._pub.put(json.dumps({**message, **payload}))
+
+    def release(self) -> None:
+        """Hand the robot back to the node (`OnboardLoop._release`): the loop there ends."""
+        self._send("release")
 
     def wait_started(self, timeout_s: float = 300.0, progress=None) -> None:
         started = time.monotonic()

@@ -72,6 +72,20 @@ def main(args) -> int:
     return _serve_sim(args, scenario, wire, configs[0], stop, node_options)
 
 
+def _priority(real_time: bool) -> str:
+    """The stock robot and the agent run at real-time priority where the OS allows it, as a
+    robot's ros2_control loop does (`app.runner.raise_priority`, before their Zenoh sessions
+    open, so Zenoh's threads inherit it): on this 2-core VM the agent's pipelined answers then
+    act two periods late 199 times in 200 (at normal priority 16 % of them acted three periods
+    late, and tracking was 10× worse). Only both together: the agent alone at real-time
+    priority starved the stock robot's loop (RMS 100× worse). '' when not asked."""
+    if not real_time:
+        return ""
+    from app.runner import raise_priority
+
+    return f"priority {raise_priority()}"
+
+
 def _refuse(message: str) -> int:
     print(f"ductbot robot: {message}", file=sys.stderr)
     return 2
@@ -92,6 +106,7 @@ def _serve_sim(args, scenario, wire, config, stop, node_options: dict) -> int:
     else:  # a first run on this machine: serve at once on Python, compiled when it is ready
         plant = build_plant(scenario, engine="pinocchio")
         background = _swap_when_compiled(scenario, plant)
+    priority = _priority(args.stock)
     try:
         session = open_session(config)
     except ZenohConfigError as error:
@@ -121,6 +136,7 @@ def _serve_sim(args, scenario, wire, config, stop, node_options: dict) -> int:
             f"ductbot robot: {what} ({scenario.name}) serving {wire.profile} keys "
             f"{wire.joint_states()} / {wire.commands()} at {scenario.rate_hz:g} Hz"
             + (" (lockstep)" if getattr(args, "lockstep", False) else "")
+            + (f"; {priority}" if priority else "")
             + (f"; plant on Python, {background.status()}" if background else ""),
             flush=True,
         )
@@ -136,6 +152,7 @@ def _serve_agent(args, scenario, ros_wire, ductbot_wire, configs, stop, node_opt
     from robot_description import Q1_JOINT_NAMES, DuctRobot
 
     nominal = DuctRobot.load()
+    priority = _priority(True)
     try:
         robot_session = open_session(configs[0])
         console_session = open_session(configs[1])
@@ -168,7 +185,8 @@ def _serve_agent(args, scenario, ros_wire, ductbot_wire, configs, stop, node_opt
         node.onboard = OnboardLoop(scenario, node, console_session, ductbot_wire)
         print(
             f"ductbot robot: agent — robot {ros_wire.profile} {ros_wire.commands()} ← the "
-            f"guard ← consoles on {ductbot_wire.commands()} (control: onboard or console)",
+            f"guard ← consoles on {ductbot_wire.commands()} (control: onboard or console); "
+            f"{priority}",
             flush=True,
         )
         _run(node, stop, args.duration, hardware)

@@ -94,7 +94,7 @@ class ThreadRunner(RunnerApi):
         self._core.close()
 
 
-def _raise_priority() -> str:
+def raise_priority() -> str:
     """Ask the OS to run this process ahead of the GUI and the browsers: real-time FIFO
     scheduling where allowed (root, or CAP_SYS_NICE), else a lower nice value, else nothing.
     Returns what was granted. Threads started later (Zenoh's) inherit it; so would a process
@@ -122,7 +122,7 @@ def _process_main(
     import gc
     import select
 
-    priority = _raise_priority()
+    priority = raise_priority()
     core = LoopCore(scenario, history_s=history_s, link=link, engine=engine)
     # Real-time scheduling wakes the loop on time; without it, spin the last stretch.
     clock = FixedRateClock(core.dt_s, spin_s=0.0 if priority.startswith("SCHED_FIFO") else SPIN_S)
@@ -284,3 +284,55 @@ def make_runner(scenario: Scenario, mode: str = "process", **kwargs):
     if mode == "thread":
         return ThreadRunner(scenario, **kwargs)
     raise ValueError(f"loop mode must be 'process' or 'thread', got {mode!r}")
+
+
+class PlacementSwitch:
+    """A robot-over-Zenoh runner whose loop placement the operator may change (the console's
+    Link folder): every call goes to the runner in force; `switch(control)` — refused while
+    the robot runs — hands the robot back (onboard: `OnboardRunner.release`), closes that
+    runner, starts one for the other placement, re-arms the robot side (the switch is the
+    operator's go-ahead; the guard holds the robot meanwhile) and carries the controller and
+    gains over. The reference starts again from the robot's state (a path must be run again)."""
+
+    def __init__(self, scenario: Scenario, link: LinkSpec, mode: str = "process", **kwargs):
+        self._scenario, self._link, self._mode, self._kwargs = scenario, link, mode, kwargs
+        self._runner = make_runner(scenario, mode, link=link, **kwargs)
+
+    def __getattr__(self, name):
+        return getattr(self._runner, name)
+
+    @property
+    def control(self) -> str:
+        return self._link.control
+
+    def switch(self, control: str, *, timeout_s: float = 60.0) -> None:
+        import dataclasses
+
+        if control == self._link.control:
+            return
+        link = dataclasses.replace(self._link, control=control)  # validates `control`
+        old = self._runner
+        snapshot = old.snapshot()
+        if snapshot is not None and snapshot.running:
+            raise ValueError("placement: the robot is moving — Stop or Pause first")
+        controller, gains = (snapshot.controller, snapshot.gains) if snapshot else (None, None)
+        if self._link.control == "onboard":
+            old.release()
+            time.sleep(0.1)  # the robot side takes it before this console's token goes
+        old.close()
+        kwargs = dict(self._kwargs, wait=False)
+        new = None
+        try:
+            new = make_runner(self._scenario, self._mode, link=link, **kwargs)
+            new.wait_started(timeout_s=timeout_s)
+            new.rearm()
+            if controller is not None:
+                new.set_controller(controller)
+                new.set_gains(gains)
+        except Exception:  # back to the placement that ran, so the console keeps a runner
+            if new is not None:
+                new.close()
+            self._runner = make_runner(self._scenario, self._mode, link=self._link, **kwargs)
+            raise
+        self._runner = new
+        self._link = link

@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass
 from bridge.clock import FixedRateClock
 from bridge.interface import TorqueCommandError
 from bridge.wire import Wire, WireError, decode_effort, encode_joint_state, rmw_attachment
-from bridge.zenoh_session import POLL_S, reduce_timer_slack
+from bridge.zenoh_session import reduce_timer_slack
 
 
 @dataclass
@@ -133,13 +133,7 @@ class StockEffortRobot:
             if now >= next_status:
                 self._pub_status.put(json.dumps(self.status()))
                 next_status = now + 0.1
-            clock.wait(idle=self._idle)
-
-    def _idle(self, timeout_s: float) -> None:
-        end = time.perf_counter() + timeout_s
-        while (remaining := end - time.perf_counter()) > 0:
-            self._poll()
-            time.sleep(min(POLL_S, remaining))
+            clock.wait()  # sleeps: efforts wait in the channel until the next cycle's read
 
     def close(self) -> None:
         self._sub.undeclare()

@@ -108,7 +108,19 @@ class RobotNode:
     `nominal`: the model the controlled stop holds with and whose effort limits commands are
     checked against (a DuctRobot of the URDF, not the plant's: it knows no payload). `paced`:
     the robot's `read_state` waits for its next state (a robot reached over its own link), so
-    the node keeps no clock of its own."""
+    the node keeps no clock of its own.
+
+    Paced, with the loop here (the agent, onboard), the answer is **pipelined**: when state n
+    arrives, the torque the loop computed from state n − 1 goes out first (through the guard,
+    which checks it against state n: an e-stop or a stop read meanwhile wins), then the loop
+    computes from state n, predicting two periods ahead (`app.onboard.OnboardPlant`). A stock
+    effort controller applies the newest effort at the start of its cycle, right after it
+    publishes the state; answering state n at once left ≈ 0.1 ms for the round trip and the
+    law (1 kHz, this 2-core VM: 23 % of answers missed their cycle and then acted a period
+    late — a delay the predictor cannot know in advance), while sending the previous answer at
+    once leaves most of a period for one one-way hop, so every torque acts two periods after
+    the state it answers (the delay measured from the reported effort), as the prediction
+    assumes."""
 
     def __init__(
         self,
@@ -352,7 +364,8 @@ class RobotNode:
         reduce_timer_slack()  # this thread polls the command channel
         clock = FixedRateClock(self.dt_s)
         started = time.monotonic()
-        next_link = 0.0
+        self._next_link_s = 0.0
+        self._pipelined = None  # paced, onboard: the torque computed last period, sent next
         while not stop.is_set():
             if duration_s is not None and time.monotonic() - started >= duration_s:
                 break
@@ -366,6 +379,13 @@ class RobotNode:
             onboard = self.onboard
             if onboard is not None:
                 onboard.poll(state)
+            if onboard is not None and onboard.active and self.paced:
+                self._poll_commands()  # pipelined (docstring): last period's torque goes first
+                tau = self._guarded_torque(state, self._pipelined)
+                self._send(tau)
+                self._pipelined = onboard.period(state, self.now_s())
+                self._after_period()
+                continue
             if onboard is not None and onboard.active:  # the loop is here: no answer to wait for
                 self._poll_commands()
                 tau = self._guarded_torque(state, onboard.period(state, self.now_s()))
@@ -380,22 +400,28 @@ class RobotNode:
                         break
                     time.sleep(POLL_S)
                 tau = self._guarded_torque(state, self._torque_now(time.monotonic_ns()))
-            self.sent_torques.append(tau)
-            try:
-                self.robot.send_torque(tau)
-            except TorqueCommandError as error:  # checked already; never keep a bad one
-                self.counters.refused += 1
-                self.counters.last_error = str(error)[:200]
-                self.robot.send_torque(np.zeros(5))
+            self._send(tau)
             if self.engaged:
                 self.robot.step(self.dt_s)
-            now = time.monotonic()
-            if now >= next_link:
-                self._pub_link.put(json.dumps(self.figures()))
-                next_link = now + 0.1
+            self._after_period()
             if not (self.lockstep or self.paced):
                 clock.wait(idle=self._idle)  # keep taking commands: each timed on arrival
         self.robot.send_torque(np.zeros(5))
+
+    def _send(self, tau) -> None:
+        self.sent_torques.append(tau)
+        try:
+            self.robot.send_torque(tau)
+        except TorqueCommandError as error:  # checked already; never keep a bad one
+            self.counters.refused += 1
+            self.counters.last_error = str(error)[:200]
+            self.robot.send_torque(np.zeros(5))
+
+    def _after_period(self) -> None:
+        now = time.monotonic()
+        if now >= self._next_link_s:
+            self._pub_link.put(json.dumps(self.figures()))
+            self._next_link_s = now + 0.1
 
     def _guarded_torque(self, state, command) -> np.ndarray:
         """This period's torque: `command` (the newest valid one, or the onboard loop's) if the

@@ -10,6 +10,17 @@ the torque takes effect: the measured state carried k periods forward through th
 already sent and still on their way, which will act meanwhile — a Smith predictor with the model
 the law already holds. The reference is sampled at the predicted time too (`t_s + k·dt`).
 
+The nominal model alone predicts badly: the friction and d(t) it leaves out change q̇1 by as much
+as the torques do in a period (paper scenario, 1 ms: arm_joint3's q̇ changed by −0.001 rad/s,
+the model said −0.139), and through the law's velocity gains that error made a one-period delay
+10× worse with the predictor than without (worst-joint RMS 0.071 vs 0.0073 rad: the paper
+scenario in-process, each torque held back one period). So the
+prediction adds the last period's **velocity residual** (`velocity_residual`): what the measured
+q̇1 did beyond the nominal model under the effort the drives reported — a disturbance observer of
+one period, which holds while friction and d(t) change slowly against the period. With it the
+one-period delay costs nothing on Coulomb + viscous friction (RMS 1.00× the undelayed run) and
+≤ 2.5× on the paper's printed friction, whose sign(q̇) jumps at each reversal.
+
 `delay_from_effort` measures k: a ROS 2 joint state reports the effort its drives apply at the
 sample; it is the torque sent k + 1 periods before (k = 0: as in-process, a torque acts from the
 sample it answers). The effort values come back bit-exact through CDR.
@@ -22,21 +33,32 @@ import numpy as np
 MAX_DELAY_PERIODS = 8
 
 
-def predict_state(nominal, base_pose, q1, dq1, torques_Nm, dt_s: float):
+def predict_state(nominal, base_pose, q1, dq1, torques_Nm, dt_s: float, residual_dq1=None):
     """(base pose (3,), q1 (5,), q̇1 (5,)) after len(torques_Nm) periods of dt_s [s] from the
     given state, each period under its torque (k, 5) [N·m] held (semi-implicit Euler on the
-    nominal eq. 5; the platform by eq. 4 at the period's mean rates)."""
+    nominal eq. 5; the platform by eq. 4 at the period's mean rates), plus `residual_dq1` (5,)
+    [rad/s] per period (`velocity_residual`; None: the model alone)."""
     pose = np.array(base_pose, dtype=float)
     q1 = np.array(q1, dtype=float)
     dq1 = np.array(dq1, dtype=float)
+    residual = np.zeros(5) if residual_dq1 is None else np.asarray(residual_dq1, dtype=float)
     for tau in np.asarray(torques_Nm, dtype=float).reshape(-1, 5):
         q = np.array([pose[0], pose[1], pose[2], q1[2], q1[3], q1[4]])
-        dq1_next = dq1 + dt_s * nominal.forward_dynamics(q, dq1, tau)
+        dq1_next = dq1 + dt_s * nominal.forward_dynamics(q, dq1, tau) + residual
         mean = 0.5 * (dq1 + dq1_next)
         pose = pose + dt_s * nominal.base_velocity(pose[2], mean)
         q1 = q1 + dt_s * mean
         dq1 = dq1_next
     return pose, q1, dq1
+
+
+def velocity_residual(nominal, base_pose, q1, dq1, dq1_now, effort_Nm, dt_s: float, periods=1):
+    """The change of q̇1 (5,) [rad/s] per period that the nominal model did not explain: from
+    the state one sample ago (pose (3,), q1, q̇1) to q̇1 now, `periods` periods of dt_s apart,
+    under the effort (5,) [N·m] the drives reported for them."""
+    q = np.array([base_pose[0], base_pose[1], base_pose[2], q1[2], q1[3], q1[4]])
+    modelled = periods * dt_s * nominal.forward_dynamics(q, np.asarray(dq1, dtype=float), effort_Nm)
+    return (np.asarray(dq1_now, dtype=float) - np.asarray(dq1, dtype=float) - modelled) / periods
 
 
 def delay_from_effort(effort_Nm, sent_Nm) -> int | None:

@@ -85,9 +85,9 @@ def idle_loop(seconds: float, rate_hz: float = 1000.0) -> dict:
 
 
 def _idle_loop_child(seconds: float, results) -> None:
-    from app.runner import _raise_priority
+    from app.runner import raise_priority
 
-    priority = _raise_priority()
+    priority = raise_priority()
     results.put({**idle_loop(seconds), "priority": priority})
 
 
