@@ -20,7 +20,7 @@ import numpy as np
 from bridge.interface import RobotInterface, RobotState
 from controller.gains import Gains
 from controller.law import AdaptiveRobustController, ControllerState, ControlOutput
-from controller.reference import Reference, ReferenceSample
+from controller.reference import Reference, ReferenceSample, hold_before_limits
 
 
 def advance_desired_pose(
@@ -85,6 +85,10 @@ class ControlLoop:
         self.reference = reference
         self._gains = gains
         self.state: ControllerState = controller.initial_state()
+        limits = controller.nominal.limits
+        self._lower_rad, self._upper_rad = limits.lower_rad, limits.upper_rad
+        self.reference_held_periods = 0  # periods the reference was held back before a limit
+        self.reference_held = np.zeros(5, dtype=bool)  # the joints held back, last time
 
     @property
     def gains(self) -> Gains:
@@ -106,6 +110,13 @@ class ControlLoop:
         if t_s is None:
             t_s = measured.t_s
         ref = self.reference.sample(t_s)
+        q1d, dq1d, ddq1d, held = hold_before_limits(
+            ref.q1d, ref.dq1d, ref.ddq1d, self._lower_rad, self._upper_rad
+        )
+        if held.any():
+            ref = ReferenceSample(q1d, dq1d, ddq1d)
+            self.reference_held_periods += 1
+            self.reference_held = held
         self.state, output = self.controller.step(self.state, self._gains, measured, ref)
         self.robot.send_torque(output.tau_cmd_Nm)
         return Tick(t_s, measured, ref, output)

@@ -33,7 +33,7 @@ from controller.reference import (
     HoldReference,
     ReferenceSample,
 )
-from robot_description import DuctRobot
+from robot_description import Q1_JOINT_NAMES, DuctRobot
 
 CONTROLLERS = ("arc", "baseline")
 STOP_BLEND_S = 0.2  # the loop's own controlled stop decelerates to rest over this time
@@ -72,6 +72,7 @@ class Snapshot:
     engine: str = "compiled"  # what runs the law (and the simulated plant): compiled | python
     engine_status: str = ""  # the background compile, while it runs (or why it failed)
     engine_swap: dict | None = None  # the swap to the compiled engine (`LoopCore` docstring)
+    reference_held: str = ""  # joints whose reference was held back before a limit, and since
 
     @classmethod
     def of(cls, core: LoopCore) -> Snapshot:
@@ -104,6 +105,7 @@ class Snapshot:
             engine=core.engine,
             engine_status=core.engine_status(),
             engine_swap=dict(core.engines.swap) if core.engines.swap else None,
+            reference_held=core.reference_held_text(),
         )
 
 
@@ -332,6 +334,17 @@ class LoopCore:
     # -------------------------------------------------------------------------------- tick
     def engine_status(self) -> str:
         return self.engines.status()
+
+    def reference_held_text(self) -> str:
+        """'' or which joints' reference was last held back before a limit, and for how many
+        periods in all (`controller.reference.hold_before_limits`)."""
+        periods = self.loop.reference_held_periods
+        if not periods:
+            return ""
+        names = [
+            n for n, held in zip(Q1_JOINT_NAMES, self.loop.reference_held, strict=True) if held
+        ]
+        return f"{', '.join(names)} ({periods} periods)"
 
     def tick(self) -> None:
         """One control period, if running. Swaps to the compiled engine first when the

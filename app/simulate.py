@@ -145,7 +145,7 @@ def _simulate_compiled(scenario, nominal, controller, plant, stability, progress
     compiled form (then the Python loop runs)."""
     from app.batch import STATUS_BOUND, STATUS_SINGULAR, run_periods
     from controller.law_compiled import pack_gains
-    from controller.reference import sample_many
+    from controller.reference import hold_before_limits, sample_many
 
     law = controller._compiled
     if law is None or plant._compiled_model() is None:
@@ -154,7 +154,10 @@ def _simulate_compiled(scenario, nominal, controller, plant, stability, progress
     n = round(scenario.duration_s * scenario.rate_hz)
     started = time.perf_counter()
     t = np.arange(n) * dt
-    q1d, dq1d, ddq1d = (np.ascontiguousarray(a) for a in sample_many(scenario.reference, t))
+    limits = nominal.limits  # held back before the joint limits, as ControlLoop.tick does
+    *sampled, _ = hold_before_limits(*sample_many(scenario.reference, t),
+                                     limits.lower_rad, limits.upper_rad)  # fmt: skip
+    q1d, dq1d, ddq1d = (np.ascontiguousarray(a) for a in sampled)
     sigma_q, sigma_dq = plant.measurement_noise
     noise_q, noise_dq = np.zeros((n, 5)), np.zeros((n, 5))
     # The plant's generator, drawn in its order: the Python loop reads the state twice a period

@@ -281,3 +281,37 @@ class SampledReference:
         terms = np.stack([p0, v0, a0, a1, v1, p1])  # (6, 5), in _HERMITE5's row order
         out = [(_HERMITE5 @ pw) @ terms for pw in (powers, d_powers, dd_powers)]
         return ReferenceSample(out[0], out[1] / h, out[2] / (h * h))
+
+
+REFERENCE_LIMIT_MARGIN_RAD = 0.05
+
+
+def hold_before_limits(
+    q1d: np.ndarray,
+    dq1d: np.ndarray,
+    ddq1d: np.ndarray,
+    lower_rad: np.ndarray,
+    upper_rad: np.ndarray,
+    margin_rad: float = REFERENCE_LIMIT_MARGIN_RAD,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The reference held back `margin_rad` inside the joint position limits (issue #15's
+    safety rule; not in the paper): where q1d would pass lower + margin or upper − margin, it is
+    held there at rest (q̇1d = q̈1d = 0 on that joint), so the law never drives a joint into its
+    stop. Shapes (..., 5), the limits (5,) in q1 order (±inf for the wheels: never held).
+    Returns (q1d, q̇1d, q̈1d, held) with `held` the bool mask of joints held back — the loop
+    counts and reports them: a held reference is a fault of the reference (a path or a command
+    that asks past a limit), never silent.
+
+    A planned path, the paper's reference and teleop already keep inside the limits (their
+    planners check), so on them this changes nothing; it guards what arrives from elsewhere
+    (the onboard loop's received segments)."""
+    low, high = lower_rad + margin_rad, upper_rad - margin_rad
+    held = (q1d < low) | (q1d > high)
+    if not held.any():
+        return q1d, dq1d, ddq1d, held
+    return (
+        np.clip(q1d, low, high),
+        np.where(held, 0.0, dq1d),
+        np.where(held, 0.0, ddq1d),
+        held,
+    )

@@ -107,3 +107,34 @@ def test_the_hold_stays_stable_with_the_torque_5_periods_late():
     final = plant.true_state()
     assert ControlledStop.settled(final.dq1)
     np.testing.assert_allclose(final.q1[2:], [0, 0.3, 0.6], atol=0.01)
+
+
+def test_a_reference_past_a_joint_limit_is_held_back_and_counted():
+    """A reference that asks arm_joint2 for ±2.2 rad (its URDF limit ±1.75): the loop holds it
+    back 0.05 rad inside the limit, at rest, counts the periods, and the joint stays inside its
+    limit (no stop contact); both engines run the same held reference."""
+    import dataclasses
+
+    from app.loop_core import LoopCore
+    from app.scenario import load_scenario
+    from app.simulate import simulate
+    from controller.reference import REFERENCE_LIMIT_MARGIN_RAD, SinusoidReference
+
+    reference = SinusoidReference(
+        amplitude_rad=[0.0, 0.0, 0.0, 2.2, 0.0], omega_radps=[1.0, 1.0, 1.0, 1.0, 1.0]
+    )
+    scenario = dataclasses.replace(
+        load_scenario("paper"), reference=reference, duration_s=4.0, reference_period_s=None
+    )
+    limit = DuctRobot.load().limits.upper_rad[3]
+    runs = [simulate(scenario, engine=e) for e in ("python", "compiled")]
+    for run in runs:
+        assert run.signals["q1d"][:, 3].max() == pytest.approx(limit - REFERENCE_LIMIT_MARGIN_RAD)
+        assert run.signals["q1"][:, 3].max() < limit  # tracked to the held reference, short of the stop
+    np.testing.assert_allclose(runs[0].signals["q1d"], runs[1].signals["q1d"], atol=1e-12)
+    core = LoopCore(scenario, engine="python")
+    core.command("start")
+    for _ in range(3000):
+        core.tick()
+    assert "arm_joint2" in core.reference_held_text()
+    assert core.loop.reference_held_periods > 0

@@ -90,6 +90,8 @@ def status_text(snapshot, timing) -> str:
     if snapshot.saturated.any():
         names = [Q1_JOINT_NAMES[j] for j in np.flatnonzero(snapshot.saturated)]
         lines.append(f"⚠ torque saturated: {', '.join(names)}")
+    if snapshot.reference_held:
+        lines.append(f"⚠ reference held back before a joint limit: {snapshot.reference_held}")
     if snapshot.error:
         lines.append(f"⚠ {snapshot.error}")
     return "  \n".join(lines)
