@@ -44,19 +44,32 @@ class DelayProxy:
         self._paused_until = time.monotonic() + seconds
 
     def close(self) -> None:
-        self._loop.call_soon_threadsafe(self._loop.stop)
-        self._thread.join(timeout=5.0)
+        """Stop accepting, cancel every connection's pumps and wait for them, then stop."""
+        if self._loop.is_closed():
+            return
+        try:
+            asyncio.run_coroutine_threadsafe(self._shutdown(), self._loop).result(timeout=5.0)
+        finally:
+            self._loop.call_soon_threadsafe(self._loop.stop)
+            self._thread.join(timeout=5.0)
+
+    async def _shutdown(self) -> None:
+        self._server.close()
+        tasks = [t for t in asyncio.all_tasks() if t is not asyncio.current_task()]
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
 
     # ------------------------------------------------------------------ the loop
     def _run(self) -> None:
         asyncio.set_event_loop(self._loop)
-        server = self._loop.run_until_complete(asyncio.start_server(self._accept, "127.0.0.1", 0))
-        self.port = server.sockets[0].getsockname()[1]
+        start = asyncio.start_server(self._accept, "127.0.0.1", 0)
+        self._server = self._loop.run_until_complete(start)
+        self.port = self._server.sockets[0].getsockname()[1]
         self._ready.set()
         try:
             self._loop.run_forever()
         finally:
-            server.close()
             self._loop.close()
 
     async def _accept(self, reader, writer) -> None:
@@ -65,9 +78,12 @@ class DelayProxy:
         except OSError:
             writer.close()
             return
-        await asyncio.gather(
-            self._pump(reader, up_writer), self._pump(up_reader, writer), return_exceptions=True
-        )
+        try:
+            await asyncio.gather(
+                self._pump(reader, up_writer), self._pump(up_reader, writer), return_exceptions=True
+            )
+        except asyncio.CancelledError:  # close(): end quietly (streams asks a cancelled
+            pass  # connection task for its exception, which raises)
 
     async def _pump(self, source, sink) -> None:
         queue: asyncio.Queue = asyncio.Queue()
@@ -80,8 +96,10 @@ class DelayProxy:
                 queue.put_nowait((last_release, data))
         finally:
             queue.put_nowait((0.0, b""))
-            await sender
-            sink.close()
+            try:
+                await sender
+            finally:
+                sink.close()
 
     async def _send(self, queue, sink) -> None:
         while True:
