@@ -300,8 +300,9 @@ class OnboardLoop:
         """The console hands the robot back (the console's Link switch to console placement):
         the loop here ends, and the node answers torque commands again — behind its guard,
         which holds the robot until they come and wants a re-arm. Refused while it runs."""
-        if self.core is not None and self.core.running:
-            raise CommandError("release: the loop runs — Stop or Pause first")
+        core = self.core
+        if core is not None and core.running and core.stopped_at_s is None:
+            raise CommandError("release: the robot moves — Stop or Pause first")
         if self.core is not None:
             self.core.close()
             self.core = None

@@ -313,7 +313,7 @@ class PlacementSwitch:
         link = dataclasses.replace(self._link, control=control)  # validates `control`
         old = self._runner
         snapshot = old.snapshot()
-        if snapshot is not None and snapshot.running:
+        if snapshot is not None and snapshot.running and not snapshot.stopped:
             raise ValueError("placement: the robot is moving — Stop or Pause first")
         controller, gains = (snapshot.controller, snapshot.gains) if snapshot else (None, None)
         if self._link.control == "onboard":

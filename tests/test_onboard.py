@@ -171,3 +171,69 @@ def test_onboard_the_console_links_delay_costs_nothing(robot_process):
     ratio = rms[0.050] / rms[0.0]
     print("onboard, 50 ± 20 ms one way / loopback RMS per joint:", np.round(ratio, 3).tolist())
     assert np.all(ratio <= 1.1), ratio
+
+
+def test_the_loop_moves_between_the_robot_and_the_console_and_back(robot_process):
+    """The Link folder's switch (`PlacementSwitch`): refused while the robot moves; stopped,
+    the loop moves to the console (the robot side releases it; the guard takes torques from
+    the console's loop again, re-armed), tracks, and moves back on board — the gains with it."""
+    import dataclasses
+
+    from app.runner import PlacementSwitch
+
+    robot = robot_process(duration_s=120)
+    scenario = load_scenario("paper")
+    runner = PlacementSwitch(scenario, LinkSpec(connect=(robot.endpoint,)), history_s=20.0)
+    try:
+        runner.start()
+        runner.wait_for(lambda s: s.running and s.sim_t_s > 1.0, timeout=30)
+        with pytest.raises(ValueError, match="Stop or Pause first"):
+            runner.switch("console")
+        assert runner.control == "onboard"
+        runner.stop()
+        runner.wait_for(lambda s: s.stopped, timeout=10)
+        gains = dataclasses.replace(scenario.gains, delta=2 * scenario.gains.delta)
+        runner.set_gains(gains)
+        time.sleep(0.3)
+        runner.switch("console")
+        assert runner.control == "console" and type(runner._runner).__name__ == "ProcessRunner"
+        runner.wait_for(lambda s: s.gains.delta == gains.delta, timeout=5)
+        runner.start()
+        moved = runner.wait_for(lambda s: s.running and s.sim_t_s > 2.0, timeout=30)
+        assert moved.link["link_state"] == "up", moved.link
+        time.sleep(1.0)
+        assert not runner.snapshot().error, runner.snapshot().error
+        runner.pause()
+        runner.wait_for(lambda s: not s.running, timeout=10)
+        time.sleep(0.3)  # the pause reaches the loop process
+        runner.switch("onboard")
+        assert runner.control == "onboard"
+        runner.start()
+        back = runner.wait_for(
+            lambda s: s.running and s.sim_t_s > 1.0 and s.gains.delta == gains.delta, timeout=30
+        )
+        assert not back.error, back.error
+        assert runner.onboard["driver"], runner.onboard
+    finally:
+        runner.close()
+
+
+def test_a_second_console_is_told_another_drives(robot_process):
+    """Two consoles on one robot, loop on board: the first drives; the second's commands are
+    refused on the robot side, and its status says so (it does not silently do nothing)."""
+    robot = robot_process(duration_s=60)
+    first = onboard_runner(robot)
+    second = None
+    try:
+        first.start()
+        first.wait_for(lambda s: s.running, timeout=30)
+        second = onboard_runner(robot)
+        second.pause()
+        refused = second.wait_for(lambda s: "another console drives" in s.error, timeout=10)
+        assert "refused" in refused.error
+        time.sleep(0.3)
+        assert first.snapshot().running and not first.snapshot().error  # the pause did nothing
+    finally:
+        first.close()
+        if second is not None:
+            second.close()

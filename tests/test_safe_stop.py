@@ -130,7 +130,7 @@ def test_a_reference_past_a_joint_limit_is_held_back_and_counted():
     runs = [simulate(scenario, engine=e) for e in ("python", "compiled")]
     for run in runs:
         assert run.signals["q1d"][:, 3].max() == pytest.approx(limit - REFERENCE_LIMIT_MARGIN_RAD)
-        assert run.signals["q1"][:, 3].max() < limit  # tracked to the held reference, short of the stop
+        assert run.signals["q1"][:, 3].max() < limit  # short of the stop
     np.testing.assert_allclose(runs[0].signals["q1d"], runs[1].signals["q1d"], atol=1e-12)
     core = LoopCore(scenario, engine="python")
     core.command("start")

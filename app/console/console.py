@@ -26,7 +26,7 @@ from app.console.scene import SceneView
 from app.console.sketch_panel import SketchPanel
 from app.console.status import StatusPanel
 from app.console.teleop_panel import TeleopPanel
-from app.runner import make_runner
+from app.runner import PlacementSwitch, make_runner
 from app.scenario import Scenario
 from robot_description import DuctRobot
 from robot_description.duct import DuctScene
@@ -57,7 +57,10 @@ class Console:
         self.status = StatusPanel(server)
         self.robot = DuctRobot.load()
         self.link = link  # app.runner.LinkSpec: the robot over Zenoh; None: simulated here
-        self.runner = make_runner(scenario, loop_mode, link=link, engine=engine, wait=False)
+        if link is None:
+            self.runner = make_runner(scenario, loop_mode, engine=engine, wait=False)
+        else:  # the Link folder may move the loop between the robot side and here
+            self.runner = PlacementSwitch(scenario, link, loop_mode, engine=engine, wait=False)
         self._zenoh = self._console_token = None
         if link is not None:  # the console's own liveliness token (the loop declares its own)
             self._zenoh = link.session(listen=False)
@@ -85,9 +88,7 @@ class Console:
             main_panel.dock_right()
         else:
             gui.configure_theme(control_layout="fixed", control_width="large")
-        self.run_panel = RunPanel(
-            self.server, self.runner, on_reset=self.reset, link=self.link is not None
-        )
+        self.run_panel = RunPanel(self.server, self.runner, on_reset=self.reset, say=self.say)
         self.controls = ControllerPanel(
             self.server,
             self.runner,

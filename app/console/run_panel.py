@@ -1,16 +1,21 @@
 """The console's Run folder — Start, Pause, Stop, Reset, E-STOP — and, with a robot over the
-wire, its Link folder (Re-arm)."""
+wire, its Link folder (Re-arm; where the loop runs)."""
 
 from __future__ import annotations
 
+import threading
+
 import viser
+
+PLACEMENTS = {"onboard": "on the robot (onboard)", "console": "in this console"}
 
 
 class RunPanel:
     """Start / Pause / Stop (the controlled stop: the arm holds against gravity) / Reset /
-    E-STOP (zero torque now, latched until Reset); Re-arm link."""
+    E-STOP (zero torque now, latched until Reset); Re-arm link; the loop's placement (a
+    `PlacementSwitch` runner: the robot over Zenoh)."""
 
-    def __init__(self, server: viser.ViserServer, runner, *, on_reset, link: bool):
+    def __init__(self, server: viser.ViserServer, runner, *, on_reset, say):
         gui = server.gui
         with gui.add_folder("Run"):
             self.start = gui.add_button("Start", icon=viser.Icon.PLAYER_PLAY)
@@ -33,10 +38,37 @@ class RunPanel:
         self.stop.on_click(lambda _: runner.stop())
         self.estop.on_click(lambda _: runner.estop())
         self.reset.on_click(lambda _: on_reset())
-        self.rearm = None
-        if link:
+        self.rearm = self.placement = None
+        if hasattr(runner, "switch"):
             with gui.add_folder("Link"):
                 self.rearm = gui.add_button(
                     "Re-arm link", hint="after a lost link: command the robot again"
                 )
+                self.placement = gui.add_dropdown(
+                    "Loop runs",
+                    tuple(PLACEMENTS.values()),
+                    initial_value=PLACEMENTS[runner.control],
+                    hint="Onboard: the loop runs on the robot's computer; the link carries "
+                    "commands and the status. In this console: the torque loop across the link "
+                    "(fast links only). Switch while stopped or paused.",
+                )
             self.rearm.on_click(lambda _: runner.rearm())
+            self.placement.on_update(lambda _: self._switch(runner, say))
+
+    def _switch(self, runner, say) -> None:
+        """Move the loop (seconds: a new runner starts) in a thread of its own."""
+        control = next(k for k, v in PLACEMENTS.items() if v == self.placement.value)
+        if control == runner.control:
+            return
+
+        def switch():
+            say(f"moving the loop {PLACEMENTS[control]}…")
+            try:
+                runner.switch(control)
+            except Exception as error:
+                self.placement.value = PLACEMENTS[runner.control]
+                say(f"⚠ the loop stays {PLACEMENTS[runner.control]}: {error}")
+                return
+            say(f"the loop runs {PLACEMENTS[control]}")
+
+        threading.Thread(target=switch, name="ductbot-placement", daemon=True).start()
