@@ -240,8 +240,10 @@ class LoopCore:
         else:  # the robot side held it (or let it go): from where it is
             state = self.plant.true_state()
             start = ReferenceSample(state.q1.copy(), state.dq1.copy(), np.zeros(5))
+        # the blend samples its new reference at the time since the switch, τ = t − now: the
+        # original at t − delay is the original at τ − (delay − now)
         self.loop.reference = BlendedReference(
-            DelayedReference(original, delay), now, start, blend_s=PATH_BLEND_S
+            DelayedReference(original, delay - now), now, start, blend_s=PATH_BLEND_S
         )
         self.stopped_at_s, self._stopped_reference = None, None
 

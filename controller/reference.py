@@ -199,15 +199,17 @@ def sample_many(reference: Reference, t_s: np.ndarray) -> tuple[np.ndarray, np.n
 
 @dataclass(frozen=True)
 class DelayedReference:
-    """`inner` later by delay_s: q1d(t) = inner(t − delay_s). What a reference resumes as after
-    a controlled stop of delay_s, so it goes on from where it was when the stop began."""
+    """`inner` later by delay_s: q1d(t) = inner(t − delay_s) (a negative delay_s: earlier).
+    What a reference resumes as after a controlled stop, so it goes on from where it was when
+    the stop began; inside a `BlendedReference`, whose `new` runs on the time since the switch,
+    delay_s also takes the switch time off (`LoopCore._resume`)."""
 
     inner: Reference
     delay_s: float
 
     def __post_init__(self):
-        if not (math.isfinite(self.delay_s) and self.delay_s >= 0.0):
-            raise InvalidReference(f"delay_s must be finite and ≥ 0 s, got {self.delay_s!r}")
+        if not math.isfinite(self.delay_s):
+            raise InvalidReference(f"delay_s must be finite, got {self.delay_s!r}")
 
     def sample(self, t_s: float) -> ReferenceSample:
         return self.inner.sample(t_s - self.delay_s)

@@ -138,3 +138,29 @@ def test_a_reference_past_a_joint_limit_is_held_back_and_counted():
         core.tick()
     assert "arm_joint2" in core.reference_held_text()
     assert core.loop.reference_held_periods > 0
+
+
+def test_after_a_stop_the_reference_goes_on_from_where_the_stop_began():
+    """Stop at t1, hold for 1.5 s, Start: once blended in, the reference is the original one
+    1.5 s (plus the stop's own ramp) late — not restarted, not skipped ahead."""
+    from app.loop_core import LoopCore
+    from app.loop_reference import PATH_BLEND_S
+    from app.scenario import load_scenario
+    from controller.reference import PaperReference
+
+    core = LoopCore(load_scenario("paper"), engine="python")
+    dt = 1.0 / core.scenario.rate_hz
+    core.command("start")
+    for _ in range(2000):
+        core.tick()
+    stopped_at = core.sim_t_s
+    core.command("stop")
+    for _ in range(1500):
+        core.tick()
+    core.command("start")
+    resumed_at = core.sim_t_s
+    for _ in range(int((PATH_BLEND_S + 0.5) / dt)):
+        core.tick()
+    now = core.sim_t_s
+    expected = PaperReference().sample(now - (resumed_at - stopped_at)).q1d
+    np.testing.assert_allclose(core.loop.reference.sample(now).q1d, expected, atol=1e-9)
