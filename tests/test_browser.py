@@ -321,3 +321,43 @@ def test_a_first_start_says_what_it_does_from_the_first_moment_and_start_moves_t
         page.close()
         process.terminate()
         process.wait(timeout=20)
+
+
+def test_space_e_stops_from_anywhere_on_the_page_and_keys_drive(console, browser):
+    """The keyboard (`app.console.hotkeys`): Space on the page — with focus on the body, and
+    with focus on a slider in a folder — e-stops the running loop; Enter after Reset starts it;
+    ↑ in teleop moves a short step that stops by itself."""
+    app, url = console
+    _fresh(app)
+    page = open_console(browser, url)
+    try:
+        page.get_by_text("Keys:", exact=False).first.wait_for()
+        for focus in ("body", "slider"):
+            app.runner.start()
+            wait_until(lambda: app.runner.snapshot().running, what="the loop to run")
+            if focus == "slider":
+                page.get_by_role("slider").first.focus()
+            else:
+                page.locator("body").click(position={"x": 5, "y": 700})
+            page.keyboard.press("Space")
+            snapshot = wait_until(lambda: (s := app.runner.snapshot()).estopped and s,
+                                  what=f"Space ({focus}) to e-stop")  # fmt: skip
+            np.testing.assert_array_equal(snapshot.tau_cmd_Nm, np.zeros(5))
+            app.reset()
+            wait_until(lambda: not app.runner.snapshot().estopped, what="reset")
+        page.locator("body").click(position={"x": 5, "y": 700})
+        page.keyboard.press("Enter")
+        wait_until(lambda: app.runner.snapshot().running, what="Enter to start")
+        app.select_reference("teleop")
+        wait_until(lambda: app.runner.snapshot().reference_kind == "teleop", what="teleop")
+        start = app.runner.snapshot().state.base_pose.copy()
+        page.keyboard.press("ArrowUp")
+        wait_until(lambda: app.runner.snapshot().ref_dq1d[0] > 0.1, what="↑ to jog")
+        wait_until(lambda: not np.any(app.runner.snapshot().ref_dq1d), timeout=5,
+                   what="the step to end by itself")  # fmt: skip
+        moved = np.linalg.norm(app.runner.snapshot().state.base_pose[:2] - start[:2])
+        print(f"↑: one press moved the platform {1e3 * moved:.1f} mm")
+        assert 0.0005 < moved < 0.1
+        assert app.hotkeys.presses >= 4
+    finally:
+        page.close()

@@ -20,6 +20,7 @@ import viser
 
 from app.console.controller_panel import ControllerPanel
 from app.console.gains_panel import GainsPanel
+from app.console.hotkeys import Hotkeys
 from app.console.plots import PlotsPanel
 from app.console.run_panel import RunPanel
 from app.console.scene import SceneView
@@ -101,6 +102,7 @@ class Console:
         self.gains = None  # `say` before the Gains folder exists writes nothing
         self.sketch = SketchPanel(self.server, self)
         self.teleop = TeleopPanel(self.server, self)
+        self.hotkeys = Hotkeys(self.server, self.runner, self.teleop)
         self.gains = GainsPanel(self.server, self.runner, self.scenario.gains)
         self.plots = PlotsPanel(self.server)
 

@@ -7,6 +7,8 @@ import threading
 
 import viser
 
+from app.console.hotkeys import keys_text
+
 PLACEMENTS = {"onboard": "on the robot (onboard)", "console": "in this console"}
 
 
@@ -31,8 +33,9 @@ class RunPanel:
                 "E-STOP",
                 color="red",
                 icon=viser.Icon.HAND_STOP,
-                hint="Zero torque now; latched until Reset",
+                hint="Zero torque now; latched until Reset (key: Space)",
             )
+            gui.add_markdown(keys_text())
         self.start.on_click(lambda _: runner.start())
         self.pause.on_click(lambda _: runner.pause())
         self.stop.on_click(lambda _: runner.stop())

@@ -78,6 +78,10 @@ class TeleopPanel:
         self.last_hold, self.holding = time.monotonic(), True
         self.holds += 1
 
+    def jog_step(self, name: str) -> None:
+        """One jog event (a hotkey press, `app.console.hotkeys`): the watchdog stops it."""
+        self._held(name)
+
     def watchdog(self) -> None:
         """Called by the console's display loop: a release is no hold event for RELEASE_S."""
         if self.holding and time.monotonic() - self.last_hold > RELEASE_S:
