@@ -271,6 +271,7 @@ def test_onboard_behind_the_agent_a_killed_console_leaves_the_robot_held(process
 def test_e_stop_through_the_agent_reaches_the_drives_within_a_few_periods(processes):
     """Onboard, the console's E-STOP (the guard's control key) → zero effort at the stock
     robot's drives: one-way to the agent, its next poll, one-way to the robot, its next cycle."""
+    from app.bench.placement import estop_latency_s
     from app.onboard import OnboardRunner
     from app.runner import LinkSpec
     from app.scenario import load_scenario
@@ -282,20 +283,13 @@ def test_e_stop_through_the_agent_reaches_the_drives_within_a_few_periods(proces
     )
     session, rows = watch_stock(robot)
     runner = OnboardRunner(load_scenario("paper"), LinkSpec(connect=(consoles,)))
-    latencies = []
     try:
+        latencies = []
         for _ in range(3):
-            runner.reset()
-            runner.start()
-            runner.wait_for(lambda s: s.running and s.sim_t_s > 1.0, timeout=20)
-            time.sleep(0.2)
-            sent = time.monotonic()
-            runner.estop()
-            time.sleep(0.3)
-            zero = [t for t, _, effort in rows if t > sent and not np.any(effort)]
-            assert zero, "no zero effort at the robot"
-            latencies.append(zero[0] - sent)
-            assert all(not np.any(e) for t, _, e in rows if zero[0] <= t <= sent + 0.3)
+            latency, held = estop_latency_s(runner, rows)
+            assert np.isfinite(latency), "no zero effort at the robot"
+            assert held  # and zero it stays
+            latencies.append(latency)
         print("E-STOP → zero effort at the drives [ms]:", [round(1e3 * x, 2) for x in latencies])
         assert max(latencies) <= 0.010  # 2 periods + 2 one-way hops on loopback, with margin
     finally:

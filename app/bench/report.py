@@ -16,6 +16,7 @@ from app.bench.headless import measure_headless
 from app.bench.link import measure_link
 from app.bench.live import browser_unavailable_reason, measure_live
 from app.bench.model import measure_model
+from app.bench.placement import measure_placement
 from app.bench.start import measure_start_up
 
 
@@ -36,6 +37,7 @@ def run_bench(*, quick: bool, json_path: str | None, soak_s: float = 0.0) -> int
     figures = measure_model(quick)
     figures += measure_headless(quick)
     figures += measure_link(quick)
+    figures += measure_placement(quick)
     figures += measure_start_up(quick, browser_reason)
     if browser_reason is None:
         figures += measure_live(quick, soak_s)

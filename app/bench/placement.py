@@ -1,0 +1,413 @@
+"""Placement figures (issue #15): where the loop runs against the console–robot link's delay.
+
+    python -m app.bench.placement [--seconds 12] [--quick]
+
+Each run: `ductbot robot --sim` in its own process, a delay proxy (`app.bench.netem`, one-way
+delay ± uniform jitter, both directions) between it and the console's session here, and the
+console's runner from `app.runner.make_runner` — "onboard" (the loop on the robot side; this
+side sends commands and reads the 100 Hz status) or "console" (the torque loop here, paced by
+the robot's states, the guard on the robot side). The figure is the worst joint's RMS error
+after the transient from the runner's history, beside the in-process run of the same scenario
+and length (`app.simulate`). Every run starts a fresh robot (the same initial state).
+
+Also, through the agent (`ductbot robot --hardware ros2` in front of `ductbot robot --sim
+--stock`, three processes): onboard tracking, E-STOP latency to the drives, and a 300 ms outage
+of the console's link in the middle of the demo wall pass.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from app.bench.figure import Figure, with_goal
+from app.bench.link import free_port
+from robot_description import Q1_JOINT_NAMES
+
+DELAYS_S = ((0.0, 0.0), (0.002, 0.001), (0.010, 0.005), (0.050, 0.020))
+REPO = Path(__file__).resolve().parents[2]
+
+
+def ductbot(*args: str, ready: str = "serving", timeout_s: float = 120.0) -> subprocess.Popen:
+    """A `ductbot` command in its own process, returned once `ready` is on its stdout."""
+    script = Path(sys.executable).with_name("ductbot")
+    command = [str(script)] if script.exists() else [sys.executable, "-m", "app.cli"]
+    proc = subprocess.Popen(
+        [*command, *args], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    deadline = time.monotonic() + timeout_s
+    while ready not in (line := proc.stdout.readline()):
+        if (not line and proc.poll() is not None) or time.monotonic() > deadline:
+            stop(proc)
+            raise RuntimeError(f"ductbot {' '.join(args)}: no {ready!r}: {proc.stderr.read()}")
+    return proc
+
+
+def stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGCONT)
+        proc.kill()
+    proc.wait(10)
+
+
+def in_process_rms(scenario_name: str, seconds: float) -> np.ndarray:
+    from app.outputs import metrics
+    from app.scenario import load_scenario
+    from app.simulate import simulate
+
+    scenario = dataclasses.replace(load_scenario(scenario_name), duration_s=seconds)
+    return np.array(metrics(simulate(scenario))["rms_error_after_transient"])
+
+
+def placement_run(scenario_name: str, control: str, delay_s: float, jitter_s: float,
+                  seconds: float) -> dict:  # fmt: skip
+    """One run over the proxy: RMS error per joint after the scenario's transient."""
+    from app.bench.netem import DelayProxy
+    from app.runner import LinkSpec, make_runner
+    from app.scenario import load_scenario
+
+    scenario = load_scenario(scenario_name)
+    port = free_port()
+    robot = ductbot("robot", "--sim", "--listen", f"tcp/127.0.0.1:{port}", "--scenario",
+                    scenario_name, "--duration", str(seconds + 60))  # fmt: skip
+    # Loopback: straight to the robot (the proxy's own forwarding, ≈ 0.1–0.5 ms a hop in Python,
+    # is not the loopback's)
+    proxy = DelayProxy(f"127.0.0.1:{port}", delay_s=delay_s, jitter_s=jitter_s) if delay_s else None
+    endpoint = proxy.endpoint if proxy else f"tcp/127.0.0.1:{port}"
+    runner = None
+    try:
+        runner = make_runner(
+            scenario, "process", history_s=seconds + 5.0,
+            link=LinkSpec(connect=(endpoint,), control=control),
+        )  # fmt: skip
+        runner.start()
+        try:
+            snapshot = runner.wait_for(
+                lambda s: s.sim_t_s >= seconds or s.error or s.estopped or _lost(s),
+                timeout=seconds * 3 + 30,
+            )
+        except TimeoutError:
+            snapshot = runner.snapshot()
+        history = runner.history()
+        lost = dict(getattr(runner, "onboard", {})).get("console_lost")
+        robot_link = dict(snapshot.link.get("robot", {})) if snapshot.link else {}
+    finally:
+        if runner is not None:
+            runner.close()
+        if proxy is not None:
+            proxy.close()
+        stop(robot)
+    after = (history["t"] >= scenario.transient_s) & (history["t"] <= seconds)
+    e = history["e"][after]
+    error = snapshot.error or (
+        ""
+        if snapshot.sim_t_s >= seconds
+        else "link lost"
+        if _lost(snapshot)
+        else f"reached only {snapshot.sim_t_s:.1f} s"
+    )
+    rms = np.sqrt(np.mean(e**2, axis=0)) if len(e) else np.full(5, np.nan)
+    print(f"  placement {control}, {1e3 * delay_s:g} ± {1e3 * jitter_s:g} ms: RMS "
+          f"{np.round(rms, 5).tolist()} {error}", file=sys.stderr, flush=True)  # fmt: skip
+    return {
+        "rms": rms,
+        "error": error,
+        "console_lost": lost,
+        "guard": {k: robot_link.get(k) for k in ("mode", "commands_stale", "holding_periods")},
+    }
+
+
+def _lost(snapshot) -> bool:
+    return bool(snapshot.link and snapshot.link.get("link_state") == "lost")
+
+
+def placement_table(scenario_name: str, seconds: float, delays=DELAYS_S,
+                    controls=("onboard", "console")) -> dict:  # fmt: skip
+    """Every placement at every delay, with the in-process run: {control: [run, …]}."""
+    table = {"scenario": scenario_name, "seconds": seconds, "delays_s": delays}
+    table["in_process"] = in_process_rms(scenario_name, seconds)
+    for control in controls:
+        table[control] = [placement_run(scenario_name, control, d, j, seconds) for d, j in delays]
+    return table
+
+
+def _worst(rms: np.ndarray, base: np.ndarray) -> tuple[int, float]:
+    ratio = rms / np.maximum(base, 1e-12)
+    j = int(np.nanargmax(ratio)) if np.any(np.isfinite(ratio)) else 0
+    return j, float(ratio[j])
+
+
+def placement_figures(table: dict) -> list[Figure]:
+    figures = []
+    name, base = table["scenario"], table["in_process"]
+    for control in ("onboard", "console"):
+        runs = table.get(control)
+        if not runs:
+            continue
+        at_zero = runs[0]["rms"]
+        for (delay, jitter), run in zip(table["delays_s"], runs, strict=True):
+            j, ratio = _worst(run["rms"], base)
+            link = "loopback" if delay == 0 else f"{1e3 * delay:g} ± {1e3 * jitter:g} ms one way"
+            note = f"; stopped: {run['error']}" if run["error"] else ""
+            figure = Figure(
+                f"{name}, loop {control}, {link}: RMS error of {Q1_JOINT_NAMES[j]} "
+                f"(baseline: in-process){note}",
+                float(run["rms"][j]), "rad", float(base[j]), ratio,
+            )  # fmt: skip
+            if control == "onboard" and delay == 0:
+                figure = with_goal(figure, ratio <= 1.5, "≤ 1.5× in-process")
+            elif control == "onboard":
+                _, vs_zero = _worst(run["rms"], at_zero)
+                figure.goal = f"≤ 1.1× onboard at 0 ms (is {vs_zero:.3g}×)"
+                figure.met = bool(vs_zero <= 1.1)
+            figures.append(figure)
+    return figures
+
+
+# ---------------------------------------------------------------- through the agent
+def _agent_chain(scenario_file: str):
+    """The stock robot and the agent in front of it: (processes, consoles endpoint, robot
+    endpoint)."""
+    robot, consoles = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
+    stock = ductbot("robot", "--sim", "--stock", "--listen", robot, "--scenario", scenario_file)
+    try:
+        agent = ductbot("robot", "--hardware", "ros2", "--connect", robot, "--listen", consoles,
+                        "--scenario", scenario_file, ready="guard")  # fmt: skip
+    except Exception:
+        stop(stock)
+        raise
+    return (stock, agent), consoles, robot
+
+
+def _at_rate(name: str, rate_hz: float) -> str:
+    """A packaged scenario at another control rate, as a scenario file (its path)."""
+    import tempfile
+
+    from app.scenario import packaged_scenario_path
+
+    text = re.sub(r"(?m)^rate_hz\s*=.*$", "", packaged_scenario_path(name).read_text())
+    path = Path(tempfile.mkdtemp()) / f"{name}-{rate_hz:g}hz.toml"
+    path.write_text(f"rate_hz = {rate_hz}\n" + text)
+    return str(path)
+
+
+def agent_figures(scenario_name: str, seconds: float, estops: int = 3) -> dict:
+    """Onboard through the agent: RMS per joint after the transient, and the E-STOP latency
+    from the console's call to the first zero effort in the stock robot's joint states."""
+    from app.runner import LinkSpec, make_runner
+    from app.scenario import load_scenario, packaged_scenario_path
+    from bridge.wire import JOINT_STATE, typestore
+    from bridge.zenoh_session import make_config, open_session
+
+    scenario = load_scenario(scenario_name)
+    path = str(packaged_scenario_path(scenario_name)) if "/" not in scenario_name else scenario_name
+    processes, consoles, robot = _agent_chain(path)
+    efforts = []
+    watch = open_session(make_config(connect=[robot], listen=[]))
+
+    def on_state(sample):
+        msg = typestore().deserialize_cdr(bytes(sample.payload.to_bytes()), JOINT_STATE)
+        efforts.append((time.monotonic(), np.array(msg.position), np.array(msg.effort)))
+
+    watch.declare_subscriber("joint_states", on_state)
+    runner = make_runner(scenario, "process", history_s=seconds + 5.0,
+                         link=LinkSpec(connect=(consoles,)))  # fmt: skip
+    try:
+        runner.start()
+        snapshot = runner.wait_for(
+            lambda s: s.sim_t_s >= seconds or s.error or s.estopped, timeout=seconds * 3 + 30
+        )
+        history = runner.history()
+        delays = dict(runner.onboard).get("delays_last_200", {})
+        latencies = [estop_latency_s(runner, efforts)[0] for _ in range(estops)]
+    finally:
+        runner.close()
+        watch.close()
+        for proc in processes:
+            stop(proc)
+    after = (history["t"] >= scenario.transient_s) & (history["t"] <= seconds)
+    e = history["e"][after]
+    return {
+        "rms": np.sqrt(np.mean(e**2, axis=0)) if len(e) else np.full(5, np.nan),
+        "in_process": in_process_rms(scenario_name, seconds),
+        "error": snapshot.error,
+        "estop_latency_s": latencies,
+        "rate_hz": scenario.rate_hz,
+        "delays": delays,
+    }
+
+
+def estop_latency_s(runner, rows) -> tuple[float, bool]:
+    """Reset, start, and 1.2 s in, E-STOP: (seconds from the call to the first zero effort in
+    `rows` — (arrival time, position, effort) of the robot's joint states, filled meanwhile —
+    NaN if none within 0.3 s; whether every effort after it stayed zero)."""
+    runner.rearm()  # after a console loss (this machine's load can starve the console's beat)
+    runner.reset()
+    runner.start()
+    try:
+        runner.wait_for(lambda s: s.running and s.sim_t_s > 1.0, timeout=20)
+    except TimeoutError:
+        return float("nan"), False
+    time.sleep(0.2)
+    sent = time.monotonic()
+    runner.estop()
+    time.sleep(0.3)
+    seen = [(t, effort) for t, _, effort in list(rows) if t > sent]
+    zero = [t for t, effort in seen if not np.any(effort)]
+    if not zero:
+        return float("nan"), False
+    return zero[0] - sent, all(not np.any(effort) for t, effort in seen if t >= zero[0])
+
+
+def outage_run(outage_s: float = 0.3, delay_s: float = 0.002, jitter_s: float = 0.001) -> dict:
+    """The demo wall pass onboard over the proxy; the link paused for `outage_s` at the
+    path's middle. The loop on the robot side notices (no console message for 100 ms), stops in
+    its controlled stop and holds; after the outage the console re-arms and starts, and the
+    path resumes where it stopped. Figures: the brush-tip error [m] before, during the stop and
+    after; the time from the outage to the stop; the path's completion."""
+    import tempfile
+
+    from app.bench.netem import DelayProxy
+    from app.headless import plan_path_file
+    from app.runner import LinkSpec, make_runner
+    from app.scenario import load_scenario
+
+    path = plan_path_file(str(REPO / "app" / "scenarios" / "demo-wall-pass.json"))
+    scenario = load_scenario("paper").with_path(path)
+    start = path.sketch  # the simulated robot starts where the path does, at rest
+    robot_scenario = Path(tempfile.mkdtemp()) / "wall-pass-start.toml"
+    robot_scenario.write_text(
+        (REPO / "app" / "scenarios" / "paper.toml").read_text()
+        + f"\n[initial]\nbase_pose = {start.start_pose.tolist()}\nq1 = {start.start_q1.tolist()}\n"
+    )
+    port = free_port()
+    robot = ductbot("robot", "--sim", "--listen", f"tcp/127.0.0.1:{port}", "--scenario",
+                    str(robot_scenario), "--duration", str(scenario.duration_s + 90))  # fmt: skip
+    proxy = DelayProxy(f"127.0.0.1:{port}", delay_s=delay_s, jitter_s=jitter_s)
+    runner = make_runner(scenario, "process", history_s=scenario.duration_s + 30.0,
+                         link=LinkSpec(connect=(proxy.endpoint,)))  # fmt: skip
+    try:
+        runner.run_path(path)
+        runner.start()
+        runner.wait_for(lambda s: s.sim_t_s >= 2.0, timeout=30)
+        t_start = runner.snapshot().sim_t_s - 2.0  # the robot's clock when the path began
+        middle = t_start + path.duration_s / 2
+        runner.wait_for(lambda s: s.sim_t_s >= middle, timeout=path.duration_s + 30)
+        outage_at = runner.snapshot().sim_t_s
+        proxy.pause(outage_s)
+        time.sleep(outage_s + 0.3)
+        lost = dict(runner.onboard).get("console_lost")
+        stopped = runner.snapshot()
+        runner.rearm()
+        runner.start()
+        resumed_at = runner.wait_for(lambda s: s.running, timeout=10).sim_t_s
+        runner.wait_for(lambda s: s.sim_t_s >= resumed_at + path.duration_s / 2 + 1.5,
+                        timeout=path.duration_s + 30)  # fmt: skip
+        history = runner.history()
+    finally:
+        runner.close()
+        proxy.close()
+        stop(robot)
+    t, brush = history["t"], history["brush_error"]
+    before = (t >= t_start + 1.0) & (t < outage_at)
+    during = (t >= outage_at) & (t < resumed_at)
+    after = t >= resumed_at
+    return {
+        "outage_s": outage_s,
+        "console_lost": lost,
+        "stopped": bool(stopped.stopped),
+        "brush_error_max_m": {
+            "before": float(brush[before].max()) if before.any() else None,
+            "stopped": float(brush[during].max()) if during.any() else None,
+            "after": float(brush[after].max()) if after.any() else None,
+        },
+        "held_s": float(resumed_at - outage_at),
+        "after_max_at_s": float(t[after][np.argmax(brush[after])] - resumed_at)
+        if after.any()
+        else None,
+        "path_s": float(path.duration_s),
+        "resumed_at_path_s": float(resumed_at - t_start),
+    }
+
+
+def measure_placement(quick: bool) -> list[Figure]:
+    """The issue's placement figures (full: both scenarios, four delays and both placements,
+    the agent, the outage; quick: onboard on the paper scenario at two delays, the agent)."""
+    seconds = 8.0 if quick else 20.0
+    figures = []
+    scenarios = ("paper",) if quick else ("paper", "paper-coulomb")
+    for name in scenarios:
+        delays = (DELAYS_S[0], DELAYS_S[3]) if quick else DELAYS_S
+        table = placement_table(name, seconds, delays=delays, controls=("onboard",))
+        if not quick:
+            table["console"] = [placement_run(name, "console", d, j, seconds) for d, j in delays]
+        figures += placement_figures(table)
+    runs = [("paper-coulomb", None)]
+    if not quick:
+        runs += [("paper-coulomb", 500.0), ("paper", None)]
+    for name, rate_hz in runs:
+        agent = agent_figures(_at_rate(name, rate_hz) if rate_hz else name, seconds)
+        j, ratio = _worst(agent["rms"], agent["in_process"])
+        late = agent["delays"]
+        figures.append(with_goal(
+            Figure(f"{name} onboard through the agent to the stock robot "
+                   f"({agent['rate_hz']:g} Hz; delays measured, periods: {late}): RMS error of "
+                   f"{Q1_JOINT_NAMES[j]}", float(agent["rms"][j]), "rad",
+                   float(agent["in_process"][j]), ratio),
+            ratio <= 1.5, "≤ 1.5× in-process (same rate)",
+        ))  # fmt: skip
+    latency_ms = 1e3 * float(np.nanmax(agent["estop_latency_s"]))
+    period_ms = 1e3 / agent["rate_hz"]
+    # seen in the stock robot's joint states: the effort a cycle applies is reported with the
+    # next state, a period later, one more hop away — both counted in, so the goal gets them
+    figures.append(with_goal(
+        Figure("E-STOP through the agent → zero effort reported by the drives (worst of "
+               f"{len(agent['estop_latency_s'])}; loopback: 3 hops of ≈ 0.3 ms)", latency_ms,
+               "ms"),
+        latency_ms <= 3 * 0.5 + 3 * period_ms,
+        "≤ one-way delay + 2 periods (+ the report's period and hop)",
+    ))  # fmt: skip
+    if quick:
+        return figures
+    outage = outage_run()
+    errors = outage["brush_error_max_m"]
+    figures.append(Figure(
+        f"300 ms outage mid wall pass, onboard: stopped ({outage['stopped']}), held "
+        f"{outage['held_s']:.2f} s until re-armed; brush-tip error max before / stopped / after "
+        f"{errors['before']:.2g} / {errors['stopped']:.2g} / {errors['after']:.2g} m",
+        float(errors["after"]), "m", errors["before"],
+    ))  # fmt: skip
+    return figures
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=12.0)
+    parser.add_argument("--scenario", default="paper")
+    parser.add_argument("--part", choices=("table", "agent", "outage"), default="table")
+    args = parser.parse_args(argv)
+    if args.part == "table":
+        table = placement_table(args.scenario, args.seconds)
+        for figure in placement_figures(table):
+            print(
+                f"{figure.value:.3e} rad  {figure.ratio:7.3f}×  {figure.name}  {figure.goal or ''}"
+            )
+    elif args.part == "agent":
+        result = agent_figures(args.scenario, args.seconds)
+        print(json.dumps({k: np.asarray(v).tolist() for k, v in result.items()}, indent=1))
+    else:
+        print(json.dumps(outage_run(), indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
