@@ -216,6 +216,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="a lost link: hold the arm this long (controlled stop), then zero torque once at "
         "rest, in [0, 3600] (default 10)",
     )
+    robot.add_argument(
+        "--realtime",
+        action="store_true",
+        help="--stock and the agent: run at real-time priority (SCHED_FIFO, where the OS allows), "
+        "as a robot's ros2_control loop does — on a robot computer with cores to spare; on a "
+        "small shared machine it starves the other processes",
+    )
     robot.add_argument("--scenario", default="paper", help="'paper' or a scenario .toml file")
     robot.add_argument("--duration", type=float, default=None, help="stop after SECONDS")
     robot.add_argument(

@@ -46,6 +46,9 @@ def main(args) -> int:
     profile = args.profile
     if profile is not None and not (stock or hardware):
         return _refuse("--profile names a ROS robot's keys: it goes with --stock or --hardware")
+    if args.realtime and not (stock or hardware):
+        return _refuse("--realtime goes with --stock or --hardware (the simulated robot's loop "
+                       "shares its process with the plant)")  # fmt: skip
     if hardware is not None and not args.connect:
         return _refuse("--hardware ros2 needs --connect <the robot's local Zenoh endpoint>")
     try:
@@ -73,11 +76,13 @@ def main(args) -> int:
 
 
 def _priority(real_time: bool) -> str:
-    """The stock robot and the agent run at real-time priority where the OS allows it, as a
-    robot's ros2_control loop does (`app.runner.raise_priority`, before their Zenoh sessions
-    open, so Zenoh's threads inherit it): on this 2-core VM the agent's pipelined answers then
-    act two periods late 199 times in 200 (at normal priority 16 % of them acted three periods
-    late, and tracking was 10× worse). Only both together: the agent alone at real-time
+    """`--realtime`: the stock robot and the agent at real-time priority where the OS allows
+    it, as a robot's ros2_control loop runs (`app.runner.raise_priority`, before their Zenoh
+    sessions open, so Zenoh's threads inherit it). On this 2-core VM the agent's pipelined
+    answers then act two periods late 199 times in 200 (at normal priority 16–25 % of them act
+    three periods late, tracking 10× worse). Not the default: both poll at 1 kHz, and beside them
+    on two cores a normal-priority controller was starved (a guarded hold let the brush drop
+    17 mm), a third at real-time priority worse (84–107 mm); and the agent alone at real-time
     priority starved the stock robot's loop (RMS 100× worse). '' when not asked."""
     if not real_time:
         return ""
@@ -106,7 +111,7 @@ def _serve_sim(args, scenario, wire, config, stop, node_options: dict) -> int:
     else:  # a first run on this machine: serve at once on Python, compiled when it is ready
         plant = build_plant(scenario, engine="pinocchio")
         background = _swap_when_compiled(scenario, plant)
-    priority = _priority(args.stock)
+    priority = _priority(args.stock and args.realtime)
     try:
         session = open_session(config)
     except ZenohConfigError as error:
@@ -152,7 +157,7 @@ def _serve_agent(args, scenario, ros_wire, ductbot_wire, configs, stop, node_opt
     from robot_description import Q1_JOINT_NAMES, DuctRobot
 
     nominal = DuctRobot.load()
-    priority = _priority(True)
+    priority = _priority(args.realtime)
     try:
         robot_session = open_session(configs[0])
         console_session = open_session(configs[1])

@@ -174,14 +174,15 @@ def placement_figures(table: dict) -> list[Figure]:
 
 
 # ---------------------------------------------------------------- through the agent
-def _agent_chain(scenario_file: str):
-    """The stock robot and the agent in front of it: (processes, consoles endpoint, robot
-    endpoint)."""
+def _agent_chain(scenario_file: str, realtime: tuple[str, ...] = ("--realtime",)):
+    """The stock robot and the agent in front of it (as on a robot's computer: at real-time
+    priority): (processes, consoles endpoint, robot endpoint)."""
     robot, consoles = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
-    stock = ductbot("robot", "--sim", "--stock", "--listen", robot, "--scenario", scenario_file)
+    stock = ductbot("robot", "--sim", "--stock", "--listen", robot, "--scenario", scenario_file,
+                    *realtime)  # fmt: skip
     try:
         agent = ductbot("robot", "--hardware", "ros2", "--connect", robot, "--listen", consoles,
-                        "--scenario", scenario_file, ready="guard")  # fmt: skip
+                        "--scenario", scenario_file, *realtime, ready="guard")  # fmt: skip
     except Exception:
         stop(stock)
         raise
