@@ -28,10 +28,12 @@ def main(args) -> int:
     from app.scenario import ScenarioError, load_scenario
     from controller.exceptions import ControllerError
 
+    duct = None  # with a path: the duct it runs in (coverage)
     try:
         scenario = load_scenario(args.scenario)
         if getattr(args, "path", None):
             scenario = scenario.with_path(plan_path_file(args.path, getattr(args, "layout", None)))
+            duct = load_duct(getattr(args, "layout", None))
         scenario = scenario.with_overrides(
             controller=args.controller,
             disturbance=args.disturbance,
@@ -73,7 +75,7 @@ def main(args) -> int:
         if args.no_overlay
         else simulate(with_disturbance_toggled(scenario), progress=progress, engine=engine)
     )
-    result = write_outputs(run, out, companion=companion)
+    result = write_outputs(run, out, companion=companion, duct=duct)
     rms = np.array(result["rms_error_after_transient"])
     print(
         f"{scenario.name}: {scenario.controller}, d(t) {scenario.disturbance_kind}, "
@@ -200,14 +202,23 @@ def plan_path_file(path_file: str, layout_file: str | None = None):
     layout unless given). Raises PathFileError naming the file and the field."""
     from app.paths import PathFileError, load_path_file
     from controller.planning import PlanningError, plan_path
-    from robot_description.duct import DuctLayoutError, DuctScene, default_layout, load_layout
 
     sketch = load_path_file(path_file)
+    duct = load_duct(layout_file)
+    try:
+        return plan_path(sketch, DuctRobot.load(), duct)
+    except PlanningError as error:
+        raise PathFileError(f"path file {path_file}: {error}") from None
+
+
+def load_duct(layout_file: str | None = None):
+    """The duct scene of a layout file (default: the packaged layout); PathFileError naming the
+    file otherwise."""
+    from app.paths import PathFileError
+    from robot_description.duct import DuctLayoutError, DuctScene, default_layout, load_layout
+
     try:
         layout = load_layout(layout_file) if layout_file else default_layout()
     except (DuctLayoutError, OSError) as error:
         raise PathFileError(f"layout {layout_file}: {error}") from None
-    try:
-        return plan_path(sketch, DuctRobot.load(), DuctScene.build(layout))
-    except PlanningError as error:
-        raise PathFileError(f"path file {path_file}: {error}") from None
+    return DuctScene.build(layout)

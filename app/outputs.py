@@ -91,12 +91,50 @@ def write_log(run: Run, path: Path) -> int:
         return rec.count
 
 
-def write_outputs(run: Run, out_dir: Path, *, companion: Run | None = None) -> dict:
-    """metrics.json, log.mcap and the figures; returns the metrics."""
+COVERAGE_RATE_HZ = 100.0  # brush positions taken for coverage (≤ 3 mm apart at 0.3 m/s)
+
+
+def coverage_of(run: Run, duct):
+    """The `CoverageGrid` of what the run's brush cleaned in `duct`
+    (`robot_description.coverage`), from its actual brush positions at ≈ COVERAGE_RATE_HZ."""
+    from robot_description.coverage import CoverageGrid
+
+    grid = CoverageGrid(duct)
+    if run.brush_actual is not None and len(run.brush_actual):
+        every = max(1, round(run.scenario.rate_hz / COVERAGE_RATE_HZ))
+        positions = run.brush_actual[::every]
+        grid.add(positions[np.all(np.isfinite(positions), axis=1)])
+    return grid
+
+
+def write_coverage(grid, out_dir: Path) -> dict:
+    """metrics.json's `coverage` and one PNG per surface (cleaned light, dusty dark; s along
+    the duct to the right)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from robot_description.duct import Surface
+
+    images = []
+    for surface in Surface:
+        name = f"coverage_{surface.name.lower()}.png"
+        plt.imsave(out_dir / name, grid.image(surface), cmap="gray", vmin=0, vmax=255)
+        images.append(name)
+    return {"cell_m": grid.cell_m, "surfaces": grid.fractions(), "images": images,
+            "brush_samples": grid.samples, "touching_samples": grid.touching_samples}  # fmt: skip
+
+
+def write_outputs(run: Run, out_dir: Path, *, companion: Run | None = None, duct=None) -> dict:
+    """metrics.json, log.mcap and the figures (and, in a `duct`, the coverage); returns the
+    metrics."""
     from app.figures import write_figures
 
     out_dir.mkdir(parents=True, exist_ok=True)
     result = metrics(run)
+    if duct is not None:
+        result["coverage"] = write_coverage(coverage_of(run, duct), out_dir)
     if companion is not None:
         result["companion"] = {
             k: metrics(companion)[k]

@@ -367,10 +367,11 @@ def test_q1d_is_twice_continuously_differentiable_through_start_and_end(name, de
     t, q, dq, ddq = dense(name)
     a_limit = acceleration_limits(paths[name].sketch.settings)
     # measured (demo / elbow / tight): q̇ mismatch ≤ 5.3e-6 / 1.5e-6 / 4.7e-7 rad/s, q̈ mismatch
-    # ≤ 5.9e-4 / 1.8e-3 / 2.3e-5 rad/s², q̈ step per ms ≤ 0.064 / 0.018 / 0.0056 rad/s²
+    # ≤ 5.9e-4 / 1.8e-3 / 2.3e-5 rad/s², q̈ step per ms ≤ 0.22 / 0.018 / 0.0056 rad/s² (the
+    # demo: 46 short strokes, arm_joint2 at its acceleration limit, jerk ≈ 215 rad/s³)
     assert np.all(derivative_mismatch(t, q, dq) < 1e-4)  # a jump in q of 1e-7 rad breaks this
     assert np.all(derivative_mismatch(t, dq, ddq) < 1e-3 * a_limit)
-    assert np.all(np.max(np.abs(np.diff(ddq, axis=0)), axis=0) <= 0.01 * a_limit)
+    assert np.all(np.max(np.abs(np.diff(ddq, axis=0)), axis=0) <= 0.03 * a_limit)
 
 
 @pytest.mark.parametrize("name", ["demo", "elbow", "tight"])
@@ -430,7 +431,7 @@ def test_q1d_stays_within_the_velocity_acceleration_and_position_limits(name, de
 def test_demo_brush_is_on_each_target_at_its_time(demo_path, demo_sketch, arm):
     path = demo_path
     times = path.target_times_s
-    assert len(times) == len(demo_sketch.brush_targets) == 20
+    assert len(times) == len(demo_sketch.brush_targets) == 46
     assert np.all(np.diff(times) > 0) and 0 < times[0] and times[-1] < path.duration_s
     poses = np.array([path.platform_pose(t) for t in times])
     angles = np.array([path.sample(t).q1d[2:] for t in times])
@@ -764,8 +765,13 @@ def test_wall_pass_zig_zags_along_a_straight_wall(duct, surface, corner_a, corne
 
 def test_wall_pass_reproduces_the_demo_path_file(duct, demo_sketch):
     waypoints, targets = wall_pass(
-        duct, Surface.LEFT_WALL, (0.0, 0.25, 0.08), (1.9, 0.25, 0.24), pitch_m=0.1
-    )
+        duct,
+        Surface.LEFT_WALL,
+        (0.0, 0.25, 0.08),
+        (1.9, 0.25, 0.24),
+        pitch_m=0.04,
+        inset_m=0.045,
+    )  # the console's wall pass: the brush's radius inside the patch
     np.testing.assert_allclose(waypoints, demo_sketch.platform_waypoints, atol=1e-4)
     np.testing.assert_allclose(targets, demo_sketch.brush_targets, atol=1e-4)
 

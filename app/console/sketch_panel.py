@@ -26,6 +26,7 @@ from controller.planning import (
     wall_pass,
 )
 from controller.rbf import RBFNetwork
+from robot_description.coverage import BRUSH_RADIUS_M
 from robot_description.duct import Surface
 
 WAYPOINT_COLOUR = (30, 110, 220)
@@ -58,7 +59,7 @@ class SketchPanel:
                 "Clicks add", ("waypoints / brush targets", "wall pass corners")
             )
             self.pitch = gui.add_slider(
-                "Wall pass pitch (m)", min=0.02, max=0.3, step=0.01, initial_value=0.1
+                "Wall pass pitch (m)", min=0.01, max=0.3, step=0.005, initial_value=0.04
             )
             self.speed = gui.add_slider(
                 "Platform speed (m/s)", min=0.02, max=0.5, step=0.01, initial_value=0.1
@@ -118,6 +119,7 @@ class SketchPanel:
                 b,
                 pitch_m=self.pitch.value,
                 standoff_m=BRUSH_STANDOFF_M,
+                inset_m=BRUSH_RADIUS_M,  # the rim reaches the patch's edges, not beyond
                 mount_offset_m=float(self.arm.p_base_joint1[0]),
             )
         except PlanningError as error:
