@@ -65,6 +65,7 @@ class CoverageGrid:
         self._tree = cKDTree(self._xy_table)
         self.samples = 0
         self.touching_samples = 0
+        self._offsets = self._disk_offsets()
 
     # ------------------------------------------------------------------ geometry
     def surface_coordinates(self, p_world_m: np.ndarray) -> dict[Surface, tuple]:
@@ -90,7 +91,7 @@ class CoverageGrid:
             raise ValueError("p_world_brush_m must be finite")
         self.samples += len(p)
         touched = np.zeros(len(p), dtype=bool)
-        offsets = self._disk_offsets()
+        offsets = self._offsets
         for surface, (s, u, distance) in self.surface_coordinates(p).items():
             touching = (distance <= self.reach_m) & (distance >= -self.reach_m)
             if not touching.any():
@@ -150,3 +151,25 @@ class CoverageGrid:
         wall, the left side of the floor and the ceiling)."""
         grid = self.cleaned[Surface(surface)]
         return np.where(grid.T[::-1], 255, 60).astype(np.uint8)
+
+    def cell_centres_world(self, surface: Surface) -> np.ndarray:
+        """(k, 3) world positions [m] of the cleaned cells' centres on `surface`, lifted 2 mm
+        off it into the duct (for drawing)."""
+        surface = Surface(surface)
+        i, j = np.nonzero(self.cleaned[surface])
+        s = (i + 0.5) * self.cell_m
+        u = (j + 0.5) * self.cell_m
+        k = np.clip(np.round(s / (self._s_table[1] - self._s_table[0])).astype(int), 0,
+                    len(self._s_table) - 1)  # fmt: skip
+        xy, left = self._xy_table[k], self._left_table[k]
+        half, lift = self.width_m / 2.0, 0.002
+        if surface in (Surface.FLOOR, Surface.CEILING):
+            z = np.full(len(s), lift if surface == Surface.FLOOR else self.height_m - lift)
+            return np.column_stack([xy + (u - half)[:, None] * left, z])
+        side = (half - lift) * (1.0 if surface == Surface.LEFT_WALL else -1.0)
+        return np.column_stack([xy + side * left, u])
+
+    def clear(self) -> None:
+        for grid in self.cleaned.values():
+            grid[:] = False
+        self.samples = self.touching_samples = 0

@@ -4,6 +4,7 @@ reason; CI sets DUCTBOT_REQUIRE_BROWSER=1, which turns a missing Chromium into a
 
 from __future__ import annotations
 
+import re
 import time
 
 import numpy as np
@@ -359,5 +360,38 @@ def test_space_e_stops_from_anywhere_on_the_page_and_keys_drive(console, browser
         print(f"↑: one press moved the platform {1e3 * moved:.1f} mm")
         assert 0.0005 < moved < 0.1
         assert app.hotkeys.presses >= 4
+    finally:
+        page.close()
+
+
+def test_a_wall_pass_shows_what_is_clean_in_the_view_and_the_status(console, browser):
+    """Coverage in the console (`app.console.coverage_view`): the demo wall pass running, the
+    left wall's clean share grows, the page draws the clean cells and the status says it."""
+    from controller.planning import wall_pass
+    from robot_description.coverage import BRUSH_RADIUS_M
+    from robot_description.duct import Surface
+
+    app, url = console
+    _fresh(app)
+    page = open_console(browser, url)
+    try:
+        # the console's wall pass on a patch ahead of the robot (it stands at the origin)
+        waypoints, targets = wall_pass(
+            app.duct, Surface.LEFT_WALL, (0.8, 0.25, 0.08), (1.4, 0.25, 0.24), pitch_m=0.04,
+            inset_m=BRUSH_RADIUS_M, mount_offset_m=float(app.sketch.arm.p_base_joint1[0]),
+        )  # fmt: skip
+        app.sketch.points.replace(waypoints, targets)
+        assert app.sketch.run_path(), app.sketch.message.content
+        wait_until(lambda: app.coverage.grid.fraction(Surface.LEFT_WALL) > 0.01, timeout=60,
+                   what="the brush to clean some of the left wall")  # fmt: skip
+        page.get_by_text(re.compile(r"cleaned .*left wall \d")).first.wait_for(timeout=20_000)
+        page.wait_for_function(
+            "() => window.__viserMutable?.nodeRefFromName?.['/coverage'] != null", timeout=20_000
+        )
+        assert app.coverage.grid.fraction(Surface.RIGHT_WALL) == 0.0
+        per_add_us = 1e6 * app.coverage.add_seconds / max(1, app.coverage.adds)
+        print(f"coverage: {app.coverage.adds} samples, {per_add_us:.0f} µs each")
+        app.reset()
+        assert app.coverage.cleaned_cells() == 0
     finally:
         page.close()

@@ -19,6 +19,7 @@ from pathlib import Path
 import viser
 
 from app.console.controller_panel import ControllerPanel
+from app.console.coverage_view import CoverageView
 from app.console.gains_panel import GainsPanel
 from app.console.hotkeys import Hotkeys
 from app.console.plots import PlotsPanel
@@ -33,6 +34,7 @@ from robot_description import DuctRobot
 from robot_description.duct import DuctScene
 
 SCENE_HZ, PLOT_HZ, STATUS_HZ, TRAIL_HZ = 30.0, 25.0, 4.0, 5.0
+COVERAGE_HZ = 10.0  # brush samples for coverage: ≤ 3 cm apart at 0.3 m/s, the brush is 9 cm wide
 
 
 class Console:
@@ -70,6 +72,7 @@ class Console:
             )
         self._stop = threading.Event()
         self.scene = SceneView(server, duct, self.robot)
+        self.coverage = CoverageView(server, duct, self.robot)
         self.runner.wait_started(progress=lambda _elapsed_s: self.status.starting(started))
         self._build_panels(record_dir)
         self.ready_s = time.monotonic() - started  # from the constructor to live controls
@@ -97,7 +100,7 @@ class Console:
             record_dir=record_dir,
             say=self.say,
             on_reference=self._reference_chosen,
-            on_view_3d=self.scene.set_visible,
+            on_view_3d=self._show_3d,
         )
         self.gains = None  # `say` before the Gains folder exists writes nothing
         self.sketch = SketchPanel(self.server, self)
@@ -135,12 +138,17 @@ class Console:
     def select_reference(self, kind: str) -> None:
         self.controls.select_reference(kind)
 
+    def _show_3d(self, visible: bool) -> None:
+        self.scene.set_visible(visible)
+        self.coverage.set_visible(visible)
+
     def reset(self) -> None:
         """The Reset button: the robot back to the scenario's start on the paper reference,
-        paused, e-stop cleared, weights zeroed, trails cleared."""
+        paused, e-stop cleared, weights zeroed, trails and coverage cleared."""
         self.runner.reset()
         self.show_reference("paper")
         self.scene.clear_trails()
+        self.coverage.clear()
 
     def _reference_chosen(self, kind: str, current: str) -> None:
         if kind == "paper":
@@ -155,7 +163,7 @@ class Console:
 
     # ----------------------------------------------------------------------------- display
     def _display_loop(self) -> None:
-        next_scene = next_plot = next_status = next_trail = 0.0
+        next_scene = next_plot = next_status = next_trail = next_coverage = 0.0
         while not self._stop.is_set():
             now = time.monotonic()
             try:
@@ -164,7 +172,11 @@ class Console:
                 view_3d = self.view_3d.value
                 if view_3d and now >= next_scene:
                     self.scene.update(snapshot, follow=self.controls.follow.value)
+                    self.coverage.draw()
                     next_scene = max(next_scene + 1.0 / SCENE_HZ, now)
+                if now >= next_coverage:
+                    self.coverage.add(snapshot)
+                    next_coverage = max(next_coverage + 1.0 / COVERAGE_HZ, now)
                 if view_3d and now >= next_trail:
                     self.scene.update_trails(snapshot)
                     next_trail = max(next_trail + 1.0 / TRAIL_HZ, now)
@@ -172,7 +184,7 @@ class Console:
                     self.plots.update(self.runner.history())
                     next_plot = max(next_plot + 1.0 / PLOT_HZ, now)
                 if now >= next_status:
-                    self.status.update(snapshot, self.runner.timing())
+                    self.status.update(snapshot, self.runner.timing(), self.coverage.text())
                     next_status = max(next_status + 1.0 / STATUS_HZ, now)
             except Exception as error:  # the display must never die silently
                 self.status.show(f"⚠ display error: {type(error).__name__}: {error}")

@@ -31,12 +31,12 @@ class StatusPanel:
     def show(self, text: str) -> None:
         self.markdown.content = text
 
-    def update(self, snapshot, timing) -> None:
+    def update(self, snapshot, timing, extra: str = "") -> None:
         if snapshot.engine != self._engine_seen:
             if self._engine_seen is not None:
                 print(f"ductbot console: {engine_line(snapshot).replace('**', '')}", flush=True)
             self._engine_seen = snapshot.engine
-        self.markdown.content = status_text(snapshot, timing)
+        self.markdown.content = status_text(snapshot, timing) + (f"  \n{extra}" if extra else "")
 
 
 def status_text(snapshot, timing) -> str:
