@@ -223,6 +223,17 @@ def build_parser() -> argparse.ArgumentParser:
         "as a robot's ros2_control loop does — on a robot computer with cores to spare; on a "
         "small shared machine it starves the other processes",
     )
+    robot.add_argument(
+        "--cameras",
+        default="",
+        metavar="NAMES",
+        help="--sim: publish these cameras (comma-separated: front, brush) as JPEG "
+        "CompressedImage on <ns>/camera/<name>/image_raw/compressed, rendered in a process of "
+        "their own (≈ 0.5 core each at 10 fps)",
+    )
+    robot.add_argument(
+        "--camera-fps", type=float, default=10.0, help="--cameras: frames a second, in (0, 30]"
+    )
     robot.add_argument("--scenario", default="paper", help="'paper' or a scenario .toml file")
     robot.add_argument("--duration", type=float, default=None, help="stop after SECONDS")
     robot.add_argument(

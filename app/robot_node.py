@@ -49,6 +49,18 @@ def main(args) -> int:
     if args.realtime and not (stock or hardware):
         return _refuse("--realtime goes with --stock or --hardware (the simulated robot's loop "
                        "shares its process with the plant)")  # fmt: skip
+    cameras = tuple(n for n in (getattr(args, "cameras", "") or "").split(",") if n)
+    from robot_description.camera import CAMERAS
+
+    if any(name not in CAMERAS for name in cameras):
+        return _refuse(f"--cameras must name cameras of {list(CAMERAS)}, got {list(cameras)}")
+    if cameras and (stock or hardware):
+        return _refuse("--cameras goes with --sim (a stock robot serves no odometry to render "
+                       "from; a real robot's cameras publish themselves)")  # fmt: skip
+    camera_fps = getattr(args, "camera_fps", 10.0)
+    if not (math.isfinite(camera_fps) and 0.0 < camera_fps <= 30.0):
+        return _refuse(f"--camera-fps must be in (0, 30], got {camera_fps}")
+    args.cameras_list = cameras
     if hardware is not None and not args.connect:
         return _refuse("--hardware ros2 needs --connect <the robot's local Zenoh endpoint>")
     try:
@@ -73,6 +85,34 @@ def main(args) -> int:
         return _serve_agent(args, scenario, ros_wire, ductbot_wire, configs, stop, node_options)
     wire = ros_wire if stock else ductbot_wire
     return _serve_sim(args, scenario, wire, configs[0], stop, node_options)
+
+
+def _start_cameras(args, wire, session):
+    """`--cameras`: the camera node (`app.robot_cameras`) in a spawned process, connected to
+    this robot's first listen endpoint; None without cameras."""
+    import multiprocessing as mp
+    import os
+
+    if not args.cameras_list:
+        return None
+    from app.robot_cameras import CameraForwarder, camera_node_main
+    from bridge.zenoh_session import DEFAULT_ENDPOINT
+    from robot_description.duct import default_layout
+
+    endpoint = (args.listen or args.connect or [DEFAULT_ENDPOINT])[0]
+    endpoint = endpoint.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
+    context = mp.get_context("spawn")
+    receiver, sender = context.Pipe(duplex=False)
+    process = context.Process(
+        target=camera_node_main,
+        args=(endpoint, (wire.profile, wire.namespace, wire.domain_id),
+              default_layout().to_dict(), args.cameras_list, args.camera_fps, os.getpid(),
+              sender),
+        name="ductbot-cameras", daemon=True,
+    )  # fmt: skip
+    process.start()
+    sender.close()
+    return CameraForwarder(session, wire, receiver)
 
 
 def _priority(real_time: bool) -> str:
@@ -137,11 +177,18 @@ def _serve_sim(args, scenario, wire, config, stop, node_options: dict) -> int:
 
             node.onboard = OnboardLoop(scenario, node, session, wire)
             what = "simulated robot"
+        camera_process = _start_cameras(args, wire, session)
         print(
             f"ductbot robot: {what} ({scenario.name}) serving {wire.profile} keys "
             f"{wire.joint_states()} / {wire.commands()} at {scenario.rate_hz:g} Hz"
             + (" (lockstep)" if getattr(args, "lockstep", False) else "")
             + (f"; {priority}" if priority else "")
+            + (
+                f"; cameras {', '.join(args.cameras_list)} on "
+                f"{wire.camera(args.cameras_list[0]).replace(args.cameras_list[0], '<name>')}"
+                if camera_process
+                else ""
+            )
             + (f"; plant on Python, {background.status()}" if background else ""),
             flush=True,
         )

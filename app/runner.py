@@ -286,6 +286,23 @@ def make_runner(scenario: Scenario, mode: str = "process", **kwargs):
     raise ValueError(f"loop mode must be 'process' or 'thread', got {mode!r}")
 
 
+def _rearm(runner, timeout_s: float) -> None:
+    """Re-arm the robot side until its guard takes commands again (the first re-arm can come
+    before the new runner's link has a state to answer, and is then refused)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        runner.rearm()
+        time.sleep(0.3)
+        snapshot = runner.snapshot()
+        robot = ((snapshot.link or {}).get("robot") or {}) if snapshot is not None else {}
+        if robot.get("mode") not in (None, "lost", "released"):
+            return
+        if time.monotonic() > deadline:
+            raise RuntimeError(
+                f"the robot side did not re-arm: {robot.get('mode_reason') or robot}"
+            )
+
+
 class PlacementSwitch:
     """A robot-over-Zenoh runner whose loop placement the operator may change (the console's
     Link folder): every call goes to the runner in force; `switch(control)` — refused while
@@ -325,7 +342,7 @@ class PlacementSwitch:
         try:
             new = make_runner(self._scenario, self._mode, link=link, **kwargs)
             new.wait_started(timeout_s=timeout_s)
-            new.rearm()
+            _rearm(new, timeout_s=10.0)
             if controller is not None:
                 new.set_controller(controller)
                 new.set_gains(gains)

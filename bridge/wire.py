@@ -47,8 +47,10 @@ CONTROL_OPS = ("estop", "stop", "rearm")
 JOINT_STATE = "sensor_msgs/msg/JointState"
 ODOMETRY = "nav_msgs/msg/Odometry"
 FLOAT64_MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"
+COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
 LINK_LABEL = re.compile(r"^ductbot/1 seq=(\d+) state_stamp_ns=(\d+) valid_ns=(\d+)$")
 MAX_PAYLOAD_BYTES = 4096
+MAX_IMAGE_BYTES = 8 * 1024 * 1024  # a camera frame
 
 
 class WireError(ValueError):
@@ -110,6 +112,17 @@ class Wire:
 
     def commands(self, **kw) -> str:
         return self.key("effort_controller/commands", FLOAT64_MULTI_ARRAY, **kw)
+
+    def camera(self, name: str, **kw) -> str:
+        """A camera's JPEG frames, `<ns>/camera/<name>/image_raw/compressed` — a ROS topic on
+        every profile (ductbot's own: the ros2dds key), so a robot's camera bridged to Zenoh
+        reaches a console as it is."""
+        if not re.fullmatch(r"[A-Za-z0-9_]+", name):
+            raise WireError(f"camera name must be letters, digits or _, got {name!r}")
+        topic = f"camera/{name}/image_raw/compressed"
+        if self.profile == "ductbot":
+            return self.topic(topic)
+        return self.key(topic, COMPRESSED_IMAGE, **kw)
 
     def liveliness(self, role: str) -> str:
         """Liveliness token of a participant: robot, controller or console."""
@@ -203,10 +216,10 @@ def encode_command(tau_Nm, seq: int, state_stamp_ns: int, valid_ns: int) -> byte
     return bytes(typestore().serialize_cdr(msg, FLOAT64_MULTI_ARRAY))
 
 
-def _deserialize(data, msgtype: str):
+def _deserialize(data, msgtype: str, max_bytes: int = MAX_PAYLOAD_BYTES):
     raw = bytes(data)
-    if not 4 <= len(raw) <= MAX_PAYLOAD_BYTES:
-        raise WireError(f"{msgtype}: payload of {len(raw)} bytes (4..{MAX_PAYLOAD_BYTES})")
+    if not 4 <= len(raw) <= max_bytes:
+        raise WireError(f"{msgtype}: payload of {len(raw)} bytes (4..{max_bytes})")
     try:
         return typestore().deserialize_cdr(raw, msgtype)
     except Exception as error:  # rosbags raises several types on garbage
@@ -219,6 +232,35 @@ class JointStateSample:
     position: np.ndarray  # (5,) q1 order
     velocity: np.ndarray  # (5,)
     effort: np.ndarray  # (5,) the torque applied [N·m]
+
+
+def encode_compressed_image(stamp_ns: int, frame_id: str, jpeg: bytes) -> bytes:
+    """A `sensor_msgs/msg/CompressedImage` (format "jpeg") of JPEG bytes."""
+    msg = typestore().types[COMPRESSED_IMAGE](
+        header=_header(stamp_ns, frame_id),
+        format="jpeg",
+        data=np.frombuffer(jpeg, dtype=np.uint8),
+    )
+    return bytes(typestore().serialize_cdr(msg, COMPRESSED_IMAGE))
+
+
+@dataclass(frozen=True)
+class ImageSample:
+    stamp_ns: int
+    frame_id: str
+    format: str
+    data: bytes
+
+
+def decode_compressed_image(data) -> ImageSample:
+    """A CompressedImage's stamp, frame, format and bytes; WireError if it is not one, or its
+    format is not JPEG or PNG."""
+    msg = _deserialize(data, COMPRESSED_IMAGE, MAX_IMAGE_BYTES)
+    fmt = str(msg.format).lower()
+    if not any(kind in fmt for kind in ("jpeg", "jpg", "png")):
+        raise WireError(f"{COMPRESSED_IMAGE}: format must be jpeg or png, got {msg.format!r}")
+    stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+    return ImageSample(stamp, str(msg.header.frame_id), fmt, bytes(np.asarray(msg.data)))
 
 
 def decode_joint_state(data, names) -> JointStateSample:

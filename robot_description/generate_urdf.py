@@ -13,6 +13,8 @@ Frames (all right-handed, z up, x forward):
 - `link2`, `link3`: `arm_joint2`, `arm_joint3` about +y. θ2 = θ3 = 0: both links point straight up;
   positive angles lean the arm towards +x (forward when θ1 = 0).
 - `brush`: fixed at the tip of link 3.
+- `front_camera` (on base_link, at the nose) and `brush_camera` (on link 3, behind the brush):
+  fixed, massless, x along the optical axis.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ _COLOURS = {
     "arm": (0.85, 0.86, 0.88, 1.0),
     "joint": (0.20, 0.35, 0.75, 1.0),
     "brush": (0.95, 0.85, 0.20, 1.0),
+    "camera": (0.05, 0.05, 0.06, 1.0),
 }
 
 
@@ -85,9 +88,9 @@ def _collision(link, kind, dims, xyz=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0)) -> No
     _shape(collision, kind, dims)
 
 
-def _joint(robot, name, kind, parent, child, xyz, axis=None, limit=None) -> ET.Element:
+def _joint(robot, name, kind, parent, child, xyz, axis=None, limit=None, rpy=None) -> ET.Element:
     joint = ET.SubElement(robot, "joint", name=name, type=kind)
-    _origin(joint, xyz)
+    _origin(joint, xyz, rpy or (0.0, 0.0, 0.0))
     ET.SubElement(joint, "parent", link=parent)
     ET.SubElement(joint, "child", link=child)
     if axis is not None:
@@ -275,6 +278,15 @@ def build_urdf(table: Table1 = TABLE_1, geo: Geometry = GEOMETRY, lim: Limits = 
         "brush",
     )
     _joint(robot, "brush_joint", "fixed", "link3", "brush", (0.0, 0.0, l3))
+
+    # Cameras: massless frames, x along the optical axis (rendering: robot_description.camera)
+    for name, parent, xyz, pitch in (
+        ("front_camera", "base_link", geo.front_camera_xyz_m, geo.front_camera_pitch_rad),
+        ("brush_camera", "link3", geo.brush_camera_xyz_m, geo.brush_camera_pitch_rad),
+    ):
+        camera = ET.SubElement(robot, "link", name=name)
+        _visual(camera, "housing", "box", {"size": (0.02, 0.03, 0.02)}, "camera")
+        _joint(robot, f"{name}_joint", "fixed", parent, name, xyz, rpy=(0.0, pitch, 0.0))
 
     ET.indent(robot, space="  ")
     return '<?xml version="1.0"?>\n' + ET.tostring(robot, encoding="unicode") + "\n"

@@ -57,6 +57,15 @@ class Geometry:
     link_radius_m: float = 0.018
     brush_radius_m: float = 0.045
     brush_length_m: float = 0.05
+    # cameras (frames in the URDF; x forward, y left, z up; intrinsics: robot_description.camera)
+    front_camera_xyz_m: tuple[float, float, float] = (0.155, 0.0, 0.04)  # on base_link, the nose
+    front_camera_pitch_rad: float = 0.0
+    brush_camera_xyz_m: tuple[float, float, float] = (
+        -0.03,
+        0.0,
+        0.09,
+    )  # on link3, behind the brush
+    brush_camera_pitch_rad: float = -1.3  # looks along link 3, tilted 0.27 rad towards its tip
 
 
 @dataclass(frozen=True)

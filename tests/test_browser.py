@@ -395,3 +395,40 @@ def test_a_wall_pass_shows_what_is_clean_in_the_view_and_the_status(console, bro
         assert app.coverage.cleaned_cells() == 0
     finally:
         page.close()
+
+
+def test_the_camera_pane_shows_new_frames_of_the_duct(console, browser):
+    """The camera pane (`app.console.camera_pane`): frames rendered in their own process arrive
+    in the page — the pane's picture changes while the robot drives — and Off hides it."""
+    app, url = console
+    _fresh(app)
+    page = open_console(browser, url)
+    try:
+        wait_until(lambda: app.camera.frames >= 3, timeout=60, what="camera frames")
+        sources = set()
+
+        def picture_src():
+            return page.evaluate(
+                "() => [...document.querySelectorAll('img')].map(i => i.src)"
+                ".filter(s => s.startsWith('blob:') || s.startsWith('data:image/jpeg'))[0] ?? null"
+            )
+
+        app.runner.start()
+        deadline = time.monotonic() + 20
+        while len(sources) < 3 and time.monotonic() < deadline:
+            src = picture_src()
+            if src:
+                sources.add(src)
+            time.sleep(0.3)
+        print(f"camera: {app.camera.frames} frames, render {app.camera.render_ms:.0f} ms; "
+              f"{len(sources)} different pictures seen in the page")  # fmt: skip
+        assert len(sources) >= 3, sources
+        page.get_by_text("ms old", exact=False).first.wait_for(timeout=10_000)
+        app.camera.choice.value = "off"
+        wait_until(lambda: "off" in app.camera.age.content, what="the camera off")
+        frames = app.camera.frames
+        time.sleep(0.6)
+        assert app.camera.frames == frames  # no rendering while off
+        app.camera.choice.value = "front"
+    finally:
+        page.close()

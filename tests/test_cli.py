@@ -108,6 +108,8 @@ def test_bench_quick_writes_the_figures(bench_report):
         "paper, loop onboard, 50 ± 20 ms one way",
         "paper-coulomb onboard through the agent",
         "E-STOP through the agent",
+        "camera frame, front, 320 × 240",
+        "coverage: one brush sample marked",
     ):
         assert any(name.startswith(family) for name in names), (family, names)
     for figure in report["figures"]:

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import viser
 
+from app.console.camera_pane import CameraPane
 from app.console.controller_panel import ControllerPanel
 from app.console.coverage_view import CoverageView
 from app.console.gains_panel import GainsPanel
@@ -93,6 +94,8 @@ class Console:
         else:
             gui.configure_theme(control_layout="fixed", control_width="large")
         self.run_panel = RunPanel(self.server, self.runner, on_reset=self.reset, say=self.say)
+        remote = (self._zenoh, self.link.wire()) if self.link is not None else None
+        self.camera = CameraPane(self.server, self, remote)
         self.controls = ControllerPanel(
             self.server,
             self.runner,
@@ -149,6 +152,7 @@ class Console:
         self.show_reference("paper")
         self.scene.clear_trails()
         self.coverage.clear()
+        self.camera.clear()
 
     def _reference_chosen(self, kind: str, current: str) -> None:
         if kind == "paper":
@@ -175,7 +179,9 @@ class Console:
                     self.coverage.draw()
                     next_scene = max(next_scene + 1.0 / SCENE_HZ, now)
                 if now >= next_coverage:
-                    self.coverage.add(snapshot)
+                    q = self.coverage.add(snapshot)
+                    if q is not None:
+                        self.camera.brush(q)
                     next_coverage = max(next_coverage + 1.0 / COVERAGE_HZ, now)
                 if view_3d and now >= next_trail:
                     self.scene.update_trails(snapshot)
@@ -193,6 +199,7 @@ class Console:
     def close(self) -> None:
         self._stop.set()
         self._display.join(timeout=2.0)
+        self.camera.close()
         self.runner.close()
         if self._zenoh is not None:
             self._console_token.undeclare()

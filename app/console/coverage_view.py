@@ -31,18 +31,20 @@ class CoverageView:
         self.add_seconds = 0.0  # time spent marking cells (the cost, for the bench)
         self.adds = 0
 
-    def add(self, snapshot) -> None:
-        """Mark what the brush touches at this snapshot (only while the loop runs)."""
+    def add(self, snapshot):
+        """Mark what the brush touches at this snapshot (only while the loop runs); the pose q
+        (6,) it used, or None."""
         if not snapshot.running or snapshot.estopped:
-            return
+            return None
         state = snapshot.state
         q = np.array([*state.base_pose, *state.q1[2:]])
         if not np.all(np.isfinite(q)):
-            return
+            return None
         started = time.perf_counter()
         self.grid.add(self.robot.brush_position(q))
         self.add_seconds += time.perf_counter() - started
         self.adds += 1
+        return q
 
     def cleaned_cells(self) -> int:
         return int(sum(g.sum() for g in self.grid.cleaned.values()))

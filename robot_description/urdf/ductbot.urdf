@@ -19,6 +19,9 @@
   <material name="brush">
     <color rgba="0.95 0.85 0.2 1" />
   </material>
+  <material name="camera">
+    <color rgba="0.05 0.05 0.06 1" />
+  </material>
   <link name="base_footprint" />
   <link name="base_link">
     <inertial>
@@ -247,5 +250,33 @@
     <origin xyz="0 0 0.15" rpy="0 0 0" />
     <parent link="link3" />
     <child link="brush" />
+  </joint>
+  <link name="front_camera">
+    <visual name="housing">
+      <origin xyz="0 0 0" rpy="0 0 0" />
+      <geometry>
+        <box size="0.02 0.03 0.02" />
+      </geometry>
+      <material name="camera" />
+    </visual>
+  </link>
+  <joint name="front_camera_joint" type="fixed">
+    <origin xyz="0.155 0 0.04" rpy="0 0 0" />
+    <parent link="base_link" />
+    <child link="front_camera" />
+  </joint>
+  <link name="brush_camera">
+    <visual name="housing">
+      <origin xyz="0 0 0" rpy="0 0 0" />
+      <geometry>
+        <box size="0.02 0.03 0.02" />
+      </geometry>
+      <material name="camera" />
+    </visual>
+  </link>
+  <joint name="brush_camera_joint" type="fixed">
+    <origin xyz="-0.03 0 0.09" rpy="0 -1.3 0" />
+    <parent link="link3" />
+    <child link="brush_camera" />
   </joint>
 </robot>

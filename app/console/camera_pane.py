@@ -1,0 +1,202 @@
+"""The console's camera pane: the front or the brush camera (`robot_description.camera`), or
+off, beside the 3D view, with the frame's age.
+
+In-process (the simulated robot here), frames render in a process of their own (spawned: no
+interpreter lock shared with the GUI; the control loop has its own process anyway), at up to
+CAMERA_FPS: a feed thread here sends the latest snapshot's pose, waits for the picture and puts
+it in the pane (viser sends it to every page as JPEG). The render process keeps its own coverage
+grid from the brush samples the console's `CoverageView` takes, so the dust it draws is gone
+where the brush has been.
+
+With a robot over Zenoh the pane shows whatever arrives on the robot's camera topics
+(`sensor_msgs/msg/CompressedImage`, `bridge.wire.Wire.camera`): `ductbot robot --sim
+--cameras …`, or a real robot's camera bridged to Zenoh; the age is the time since it arrived.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import threading
+import time
+
+import numpy as np
+import viser
+
+CAMERA_FPS = 10.0
+CHOICES = ("off", "front", "brush")
+
+
+def _render_main(layout_dict: dict, requests, replies) -> None:
+    """The render process: ("render", camera, q) → (image, render_ms); ("brush", q) marks the
+    coverage; ("clear",) clears it; None ends."""
+    from robot_description import DuctRobot
+    from robot_description.camera import CAMERAS, CameraRenderer
+    from robot_description.coverage import CoverageGrid
+    from robot_description.duct import DuctLayout, DuctScene
+
+    scene = DuctScene.build(DuctLayout.from_dict(layout_dict))
+    robot = DuctRobot.load()
+    coverage = CoverageGrid(scene)
+    renderer = CameraRenderer(scene, coverage)
+    replies.send(("ready", None))
+    while (message := requests.recv()) is not None:
+        kind = message[0]
+        if kind == "brush":
+            coverage.add(robot.brush_position(message[1]))
+        elif kind == "clear":
+            coverage.clear()
+        elif kind == "render":
+            _, camera, q = message
+            frame, intrinsics = CAMERAS[camera]
+            started = time.perf_counter()
+            image = renderer.render(robot.frame_pose(q, frame), intrinsics)
+            replies.send(("image", (image, 1e3 * (time.perf_counter() - started))))
+
+
+class CameraPane:
+    """The Camera folder and its feed (module docstring)."""
+
+    def __init__(self, server: viser.ViserServer, console, remote=None) -> None:
+        """remote: (Zenoh session, Wire) of a robot over Zenoh; None: render here."""
+        self.console = console
+        self.frames = 0
+        self.render_ms = 0.0
+        self.remote = remote
+        self.malformed = 0  # camera payloads that were not a CompressedImage
+        self._latest: dict[str, tuple[float, object]] = {}  # camera → (arrival, ImageSample)
+        self._subscribers = []
+        gui = server.gui
+        with gui.add_folder("Camera"):
+            self.choice = gui.add_dropdown("Camera", CHOICES, initial_value="front")
+            self.age = gui.add_markdown("camera: starting…")
+            self.image = gui.add_image(np.zeros((240, 320, 3), dtype=np.uint8), format="jpeg")
+        self._stop = threading.Event()
+        self._process = None
+        if remote is not None:
+            session, wire = remote
+            for name in CHOICES[1:]:
+                self._subscribers.append(session.declare_subscriber(
+                    wire.camera(name, subscribe=True),
+                    lambda sample, n=name: self._arrived(n, sample),
+                ))  # fmt: skip
+            self._thread = threading.Thread(target=self._show_remote, daemon=True,
+                                            name="ductbot-camera-feed")  # fmt: skip
+            self._thread.start()
+            return
+        context = mp.get_context("spawn")
+        self._requests, child_requests = context.Pipe()
+        child_replies, self._replies = context.Pipe()
+        self._process = context.Process(
+            target=_render_main,
+            args=(console.duct.layout.to_dict(), child_requests, child_replies),
+            name="ductbot-camera",
+            daemon=True,
+        )
+        self._process.start()
+        self._send_lock = threading.Lock()
+        self._thread = threading.Thread(target=self._feed, name="ductbot-camera-feed", daemon=True)
+        self._thread.start()
+
+    def _send(self, message) -> None:
+        if self._process is None:
+            return
+        with self._send_lock:
+            self._requests.send(message)
+
+    def _arrived(self, camera: str, sample) -> None:
+        from bridge.wire import WireError, decode_compressed_image
+
+        try:
+            self._latest[camera] = (
+                time.monotonic(),
+                decode_compressed_image(sample.payload.to_bytes()),
+            )
+        except WireError:
+            self.malformed = getattr(self, "malformed", 0) + 1
+
+    def _show_remote(self) -> None:
+        """Put the newest frame of the chosen camera in the pane (decoded here: Pillow)."""
+        import io
+
+        from PIL import Image
+
+        shown = None
+        while not self._stop.wait(1.0 / CAMERA_FPS):
+            camera = self.choice.value
+            if camera == "off":
+                self.image.visible = False
+                self.age.content = "camera: off"
+                continue
+            self.image.visible = True
+            arrival, frame = self._latest.get(camera, (None, None))
+            if frame is None:
+                self.age.content = f"camera **{camera}**: no frames from the robot (yet)"
+                continue
+            if frame is not shown:
+                try:
+                    picture = np.asarray(Image.open(io.BytesIO(frame.data)).convert("RGB"))
+                except Exception as error:  # a robot's bad JPEG must not stop the pane
+                    self.age.content = f"camera **{camera}**: undecodable frame ({error})"
+                    continue
+                self.image.image = picture
+                self.frames += 1
+                shown = frame
+            self.age.content = (
+                f"camera **{camera}** (from the robot) · frame {self.frames} · "
+                f"{1e3 * (time.monotonic() - arrival):.0f} ms since it arrived"
+            )
+
+    def brush(self, q) -> None:
+        """A brush sample for the render process's coverage (the console's coverage takes the
+        same samples)."""
+        self._send(("brush", np.asarray(q, dtype=float)))
+
+    def clear(self) -> None:
+        self._send(("clear",))
+
+    def _feed(self) -> None:
+        if not self._replies.poll(60.0):
+            self.age.content = "camera: the render process did not start"
+            return
+        self._replies.recv()
+        period = 1.0 / CAMERA_FPS
+        while not self._stop.is_set():
+            started = time.monotonic()
+            camera = self.choice.value
+            if camera == "off":
+                self.image.visible = False
+                self.age.content = "camera: off"
+                self._stop.wait(0.2)
+                continue
+            self.image.visible = True
+            state = self.console.runner.snapshot().state
+            q = np.array([*state.base_pose, *state.q1[2:]])
+            self._send(("render", camera, q))
+            if not self._replies.poll(5.0):
+                self.age.content = "camera: no frame for 5 s"
+                continue
+            _, (picture, render_ms) = self._replies.recv()
+            self.image.image = picture
+            self.frames += 1
+            self.render_ms = render_ms
+            age_ms = 1e3 * (time.monotonic() - started)
+            self.age.content = (
+                f"camera **{camera}** · frame {self.frames} · {age_ms:.0f} ms old "
+                f"(render {render_ms:.0f} ms)"
+            )
+            self._stop.wait(max(0.0, period - (time.monotonic() - started)))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        for subscriber in self._subscribers:
+            subscriber.undeclare()
+        if self._process is None:
+            return
+        try:
+            self._send(None)
+        except (BrokenPipeError, OSError):
+            pass
+        self._process.join(timeout=2.0)
+        if self._process.is_alive():
+            self._process.kill()
