@@ -6,6 +6,7 @@
     ductbot bench      performance figures, each against a bare baseline measured in the same run
     ductbot describe   the robot model and a duct layout, as ductbot reads them
     ductbot schema     the JSON Schema of a file format: scenario, path or layout
+    ductbot report     a run's cleaning report: one self-contained HTML file
 
 Exit codes: 0 success, 1 a run failed (e.g. diverged), 2 bad input or not available.
 """
@@ -169,6 +170,12 @@ def _add_describe(sub) -> None:
     p.add_argument("--urdf-path", action="store_true", help="print the packaged URDF's path only")
 
 
+def _add_report(sub) -> None:
+    p = sub.add_parser("report", help="write a run's cleaning report: one self-contained HTML")
+    p.add_argument("run_dir", help="a run directory (ductbot headless --path … --out DIR)")
+    p.add_argument("--out", default=None, help="the HTML file (default RUN_DIR/report.html)")
+
+
 def _add_schema(sub) -> None:
     p = sub.add_parser(
         "schema",
@@ -254,6 +261,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bench(sub)
     _add_describe(sub)
     _add_schema(sub)
+    _add_report(sub)
     return parser
 
 
@@ -297,6 +305,10 @@ def main(argv: list[str] | None = None) -> int:
         from app.bench.report import run_bench
 
         return run_bench(quick=args.quick, json_path=args.json_path, soak_s=args.soak)
+    if args.command == "report":
+        from app.report import main as report_main
+
+        return report_main(args)
     if args.command == "describe":
         from app.describe import describe
 

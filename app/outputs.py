@@ -126,6 +126,48 @@ def write_coverage(grid, out_dir: Path) -> dict:
             "brush_samples": grid.samples, "touching_samples": grid.touching_samples}  # fmt: skip
 
 
+SNAPSHOT_STATIONS = 3  # before/after camera pictures along a path (its start, middle, end)
+
+
+def write_snapshots(run: Run, duct, grid, out_dir: Path) -> list[dict]:
+    """Before/after pictures for the report (NADCA asks for inspections before and after
+    cleaning, with photos): the brush camera at SNAPSHOT_STATIONS moments of the run where the
+    brush touched a surface (else evenly over the run), rendered with the duct all dusty
+    ("before") and with what the run cleaned ("after")."""
+    from robot_description import DuctRobot
+    from robot_description.camera import CAMERAS, CameraRenderer, encode_jpeg
+    from robot_description.coverage import CoverageGrid
+
+    if run.brush_actual is None or not len(run.t):
+        return []
+    robot = DuctRobot.load()
+    before = CameraRenderer(duct, CoverageGrid(duct))
+    after = CameraRenderer(duct, grid)
+    touching = np.flatnonzero(_touching(grid, run.brush_actual))
+    moments = touching if len(touching) >= SNAPSHOT_STATIONS else np.arange(len(run.t))
+    picks = moments[np.linspace(0, len(moments) - 1, SNAPSHOT_STATIONS).round().astype(int)]
+    frame, intrinsics = CAMERAS["brush"]
+    shots = []
+    for k, index in enumerate(picks):
+        q = np.asarray(run.q[index], dtype=float)  # (x, y, θ, θ1, θ2, θ3)
+        T = robot.frame_pose(q, frame)
+        entry = {"t_s": float(run.t[index]), "station_m": float(duct.station_of(run.q[index][:3]))}
+        for name, renderer in (("before", before), ("after", after)):
+            file = f"snapshot_{k}_{name}.jpg"
+            (out_dir / file).write_bytes(encode_jpeg(renderer.render(T, intrinsics), quality=85))
+            entry[name] = file
+        shots.append(entry)
+    return shots
+
+
+def _touching(grid, positions: np.ndarray) -> np.ndarray:
+    """Whether the brush at each position (n, 3) touches a surface."""
+    near = np.zeros(len(positions), dtype=bool)
+    for _, (_, _, distance) in grid.surface_coordinates(positions).items():
+        near |= np.abs(distance) <= grid.reach_m
+    return near
+
+
 def write_outputs(run: Run, out_dir: Path, *, companion: Run | None = None, duct=None) -> dict:
     """metrics.json, log.mcap and the figures (and, in a `duct`, the coverage); returns the
     metrics."""
@@ -134,7 +176,9 @@ def write_outputs(run: Run, out_dir: Path, *, companion: Run | None = None, duct
     out_dir.mkdir(parents=True, exist_ok=True)
     result = metrics(run)
     if duct is not None:
-        result["coverage"] = write_coverage(coverage_of(run, duct), out_dir)
+        grid = coverage_of(run, duct)
+        result["coverage"] = write_coverage(grid, out_dir)
+        result["snapshots"] = write_snapshots(run, duct, grid, out_dir)
     if companion is not None:
         result["companion"] = {
             k: metrics(companion)[k]

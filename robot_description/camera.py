@@ -129,7 +129,7 @@ class CameraRenderer:
         cosine = np.abs(np.sum(self._normals[face] * directions[ray], axis=1))
         light = (0.25 + 0.75 * cosine) / (1.0 + (distance / LAMP_RANGE_M) ** 2)
         rgb = np.zeros((intrinsics.width_px * intrinsics.height_px, 3))
-        rgb[ray] = np.clip(colour * (0.15 + 1.6 * light[:, None]), 0, 255)
+        rgb[ray] = np.clip(colour * (0.15 + 1.0 * light[:, None]), 0, 255)
         return rgb.reshape(intrinsics.height_px, intrinsics.width_px, 3).astype(np.uint8)
 
     def _clean(self, points: np.ndarray, surface: np.ndarray) -> np.ndarray:

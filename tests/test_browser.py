@@ -432,3 +432,47 @@ def test_the_camera_pane_shows_new_frames_of_the_duct(console, browser):
         app.camera.choice.value = "front"
     finally:
         page.close()
+
+
+def test_the_cleaning_report_opens_from_disk_and_shows_its_pictures(browser, tmp_path):
+    """`ductbot report` on a headless wall pass: one HTML file that Chromium opens from disk
+    (file://, nothing fetched) with the coverage pictures and before/after pictures drawn."""
+    import subprocess
+
+    from tests.ductbot_cli import REPO, ductbot_command
+
+    run = tmp_path / "run"
+    subprocess.run(
+        [*ductbot_command(), "headless", "--path", "app/scenarios/demo-wall-pass.json",
+         "--out", str(run), "--quiet", "--no-overlay"],
+        cwd=REPO, check=True, capture_output=True,
+    )  # fmt: skip
+    done = subprocess.run([*ductbot_command(), "report", str(run)], cwd=REPO,
+                          capture_output=True, text=True, check=True)  # fmt: skip
+    assert "self-contained" in done.stdout
+    page = browser.new_page()
+    requests = []
+    page.on("request", lambda r: requests.append(r.url))
+    try:
+        page.goto((run / "report.html").as_uri())
+        page.get_by_text("Area cleaned").wait_for()
+        drawn = page.evaluate(
+            "() => [...document.images].map(i => [i.alt, i.complete && i.naturalWidth > 0])"
+        )
+        alts = {alt for alt, ok in drawn if ok}
+        assert {"coverage_left_wall.png", "before", "after"} <= alts, drawn
+        assert all(ok for _, ok in drawn)
+        assert page.get_by_text("left wall", exact=False).count() >= 1
+        assert all(url.startswith(("file:", "data:")) for url in requests), requests
+    finally:
+        page.close()
+
+
+def test_the_report_refuses_a_directory_without_a_run(tmp_path):
+    import subprocess
+
+    from tests.ductbot_cli import ductbot_command
+
+    done = subprocess.run([*ductbot_command(), "report", str(tmp_path)], capture_output=True,
+                          text=True)  # fmt: skip
+    assert done.returncode == 2 and "no metrics.json" in done.stderr

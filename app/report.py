@@ -1,0 +1,139 @@
+"""`ductbot report RUN_DIR`: one self-contained HTML file of a run — it opens from disk, with no
+server and nothing fetched: every picture is embedded (base64).
+
+What it holds, from the run's `metrics.json` and files (`ductbot headless --path …` writes them):
+the date and the settings (scenario, controller, gains, rate, duration); the area cleaned per
+surface and per duct segment with a picture of each surface (dusty dark, clean light; along the
+duct to the right); before/after pictures from the brush camera at three moments of the pass
+(NADCA asks for inspections before and after cleaning, documented with photos); the tracking
+errors per joint and the brush-tip error; the run's figures."""
+
+from __future__ import annotations
+
+import base64
+import datetime as _dt
+import html
+import json
+from pathlib import Path
+
+MIME = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg"}
+
+
+class ReportError(ValueError):
+    """A run directory the report cannot be made from (the message says what is missing)."""
+
+
+def _image(path: Path, alt: str, width: int | None = None) -> str:
+    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    size = f' width="{width}"' if width else ""
+    return (f'<img alt="{html.escape(alt)}" src="data:{MIME[path.suffix.lower()]};base64,'
+            f'{data}"{size}>')  # fmt: skip
+
+
+def _table(rows, header) -> str:
+    head = "".join(f"<th>{html.escape(str(h))}</th>" for h in header)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in row) + "</tr>" for row in rows
+    )
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+SETTINGS = ("scenario", "controller", "rate_hz", "duration_s", "disturbance", "friction",
+            "discretisation", "engine")  # fmt: skip
+
+
+def _settings(m: dict) -> list:
+    return [(k, m.get(k, "–")) for k in SETTINGS] + [("gains", json.dumps(m.get("gains", {})))]
+
+
+SETTINGS = ("scenario", "controller", "rate_hz", "duration_s", "disturbance", "friction",
+            "discretisation", "engine")  # fmt: skip
+
+
+def _settings(m: dict) -> list:
+    return [(k, m.get(k, "–")) for k in SETTINGS] + [("gains", json.dumps(m.get("gains", {})))]
+
+
+def build_report(run_dir: Path) -> str:
+    """The report's HTML (module docstring); ReportError if `run_dir` has no metrics.json."""
+    run_dir = Path(run_dir)
+    metrics_file = run_dir / "metrics.json"
+    if not metrics_file.is_file():
+        raise ReportError(f"{run_dir}: no metrics.json (run `ductbot headless --path …` first)")
+    try:
+        m = json.loads(metrics_file.read_text())
+    except ValueError as error:
+        raise ReportError(f"{metrics_file}: not JSON ({error})") from None
+    made = _dt.datetime.fromtimestamp(metrics_file.stat().st_mtime).isoformat(timespec="seconds")
+    parts = [
+        f"<h1>ductbot cleaning report — {html.escape(str(m.get('scenario', '?')))}</h1>",
+        f"<p>Run of {made} · report made {_dt.datetime.now().isoformat(timespec='seconds')}</p>",
+        "<h2>Settings</h2>",
+        _table(_settings(m), ("setting", "value")),
+    ]
+    coverage = m.get("coverage")
+    parts.append("<h2>Area cleaned</h2>")
+    if coverage:
+        rows = []
+        for name, share in coverage["surfaces"].items():
+            segments = ", ".join(f"{100 * f:.1f} %" for f in share["segments"])
+            rows.append((name.replace("_", " "), f"{100 * share['all']:.1f} %",
+                         f"{share['cleaned_m2']:.3f} m²", segments))  # fmt: skip
+        parts.append(_table(rows, ("surface", "cleaned", "area", "per segment")))
+        parts.append(
+            f"<p>Cells of {100 * coverage['cell_m']:.0f} cm; pictures: along the duct to the "
+            "right, dusty dark, clean light.</p>"
+        )
+        for file in coverage["images"]:
+            path = run_dir / file
+            if path.is_file():
+                parts.append(f"<figure>{_image(path, file)}<figcaption>{html.escape(file)}"
+                             "</figcaption></figure>")  # fmt: skip
+    else:
+        parts.append("<p>No coverage in this run (a run along a sketched path records it).</p>")
+    shots = m.get("snapshots") or []
+    if shots:
+        parts.append("<h2>Before and after (brush camera)</h2>")
+        for shot in shots:
+            pictures = "".join(
+                f"<figure>{_image(run_dir / shot[k], k, 320)}<figcaption>{k}</figcaption></figure>"
+                for k in ("before", "after") if (run_dir / shot[k]).is_file()
+            )  # fmt: skip
+            parts.append(f"<div class=pair><p>t = {shot['t_s']:.1f} s, station "
+                         f"{shot['station_m']:.2f} m</p>{pictures}</div>")  # fmt: skip
+    parts.append("<h2>Tracking</h2>")
+    joints = m.get("joints", [])
+    rows = [
+        (j, f"{r:.2e}", f"{x:.2e}")
+        for j, r, x in zip(joints, m.get("rms_error_after_transient", []),
+                           m.get("max_error_after_transient", []), strict=False)
+    ]  # fmt: skip
+    parts.append(_table(rows, ("joint", "RMS error [rad]", "max error [rad]")))
+    if m.get("brush_rms_error_m") is not None:
+        parts.append(f"<p>Brush tip: RMS {1e3 * m['brush_rms_error_m']:.2f} mm, max "
+                     f"{1e3 * m['brush_max_error_m']:.2f} mm.</p>")  # fmt: skip
+    for file in m.get("figures", []):
+        path = run_dir / file
+        if path.is_file() and path.suffix.lower() in MIME:
+            parts.append(f"<figure>{_image(path, file, 640)}</figure>")
+    style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto}"
+             "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 8px}"
+             "figure{display:inline-block;margin:6px}img{image-rendering:pixelated}"
+             ".pair{border-top:1px solid #ddd}")  # fmt: skip
+    return (f"<!doctype html><html><head><meta charset=utf-8><title>ductbot report</title>"
+            f"<style>{style}</style></head><body>{''.join(parts)}</body></html>")  # fmt: skip
+
+
+def main(args) -> int:
+    """Entry point of `ductbot report` (args from app.cli)."""
+    import sys
+
+    try:
+        text = build_report(Path(args.run_dir))
+    except (ReportError, OSError) as error:
+        print(f"ductbot report: {error}", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else Path(args.run_dir) / "report.html"
+    out.write_text(text)
+    print(f"wrote {out} ({len(text) / 1e6:.1f} MB, self-contained)")
+    return 0
