@@ -73,3 +73,20 @@ def robot_process():
     yield start
     for process in started:
         process.stop()
+
+
+@pytest.fixture(scope="session")
+def demo_run(tmp_path_factory):
+    """`ductbot headless --path app/scenarios/demo-wall-pass.json`, run once for the session:
+    its output directory (metrics.json with coverage, pictures, snapshots)."""
+    import subprocess
+
+    from tests.ductbot_cli import REPO, ductbot_command
+
+    out = tmp_path_factory.mktemp("demo") / "run"
+    subprocess.run(
+        [*ductbot_command(), "headless", "--path", "app/scenarios/demo-wall-pass.json",
+         "--out", str(out), "--quiet", "--no-overlay"],
+        cwd=REPO, check=True, capture_output=True,
+    )  # fmt: skip
+    return out

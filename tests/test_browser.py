@@ -434,19 +434,16 @@ def test_the_camera_pane_shows_new_frames_of_the_duct(console, browser):
         page.close()
 
 
-def test_the_cleaning_report_opens_from_disk_and_shows_its_pictures(browser, tmp_path):
+def test_the_cleaning_report_opens_from_disk_and_shows_its_pictures(browser, demo_run, tmp_path):
     """`ductbot report` on a headless wall pass: one HTML file that Chromium opens from disk
     (file://, nothing fetched) with the coverage pictures and before/after pictures drawn."""
+    import shutil
     import subprocess
 
     from tests.ductbot_cli import REPO, ductbot_command
 
     run = tmp_path / "run"
-    subprocess.run(
-        [*ductbot_command(), "headless", "--path", "app/scenarios/demo-wall-pass.json",
-         "--out", str(run), "--quiet", "--no-overlay"],
-        cwd=REPO, check=True, capture_output=True,
-    )  # fmt: skip
+    shutil.copytree(demo_run, run)  # the report is written into the run directory
     done = subprocess.run([*ductbot_command(), "report", str(run)], cwd=REPO,
                           capture_output=True, text=True, check=True)  # fmt: skip
     assert "self-contained" in done.stdout

@@ -11,7 +11,7 @@ import pytest
 
 from robot_description.coverage import BRUSH_HALF_LENGTH_M, BRUSH_RADIUS_M, CoverageGrid
 from robot_description.duct import DuctScene, Surface, default_layout
-from tests.ductbot_cli import REPO, ductbot_command
+from tests.ductbot_cli import REPO
 
 
 @pytest.fixture(scope="module")
@@ -62,18 +62,11 @@ def test_non_finite_positions_and_bad_settings_are_refused(duct):
 
 
 @pytest.mark.slow
-def test_the_demo_wall_pass_cleans_its_patch_and_nothing_else(tmp_path, duct):
+def test_the_demo_wall_pass_cleans_its_patch_and_nothing_else(demo_run, duct):
     """`ductbot headless --path demo-wall-pass.json`: ≥ 95 % of the patch between the corners
     its wall pass was made from, ≤ 2 % of the rest of that wall; coverage in metrics.json and a
     picture per surface."""
-    import subprocess
-
-    out = tmp_path / "demo"
-    subprocess.run(
-        [*ductbot_command(), "headless", "--path", "app/scenarios/demo-wall-pass.json",
-         "--out", str(out), "--quiet", "--no-overlay"],
-        cwd=REPO, check=True, capture_output=True,
-    )  # fmt: skip
+    out = demo_run
     metrics = json.loads((out / "metrics.json").read_text())
     coverage = metrics["coverage"]
     for name in coverage["images"]:
