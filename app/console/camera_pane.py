@@ -58,7 +58,7 @@ class CameraPane:
 
     def __init__(self, server: viser.ViserServer, console, remote=None) -> None:
         """remote: (Zenoh session, Wire) of a robot over Zenoh; None: render here."""
-        self.console = console
+        self.console, self._server = console, server
         self.frames = 0
         self.render_ms = 0.0
         self.remote = remote
@@ -169,6 +169,10 @@ class CameraPane:
                 self._stop.wait(0.2)
                 continue
             self.image.visible = True
+            if not self._server.get_clients():  # nobody looks: no rendering (≈ 0.7 core at 10 fps)
+                self.age.content = "camera: no page open"
+                self._stop.wait(0.3)
+                continue
             state = self.console.runner.snapshot().state
             q = np.array([*state.base_pose, *state.q1[2:]])
             self._send(("render", camera, q))
