@@ -239,7 +239,11 @@ def build_parser() -> argparse.ArgumentParser:
         "their own (≈ 0.5 core each at 10 fps)",
     )
     robot.add_argument(
-        "--camera-fps", type=float, default=10.0, help="--cameras: frames a second, in (0, 30]"
+        "--camera-fps",
+        type=float,
+        default=10.0,
+        help="--cameras: frames a second, in (0, 30]; --hardware: the most a second the "
+        "agent relays of each of the robot's cameras to the consoles",
     )
     robot.add_argument("--scenario", default="paper", help="'paper' or a scenario .toml file")
     robot.add_argument("--duration", type=float, default=None, help="stop after SECONDS")

@@ -330,6 +330,10 @@ class LoopCore:
             old, self.recorder = self.recorder, (McapRecorder(args[0]) if args[0] else None)
             if old is not None:
                 old.close()
+        elif name == "record_image":  # (camera, frame_id, format, bytes): a frame for the log
+            if self.recorder is not None:
+                camera, frame_id, image_format, data = args
+                self.recorder.write_image(camera, self.sim_t_s, data, frame_id, image_format)
         else:
             raise ValueError(f"unknown loop command {name!r}")
 

@@ -3,11 +3,13 @@
 One JSON message per control period on the topic `/ductbot/control` (schema below, JSON Schema,
 so Foxglove shows field names and PlotJuggler flattens the arrays into per-joint series). Log
 time = simulation or loop time [ns]. Vectors are in q1 order (θL, θR, θ1, θ2, θ3) except q, dq
-(x, y, θ, θ1, θ2, θ3).
+(x, y, θ, θ1, θ2, θ3). The console's recording carries the camera frames too (`write_image`,
+topic `/ductbot/camera/<name>`, schema `foxglove.CompressedImage`).
 """
 
 from __future__ import annotations
 
+import base64
 import json
 from pathlib import Path
 
@@ -38,6 +40,27 @@ SCHEMA = {
 }
 FIELDS = ("t", *_VECTOR6, *_VECTOR5, "weight_norm", "saturated")
 
+# Camera frames: Foxglove's own `foxglove.CompressedImage` (its JSON form: bytes as base64), one
+# topic per camera, so Foxglove's Image panel shows them beside the control plots.
+IMAGE_TOPIC = "/ductbot/camera/{name}"
+IMAGE_SCHEMA_NAME = "foxglove.CompressedImage"
+IMAGE_SCHEMA = {
+    "title": IMAGE_SCHEMA_NAME,
+    "type": "object",
+    "properties": {
+        "timestamp": {
+            "type": "object",
+            "properties": {
+                "sec": {"type": "integer", "minimum": 0},
+                "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999},
+            },
+        },
+        "frame_id": {"type": "string"},
+        "data": {"type": "string", "contentEncoding": "base64"},
+        "format": {"type": "string"},
+    },
+}
+
 
 class McapRecorder:
     """Write control ticks to an MCAP file. Use as a context manager."""
@@ -55,6 +78,9 @@ class McapRecorder:
             self._writer.add_metadata("ductbot", {k: str(v) for k, v in metadata.items()})
         self._sequence = 0
         self.count = 0
+        self.images = 0
+        self._image_channels: dict[str, int] = {}
+        self._image_schema_id = None
 
     def write(self, record: dict) -> None:
         """record: FIELDS → numbers / sequences."""
@@ -69,6 +95,31 @@ class McapRecorder:
         )
         self._sequence += 1
         self.count += 1
+
+    def write_image(self, camera: str, t_s: float, jpeg: bytes, frame_id: str = "",
+                    image_format: str = "jpeg") -> None:  # fmt: skip
+        """One camera frame at loop time t_s [s] on `IMAGE_TOPIC` (a channel per camera)."""
+        if self._image_schema_id is None:
+            self._image_schema_id = self._writer.register_schema(
+                IMAGE_SCHEMA_NAME, "jsonschema", json.dumps(IMAGE_SCHEMA).encode()
+            )
+        channel = self._image_channels.get(camera)
+        if channel is None:
+            channel = self._image_channels[camera] = self._writer.register_channel(
+                IMAGE_TOPIC.format(name=camera), "json", self._image_schema_id
+            )
+        t_ns = max(0, round(t_s * 1e9))
+        payload = {
+            "timestamp": {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000},
+            "frame_id": frame_id,
+            "data": base64.b64encode(jpeg).decode("ascii"),
+            "format": image_format,
+        }
+        data = json.dumps(payload).encode()
+        self._writer.add_message(
+            channel, log_time=t_ns, publish_time=t_ns, data=data, sequence=self.images
+        )
+        self.images += 1
 
     def close(self) -> None:
         if self._file.closed:

@@ -56,7 +56,8 @@ def main(args) -> int:
         return _refuse(f"--cameras must name cameras of {list(CAMERAS)}, got {list(cameras)}")
     if cameras and (stock or hardware):
         return _refuse("--cameras goes with --sim (a stock robot serves no odometry to render "
-                       "from; a real robot's cameras publish themselves)")  # fmt: skip
+                       "from; a real robot's cameras publish themselves, and the agent "
+                       "relays them to the consoles)")  # fmt: skip
     camera_fps = getattr(args, "camera_fps", 10.0)
     if not (math.isfinite(camera_fps) and 0.0 < camera_fps <= 30.0):
         return _refuse(f"--camera-fps must be in (0, 30], got {camera_fps}")
@@ -235,13 +236,17 @@ def _serve_agent(args, scenario, ros_wire, ductbot_wire, configs, stop, node_opt
         from app.onboard import OnboardLoop
 
         node.onboard = OnboardLoop(scenario, node, console_session, ductbot_wire)
+        from bridge.camera_relay import CameraRelay
+
+        relay = CameraRelay(robot_session, ros_wire, console_session, ductbot_wire,
+                            max_fps=args.camera_fps)  # fmt: skip
         print(
             f"ductbot robot: agent — robot {ros_wire.profile} {ros_wire.commands()} ← the "
             f"guard ← consoles on {ductbot_wire.commands()} (control: onboard or console); "
-            f"{priority}",
+            f"the robot's cameras relayed at ≤ {args.camera_fps:g} fps each; {priority}",
             flush=True,
         )
-        _run(node, stop, args.duration, hardware)
+        _run(node, stop, args.duration, relay, hardware)
     return 0
 
 

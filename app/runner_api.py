@@ -93,6 +93,11 @@ class RunnerApi:
         """Write the headless MCAP log to `path` from now on; None stops."""
         self._send("record", str(path) if path else None)
 
+    def record_image(self, camera: str, frame_id: str, image_format: str, data: bytes) -> None:
+        """A camera frame (JPEG or PNG bytes) into the recording, if one is being written, at
+        the loop's time."""
+        self._send("record_image", camera, frame_id, image_format, bytes(data))
+
 
 class ReceivedStatus:
     """The reads of a runner whose loop reports from elsewhere (another process, the robot

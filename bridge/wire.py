@@ -116,13 +116,19 @@ class Wire:
     def camera(self, name: str, **kw) -> str:
         """A camera's JPEG frames, `<ns>/camera/<name>/image_raw/compressed` — a ROS topic on
         every profile (ductbot's own: the ros2dds key), so a robot's camera bridged to Zenoh
-        reaches a console as it is."""
-        if not re.fullmatch(r"[A-Za-z0-9_]+", name):
+        reaches a console as it is. name "*" (subscribe=True): every camera."""
+        if not (re.fullmatch(r"[A-Za-z0-9_]+", name) or (name == "*" and kw.get("subscribe"))):
             raise WireError(f"camera name must be letters, digits or _, got {name!r}")
         topic = f"camera/{name}/image_raw/compressed"
         if self.profile == "ductbot":
             return self.topic(topic)
         return self.key(topic, COMPRESSED_IMAGE, **kw)
+
+    @staticmethod
+    def camera_name(key: str) -> str | None:
+        """The camera's name in a key of `camera(…)` on any profile, or None."""
+        found = re.search(r"(?:^|/)camera/([A-Za-z0-9_]+)/image_raw/compressed(?:/|$)", str(key))
+        return found.group(1) if found else None
 
     def liveliness(self, role: str) -> str:
         """Liveliness token of a participant: robot, controller or console."""

@@ -295,3 +295,50 @@ def test_e_stop_through_the_agent_reaches_the_drives_within_a_few_periods(proces
     finally:
         runner.close()
         session.close()
+
+
+def test_the_agent_relays_the_robots_cameras_to_the_consoles(processes):
+    """A real robot's camera on the robot's Zenoh (here a session of its own that the agent
+    connects to, beside the stock robot: a second endpoint of the robot's Zenoh) reaches a
+    console connected to the agent — on the camera's own topic name, byte for byte, at no more
+    than the agent's --camera-fps — though the console never reaches the robot's Zenoh itself
+    (`bridge.camera_relay`)."""
+    from bridge.wire import Wire, decode_compressed_image, encode_compressed_image
+    from robot_description.camera import encode_jpeg
+
+    robot, camera, consoles = (f"tcp/127.0.0.1:{free_port()}" for _ in range(3))
+    camera_session = open_session(make_config(listen=[camera], connect=[]))
+    console = None
+    try:
+        nozzle = camera_session.declare_publisher(Wire("ros2dds").camera("nozzle"))
+        processes("robot", "--sim", "--stock", "--listen", robot)
+        processes("robot", "--hardware", "ros2", "--connect", robot, "--connect", camera,
+                  "--listen", consoles, "--camera-fps", "5", ready="guard")  # fmt: skip
+        console = open_session(make_config(connect=[consoles], listen=[]))
+        arrived = []
+        console.declare_subscriber(
+            Wire().camera("*", subscribe=True),
+            lambda s: arrived.append((time.monotonic(), str(s.key_expr), s.payload.to_bytes())),
+        )
+        picture = np.zeros((48, 64, 3), dtype=np.uint8)
+        picture[:, :32] = 200
+        jpeg = encode_jpeg(picture)
+        started = time.monotonic()
+        sent = 0
+        while time.monotonic() - started < 4.0:  # a 30 fps camera
+            nozzle.put(encode_compressed_image(time.time_ns(), "nozzle_camera", jpeg))
+            sent += 1
+            time.sleep(1 / 30)
+        time.sleep(0.3)
+        assert arrived, "no camera frame reached the console through the agent"
+        assert {key for _, key, _ in arrived} == {"camera/nozzle/image_raw/compressed"}
+        frame = decode_compressed_image(arrived[-1][2])
+        assert frame.data == jpeg and frame.frame_id == "nozzle_camera"
+        times = np.array([t for t, _, _ in arrived])
+        rate = (len(times) - 1) / (times[-1] - times[0])
+        print(f"relayed {len(arrived)} of {sent} frames, {rate:.1f}/s (asked ≤ 5)")
+        assert len(arrived) >= 8 and rate <= 5.5
+    finally:
+        for session in (console, camera_session):
+            if session is not None:
+                session.close()

@@ -397,9 +397,17 @@ def test_a_wall_pass_shows_what_is_clean_in_the_view_and_the_status(console, bro
         page.close()
 
 
-def test_the_camera_pane_shows_new_frames_of_the_duct(console, browser):
+def test_the_camera_pane_shows_new_frames_of_the_duct(console, browser, tmp_path):
     """The camera pane (`app.console.camera_pane`): frames rendered in their own process arrive
-    in the page — the pane's picture changes while the robot drives — and Off hides it."""
+    in the page — the pane's picture changes while the robot drives — and Off hides it; a
+    recording carries the frames (foxglove.CompressedImage) beside the control ticks."""
+    import base64
+    import io
+    import json
+
+    from mcap.reader import make_reader
+    from PIL import Image
+
     app, url = console
     _fresh(app)
     page = open_console(browser, url)
@@ -424,6 +432,26 @@ def test_the_camera_pane_shows_new_frames_of_the_duct(console, browser):
               f"{len(sources)} different pictures seen in the page")  # fmt: skip
         assert len(sources) >= 3, sources
         page.get_by_text("ms old", exact=False).first.wait_for(timeout=10_000)
+        recording = tmp_path / "console.mcap"
+        app.runner.set_recording(recording)
+        app.runner.wait_for(lambda s: s.recording)
+        frames = app.camera.frames
+        wait_until(lambda: app.camera.frames >= frames + 4, timeout=30, what="recorded frames")
+        app.runner.set_recording(None)
+        app.runner.wait_for(lambda s: not s.recording)
+        with open(recording, "rb") as handle:
+            messages = list(make_reader(handle).iter_messages())
+        images = [(sc, ch, m) for sc, ch, m in messages if ch.topic == "/ductbot/camera/front"]
+        ticks = [m for _, ch, m in messages if ch.topic == "/ductbot/control"]
+        assert len(images) >= 2 and len(ticks) > 100, (len(images), len(ticks))
+        schema, _, message = images[-1]
+        assert schema.name == "foxglove.CompressedImage"
+        frame = json.loads(message.data)
+        assert frame["format"] == "jpeg" and frame["frame_id"] == "front_camera"
+        picture = Image.open(io.BytesIO(base64.b64decode(frame["data"])))
+        assert picture.size == (320, 240)
+        t_image = message.log_time
+        assert ticks[0].log_time <= t_image <= ticks[-1].log_time + 10**9  # on the loop's clock
         app.camera.choice.value = "off"
         wait_until(lambda: "off" in app.camera.age.content, what="the camera off")
         frames = app.camera.frames

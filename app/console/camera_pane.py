@@ -30,7 +30,7 @@ def _render_main(layout_dict: dict, requests, replies) -> None:
     """The render process: ("render", camera, q) → (image, render_ms); ("brush", q) marks the
     coverage; ("clear",) clears it; None ends."""
     from robot_description import DuctRobot
-    from robot_description.camera import CAMERAS, CameraRenderer
+    from robot_description.camera import CAMERAS, CameraRenderer, encode_jpeg
     from robot_description.coverage import CoverageGrid
     from robot_description.duct import DuctLayout, DuctScene
 
@@ -46,11 +46,13 @@ def _render_main(layout_dict: dict, requests, replies) -> None:
         elif kind == "clear":
             coverage.clear()
         elif kind == "render":
-            _, camera, q = message
+            _, camera, q, want_jpeg = message
             frame, intrinsics = CAMERAS[camera]
             started = time.perf_counter()
             image = renderer.render(robot.frame_pose(q, frame), intrinsics)
-            replies.send(("image", (image, 1e3 * (time.perf_counter() - started))))
+            render_ms = 1e3 * (time.perf_counter() - started)
+            jpeg = encode_jpeg(image) if want_jpeg else None  # for the recording
+            replies.send(("image", (image, render_ms, frame, jpeg)))
 
 
 class CameraPane:
@@ -65,6 +67,7 @@ class CameraPane:
         self.malformed = 0  # camera payloads that were not a CompressedImage
         self._latest: dict[str, tuple[float, object]] = {}  # camera → (arrival, ImageSample)
         self._subscribers = []
+        self._options_lock = threading.Lock()
         gui = server.gui
         with gui.add_folder("Camera"):
             self.choice = gui.add_dropdown("Camera", CHOICES, initial_value="front")
@@ -74,11 +77,9 @@ class CameraPane:
         self._process = None
         if remote is not None:
             session, wire = remote
-            for name in CHOICES[1:]:
-                self._subscribers.append(session.declare_subscriber(
-                    wire.camera(name, subscribe=True),
-                    lambda sample, n=name: self._arrived(n, sample),
-                ))  # fmt: skip
+            self._subscribers.append(
+                session.declare_subscriber(wire.camera("*", subscribe=True), self._arrived)
+            )
             self._thread = threading.Thread(target=self._show_remote, daemon=True,
                                             name="ductbot-camera-feed")  # fmt: skip
             self._thread.start()
@@ -103,16 +104,25 @@ class CameraPane:
         with self._send_lock:
             self._requests.send(message)
 
-    def _arrived(self, camera: str, sample) -> None:
-        from bridge.wire import WireError, decode_compressed_image
+    def _arrived(self, sample) -> None:
+        """A frame from the robot, on any camera's key: the dropdown offers every camera that
+        has sent one (a real robot's cameras are named by its team)."""
+        from bridge.wire import Wire, WireError, decode_compressed_image
 
+        camera = Wire.camera_name(str(sample.key_expr))
         try:
+            if camera is None:
+                raise WireError(f"not a camera key: {sample.key_expr}")
             self._latest[camera] = (
                 time.monotonic(),
                 decode_compressed_image(sample.payload.to_bytes()),
             )
         except WireError:
-            self.malformed = getattr(self, "malformed", 0) + 1
+            self.malformed += 1
+            return
+        with self._options_lock:
+            if camera not in self.choice.options:
+                self.choice.options = (*self.choice.options, camera)
 
     def _show_remote(self) -> None:
         """Put the newest frame of the chosen camera in the pane (decoded here: Pillow)."""
@@ -141,10 +151,18 @@ class CameraPane:
                 self.image.image = picture
                 self.frames += 1
                 shown = frame
+                if self._recording():
+                    kind = "png" if "png" in frame.format else "jpeg"
+                    self.console.runner.record_image(camera, frame.frame_id, kind, frame.data)
             self.age.content = (
                 f"camera **{camera}** (from the robot) · frame {self.frames} · "
                 f"{1e3 * (time.monotonic() - arrival):.0f} ms since it arrived"
             )
+
+    def _recording(self) -> bool:
+        """Whether the console's loop writes a recording (the frames shown go into it)."""
+        runner = getattr(self.console, "runner", None)
+        return runner is not None and runner.snapshot().recording
 
     def brush(self, q) -> None:
         """A brush sample for the render process's coverage (the console's coverage takes the
@@ -173,14 +191,17 @@ class CameraPane:
                 self.age.content = "camera: no page open"
                 self._stop.wait(0.3)
                 continue
-            state = self.console.runner.snapshot().state
+            snapshot = self.console.runner.snapshot()
+            state = snapshot.state
             q = np.array([*state.base_pose, *state.q1[2:]])
-            self._send(("render", camera, q))
+            self._send(("render", camera, q, snapshot.recording))
             if not self._replies.poll(5.0):
                 self.age.content = "camera: no frame for 5 s"
                 continue
-            _, (picture, render_ms) = self._replies.recv()
+            _, (picture, render_ms, frame_id, jpeg) = self._replies.recv()
             self.image.image = picture
+            if jpeg is not None:
+                self.console.runner.record_image(camera, frame_id, "jpeg", jpeg)
             self.frames += 1
             self.render_ms = render_ms
             age_ms = 1e3 * (time.monotonic() - started)
