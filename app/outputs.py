@@ -132,27 +132,34 @@ SNAPSHOT_STATIONS = 3  # before/after camera pictures along a path (its start, m
 def write_snapshots(run: Run, duct, grid, out_dir: Path) -> list[dict]:
     """Before/after pictures for the report (NADCA asks for inspections before and after
     cleaning, with photos): the brush camera at SNAPSHOT_STATIONS moments of the run where the
-    brush touched a surface (else evenly over the run), rendered with the duct all dusty
-    ("before") and with what the run cleaned ("after")."""
+    brush touched a surface (else evenly over the run) (`snapshot_pictures`)."""
+    if run.brush_actual is None or not len(run.t):
+        return []
+    touching = np.flatnonzero(_touching(grid, run.brush_actual))
+    moments = touching if len(touching) >= SNAPSHOT_STATIONS else np.arange(len(run.t))
+    picks = moments[np.linspace(0, len(moments) - 1, SNAPSHOT_STATIONS).round().astype(int)]
+    return snapshot_pictures(
+        duct, grid, [(float(run.t[i]), np.asarray(run.q[i], dtype=float)) for i in picks], out_dir
+    )
+
+
+def snapshot_pictures(duct, grid, moments, out_dir: Path) -> list[dict]:
+    """The brush camera at each moment (t [s], q (6,) = x, y, θ, θ1, θ2, θ3), rendered with the
+    duct all dusty ("before") and with what `grid` holds as cleaned ("after"):
+    `snapshot_<k>_before|after.jpg` in out_dir, and their entries for metrics.json."""
     from robot_description import DuctRobot
     from robot_description.camera import CAMERAS, CameraRenderer, encode_jpeg
     from robot_description.coverage import CoverageGrid
 
-    if run.brush_actual is None or not len(run.t):
-        return []
     robot = DuctRobot.load()
-    before = CameraRenderer(duct, CoverageGrid(duct))
-    after = CameraRenderer(duct, grid)
-    touching = np.flatnonzero(_touching(grid, run.brush_actual))
-    moments = touching if len(touching) >= SNAPSHOT_STATIONS else np.arange(len(run.t))
-    picks = moments[np.linspace(0, len(moments) - 1, SNAPSHOT_STATIONS).round().astype(int)]
+    renderers = {"before": CameraRenderer(duct, CoverageGrid(duct)),
+                 "after": CameraRenderer(duct, grid)}  # fmt: skip
     frame, intrinsics = CAMERAS["brush"]
     shots = []
-    for k, index in enumerate(picks):
-        q = np.asarray(run.q[index], dtype=float)  # (x, y, θ, θ1, θ2, θ3)
+    for k, (t_s, q) in enumerate(moments):
         T = robot.frame_pose(q, frame)
-        entry = {"t_s": float(run.t[index]), "station_m": float(duct.station_of(run.q[index][:3]))}
-        for name, renderer in (("before", before), ("after", after)):
+        entry = {"t_s": float(t_s), "station_m": float(duct.station_of(q[:3]))}
+        for name, renderer in renderers.items():
             file = f"snapshot_{k}_{name}.jpg"
             (out_dir / file).write_bytes(encode_jpeg(renderer.render(T, intrinsics), quality=85))
             entry[name] = file

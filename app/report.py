@@ -38,20 +38,14 @@ def _table(rows, header) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
-SETTINGS = ("scenario", "controller", "rate_hz", "duration_s", "disturbance", "friction",
-            "discretisation", "engine")  # fmt: skip
+SETTINGS = ("source", "robot", "scenario", "controller", "reference", "rate_hz", "duration_s",
+            "disturbance", "friction", "discretisation", "engine")  # fmt: skip
 
 
 def _settings(m: dict) -> list:
-    return [(k, m.get(k, "–")) for k in SETTINGS] + [("gains", json.dumps(m.get("gains", {})))]
-
-
-SETTINGS = ("scenario", "controller", "rate_hz", "duration_s", "disturbance", "friction",
-            "discretisation", "engine")  # fmt: skip
-
-
-def _settings(m: dict) -> list:
-    return [(k, m.get(k, "–")) for k in SETTINGS] + [("gains", json.dumps(m.get("gains", {})))]
+    """The run's settings that it has (a console session has no discretisation, a headless run
+    no source)."""
+    return [(k, m[k]) for k in SETTINGS if k in m] + [("gains", json.dumps(m.get("gains", {})))]
 
 
 def build_report(run_dir: Path) -> str:
@@ -101,7 +95,17 @@ def build_report(run_dir: Path) -> str:
             )  # fmt: skip
             parts.append(f"<div class=pair><p>t = {shot['t_s']:.1f} s, station "
                          f"{shot['station_m']:.2f} m</p>{pictures}</div>")  # fmt: skip
+    photos = m.get("photos") or []
+    if photos:
+        parts.append("<h2>Pictures from the robot's cameras (at the report)</h2>")
+        parts.append("".join(
+            f"<figure>{_image(run_dir / p['file'], p['camera'], 320)}<figcaption>"
+            f"{html.escape(p['camera'])}</figcaption></figure>"
+            for p in photos if (run_dir / p["file"]).is_file()
+        ))  # fmt: skip
     parts.append("<h2>Tracking</h2>")
+    if m.get("errors_over_s") is not None:
+        parts.append(f"<p>Over the console's latest {m['errors_over_s']:.0f} s.</p>")
     joints = m.get("joints", [])
     rows = [
         (j, f"{r:.2e}", f"{x:.2e}")

@@ -364,9 +364,12 @@ def test_space_e_stops_from_anywhere_on_the_page_and_keys_drive(console, browser
         page.close()
 
 
-def test_a_wall_pass_shows_what_is_clean_in_the_view_and_the_status(console, browser):
+def test_a_wall_pass_shows_what_is_clean_in_the_view_and_the_status(console, browser, tmp_path):
     """Coverage in the console (`app.console.coverage_view`): the demo wall pass running, the
-    left wall's clean share grows, the page draws the clean cells and the status says it."""
+    left wall's clean share grows, the page draws the clean cells and the status says it; the
+    Report folder's button writes the cleaning report and the page downloads it."""
+    import json
+
     from controller.planning import wall_pass
     from robot_description.coverage import BRUSH_RADIUS_M
     from robot_description.duct import Surface
@@ -391,6 +394,31 @@ def test_a_wall_pass_shows_what_is_clean_in_the_view_and_the_status(console, bro
         assert app.coverage.grid.fraction(Surface.RIGHT_WALL) == 0.0
         per_add_us = 1e6 * app.coverage.add_seconds / max(1, app.coverage.adds)
         print(f"coverage: {app.coverage.adds} samples, {per_add_us:.0f} µs each")
+        # the Report folder's button: the report written under runs/reports and downloaded
+        app.report.report_dir = tmp_path
+        page.get_by_text("Report", exact=True).click()
+        with page.expect_download(timeout=60_000) as download:
+            page.get_by_role("button", name="Cleaning report").click()
+            wait_until(lambda: "writing" not in app.report.line.content, timeout=60,
+                       what="the report written")  # fmt: skip
+            print("report:", app.report.line.content)
+        saved = tmp_path / "downloaded.html"
+        download.value.save_as(saved)
+        assert app.report.last_written.read_bytes() == saved.read_bytes()
+        metrics = json.loads((app.report.last_written.parent / "metrics.json").read_text())
+        assert metrics["source"] == "console"
+        assert metrics["coverage"]["surfaces"]["left_wall"]["all"] > 0.005
+        assert len(metrics["snapshots"]) == 3
+        report = browser.new_page()
+        try:
+            report.goto(saved.as_uri())
+            report.get_by_text("Area cleaned").wait_for()
+            drawn = report.evaluate(
+                "() => [...document.images].map(i => [i.alt, i.complete && i.naturalWidth > 0])"
+            )
+            assert {"coverage_left_wall.png", "before", "after"} <= {a for a, ok in drawn if ok}
+        finally:
+            report.close()
         app.reset()
         assert app.coverage.cleaned_cells() == 0
     finally:

@@ -4,6 +4,7 @@ casting that put the duct's surfaces where its geometry does, and the dust the b
 from __future__ import annotations
 
 import io
+import json
 
 import numpy as np
 import pytest
@@ -107,7 +108,7 @@ def test_a_bad_pose_is_refused(duct):
 
 
 @pytest.mark.zenoh
-def test_the_simulated_robot_publishes_its_cameras_as_compressed_images(robot_process):
+def test_the_simulated_robot_publishes_its_cameras_as_compressed_images(robot_process, tmp_path):
     """`ductbot robot --sim --cameras front,brush`: JPEG CompressedImage frames on
     `camera/<name>/image_raw/compressed`, at about the asked rate (2/s here: at 5/s a loaded CI
     machine rendered the two cameras too slowly to keep up), named by their URDF frame;
@@ -146,6 +147,16 @@ def test_the_simulated_robot_publishes_its_cameras_as_compressed_images(robot_pr
                 time.sleep(0.1)
             assert pane.frames >= 2 and "from the robot" in pane.age.content, pane.age.content
             assert pane.image.image.shape == (240, 320, 3)
+            assert {"front", "brush"} <= set(pane.choice.options)  # offered as they arrive
+            # a console's report of a robot over Zenoh carries the robot's own pictures
+            from app.console.report_panel import robot_photos
+            from app.report import build_report
+
+            photos = robot_photos(pane, tmp_path)
+            assert [p["camera"] for p in photos] == ["brush", "front"]
+            (tmp_path / "metrics.json").write_text(json.dumps({"photos": photos}))
+            page = build_report(tmp_path)
+            assert "Pictures from the robot" in page and page.count("data:image/jpeg") == 2
         finally:
             pane.close()
             server.stop()

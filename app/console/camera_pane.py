@@ -159,6 +159,11 @@ class CameraPane:
                 f"{1e3 * (time.monotonic() - arrival):.0f} ms since it arrived"
             )
 
+    def latest_frames(self) -> dict:
+        """camera → (arrival [s, monotonic], ImageSample): the newest frame of each of the
+        robot's cameras (a robot over Zenoh; empty in-process)."""
+        return dict(self._latest)
+
     def _recording(self) -> bool:
         """Whether the console's loop writes a recording (the frames shown go into it)."""
         runner = getattr(self.console, "runner", None)

@@ -24,6 +24,7 @@ from app.console.coverage_view import CoverageView
 from app.console.gains_panel import GainsPanel
 from app.console.hotkeys import Hotkeys
 from app.console.plots import PlotsPanel
+from app.console.report_panel import ReportPanel
 from app.console.run_panel import RunPanel
 from app.console.scene import SceneView
 from app.console.sketch_panel import SketchPanel
@@ -39,8 +40,8 @@ COVERAGE_HZ = 10.0  # brush samples for coverage: ≤ 3 cm apart at 0.3 m/s, the
 
 
 class Console:
-    """The console: status, scene, and the Run, Controller, Sketch path, Teleop, Gains and
-    Plots folders, in that order on the page."""
+    """The console: status, scene, and the Run, Camera, Controller, Sketch path, Teleop, Gains,
+    Plots and Report folders, in that order on the page."""
 
     def __init__(
         self,
@@ -111,6 +112,7 @@ class Console:
         self.hotkeys = Hotkeys(self.server, self.runner, self.teleop)
         self.gains = GainsPanel(self.server, self.runner, self.scenario.gains)
         self.plots = PlotsPanel(self.server)
+        self.report = ReportPanel(self.server, self, record_dir.parent / "reports")
 
     # ------------------------------------------------------------------- what panels share
     @property

@@ -18,6 +18,7 @@ from robot_description.duct import Surface
 
 DRAW_HZ = 2.0
 CLEAN_RGB = (120, 220, 140)
+MAX_TOUCHING = 200_000  # poses kept for the report's pictures (5.5 h of brushing at 10 Hz)
 
 
 class CoverageView:
@@ -30,6 +31,7 @@ class CoverageView:
         self.visible = True
         self.add_seconds = 0.0  # time spent marking cells (the cost, for the bench)
         self.adds = 0
+        self.touching: list[tuple[float, np.ndarray]] = []  # (t [s], q (6,)) the brush touched
 
     def add(self, snapshot):
         """Mark what the brush touches at this snapshot (only while the loop runs); the pose q
@@ -41,7 +43,8 @@ class CoverageView:
         if not np.all(np.isfinite(q)):
             return None
         started = time.perf_counter()
-        self.grid.add(self.robot.brush_position(q))
+        if self.grid.add(self.robot.brush_position(q)) and len(self.touching) < MAX_TOUCHING:
+            self.touching.append((snapshot.sim_t_s, q))
         self.add_seconds += time.perf_counter() - started
         self.adds += 1
         return q
@@ -76,6 +79,7 @@ class CoverageView:
 
     def clear(self) -> None:
         self.grid.clear()
+        self.touching.clear()
         self._next_draw = 0.0
 
     def text(self) -> str:
