@@ -56,6 +56,14 @@ def measure_camera(quick: bool) -> list[Figure]:
     per_sample_us = 1e3 * _median_ms(lambda: [coverage.add(brush) for _ in range(100)], 5) / 100
     figures.append(Figure("coverage: one brush sample marked (grid of 1 cm cells)",
                           per_sample_us, "µs"))  # fmt: skip
+    from app.console.console import COVERAGE_HZ
+
+    rate_hz = 1000.0
+    figures.append(Figure(
+        f"coverage cost per control period ({COVERAGE_HZ:g} Hz samples in the console's display "
+        f"thread, loop at {rate_hz:g} Hz; none in the loop)",
+        per_sample_us * COVERAGE_HZ / rate_hz, "µs",
+    ))  # fmt: skip
     return figures
 
 

@@ -38,8 +38,11 @@ LAUNCH_ARGS = [
 
 COUNTER_JS = r"""
 (() => {
-  const m = window.__ductbotPlotCounter = {changes: {}, last: {}};
+  const m = window.__ductbotPlotCounter = {changes: {}, last: {}, frames: 0, lastSrc: null};
   setInterval(() => {
+    const picture = [...document.querySelectorAll('img')].find(
+      (i) => i.src.startsWith('blob:') || i.src.startsWith('data:image/jpeg'));
+    if (picture && picture.src !== m.lastSrc) { m.frames += 1; m.lastSrc = picture.src; }
     const uplots = window.__viserTestpoints?.uplots ?? {};
     for (const [uuid, u] of Object.entries(uplots)) {
       const x = u?.chart?.data?.[0];
@@ -52,7 +55,8 @@ COUNTER_JS = r"""
   }, 5);
 })();
 """
-READ_JS = "() => ({t: performance.now(), changes: {...window.__ductbotPlotCounter.changes}})"
+READ_JS = ("() => ({t: performance.now(), changes: {...window.__ductbotPlotCounter.changes}, "
+           "frames: window.__ductbotPlotCounter.frames})")  # fmt: skip
 
 
 def chromium_path() -> str | None:
@@ -128,10 +132,12 @@ VIEWPORT = {"width": 1000, "height": 720}
 
 
 def live_loop(
-    seconds: float, clients: int = 2, soak_s: float = 0.0, *, view_3d: bool = True
-) -> dict:
-    """The console with `clients` Chromium pages: loop timing, browser plot rate, CPU, RSS.
-    view_3d False: the console's "3D view" switched off (plots only) before measuring."""
+    seconds: float, clients: int = 2, soak_s: float = 0.0, *, view_3d: bool = True,
+    camera: str = "front",
+) -> dict:  # fmt: skip
+    """The console with `clients` Chromium pages: loop timing, browser plot rate, camera
+    frames, CPU, RSS. view_3d False: the console's "3D view" switched off (plots only) before
+    measuring; camera: the camera pane's choice (front, brush or off)."""
     import viser
     from playwright.sync_api import sync_playwright
 
@@ -158,6 +164,7 @@ def live_loop(
                 pages.append(page)
             if not view_3d:
                 console.view_3d.value = False
+            console.camera.choice.value = camera
             console.runner.start()
             time.sleep(4.0)  # the first seconds clear a backlog (browser-testing.md)
             loop_pid = getattr(getattr(console.runner, "_process", None), "pid", None)
@@ -173,10 +180,12 @@ def live_loop(
             start_timing = console.runner.timing()
             first = pages[0].evaluate(READ_JS)
             sent0 = console.plot_updates_sent
+            frames0 = console.camera.frames
             cpu0, wall0 = _cpu_s(), time.monotonic()
             time.sleep(seconds)
             cpu1, wall1 = _cpu_s(), time.monotonic()
             sent1 = console.plot_updates_sent
+            frames1 = console.camera.frames
             last = pages[0].evaluate(READ_JS)
             timing = console.runner.timing()
             idle = idle_beside()
@@ -200,6 +209,8 @@ def live_loop(
         "plot_updates_per_s": float(np.min(rates)) if rates else 0.0,
         "plot_updates_per_s_each": [round(r, 2) for r in rates],
         "plot_updates_sent_per_s": (sent1 - sent0) / (wall1 - wall0),
+        "camera_frames_per_s": (last["frames"] - first["frames"]) / window_s,
+        "camera_frames_sent_per_s": (frames1 - frames0) / (wall1 - wall0),
         "rss_before_mb": rss_before,
         "rss_after_mb": rss_after,
         "soak_s": soak_s,
@@ -276,8 +287,21 @@ def measure_live(quick: bool, soak_s: float) -> list[Figure]:
             "≥ 20 Hz",
         ),
     ]
+    figures.append(_camera_figure(live, "3D view on, 2 pages"))
+    no_camera = live_loop(seconds, clients=2, camera="off")
+    if "error" not in no_camera:
+        figures += [
+            Figure("live loop p99 period error, camera pane front (baseline: camera off, "
+                   "same run)", live["p99_ms"], "ms", no_camera["p99_ms"],
+                   live["p99_ms"] / max(no_camera["p99_ms"], 1e-9)),
+            Figure("live loop missed periods, camera pane front (baseline: camera off)",
+                   100 * live["missed_fraction"], "%", 100 * no_camera["missed_fraction"]),
+            Figure("console GUI-side CPU share, camera front (baseline: camera off)",
+                   100 * live["gui_cpu_share"], "% of a core", 100 * no_camera["gui_cpu_share"]),
+        ]  # fmt: skip
     plots_only = live_loop(8.0 if quick else 20.0, clients=1, view_3d=False)
     if "error" not in plots_only:
+        figures.append(_camera_figure(plots_only, "3D view off, 1 page"))
         figures.append(
             with_goal(
                 Figure(
@@ -307,3 +331,16 @@ def measure_live(quick: bool, soak_s: float) -> list[Figure]:
             )
         )
     return figures
+
+
+def _camera_figure(live: dict, what: str) -> Figure:
+    """Camera frames the page applied (its picture's source changed) against those the
+    console rendered and sent, over the same window."""
+    from app.console.camera_pane import CAMERA_FPS
+
+    applied, sent = live["camera_frames_per_s"], live["camera_frames_sent_per_s"]
+    return with_goal(
+        Figure(f"camera frames applied in the browser ({what}; baseline: sent by the console)",
+               applied, "fps", sent, applied / max(sent, 1e-9)),
+        applied >= 0.9 * CAMERA_FPS, f"≥ {0.9 * CAMERA_FPS:g} fps",
+    )  # fmt: skip
