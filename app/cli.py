@@ -7,6 +7,7 @@
     ductbot describe   the robot model and a duct layout, as ductbot reads them
     ductbot schema     the JSON Schema of a file format: scenario, path or layout
     ductbot report     a run's cleaning report: one self-contained HTML file
+    ductbot keys       a CA and certificates for a secure robot link (--secure DIR)
 
 Exit codes: 0 success, 1 a run failed (e.g. diverged), 2 bad input or not available.
 """
@@ -74,6 +75,14 @@ def _add_link(p, *, ros_keys: bool = False) -> None:
         metavar="FILE.json5",
         help="a Zenoh configuration file, passed through (TLS, auth, ACL)",
     )
+    g.add_argument(
+        "--secure",
+        default=None,
+        metavar="DIR",
+        help="a secure link with the certificates in DIR (`ductbot keys DIR`): mutual TLS on "
+        "tls/ endpoints only, and access control — only the console's certificate drives, only "
+        "the robot's publishes the robot's state",
+    )
 
 
 def _add_serve(sub) -> None:
@@ -83,6 +92,12 @@ def _add_serve(sub) -> None:
         description="Start the operator console. Binds 127.0.0.1 unless --host says otherwise.",
     )
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    p.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help="let --host be an address other machines reach (the console has no password and "
+        "no TLS: put an SSH tunnel or a TLS reverse proxy with a password in front)",
+    )
     p.add_argument("--port", type=int, default=8080, help="port (default 8080; 0 = any free)")
     p.add_argument("--layout", default=None, help="duct layout JSON (default: packaged layout)")
     p.add_argument("--scenario", default="paper", help="'paper' or a scenario .toml file")
@@ -176,6 +191,31 @@ def _add_report(sub) -> None:
     p.add_argument("--out", default=None, help="the HTML file (default RUN_DIR/report.html)")
 
 
+def _add_keys(sub) -> None:
+    p = sub.add_parser(
+        "keys",
+        help="make a CA and certificates for a secure robot link (robot, console, agent)",
+        description="Make a CA and the robot's, the console's and the agent's certificates in "
+        "DIR, for --secure DIR. Copy ca.pem and a role's .pem and .key to its machine; keep "
+        "ca.key apart (it signs new certificates: an existing CA in DIR is used).",
+    )
+    p.add_argument("dir", help="where the files go (created)")
+    p.add_argument(
+        "--host",
+        action="append",
+        default=None,
+        help="the robot's host name or IP address, as consoles connect to it (repeatable; "
+        "default localhost and 127.0.0.1)",
+    )
+    p.add_argument(
+        "--add",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="one more certificate, common name NAME, in no role (repeatable)",
+    )
+
+
 def _add_schema(sub) -> None:
     p = sub.add_parser(
         "schema",
@@ -266,6 +306,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_describe(sub)
     _add_schema(sub)
     _add_report(sub)
+    _add_keys(sub)
     return parser
 
 
@@ -300,6 +341,7 @@ def main(argv: list[str] | None = None) -> int:
             loop_mode=args.loop,
             link=link,
             command_started_s=STARTED_S,
+            allow_remote=args.allow_remote,
         )
     if args.command == "robot":
         from app.robot_node import main as robot_main
@@ -313,6 +355,17 @@ def main(argv: list[str] | None = None) -> int:
         from app.report import main as report_main
 
         return report_main(args)
+    if args.command == "keys":
+        from bridge.security import SecurityError, make_keys
+
+        try:
+            written = make_keys(args.dir, hosts=args.host or ("localhost", "127.0.0.1"),
+                                add=args.add)  # fmt: skip
+        except (SecurityError, OSError) as error:
+            print(f"ductbot keys: {error}", file=sys.stderr)
+            return 2
+        print("\n".join(f"wrote {path}" for path in written) or "nothing new to write")
+        return 0
     if args.command == "describe":
         from app.describe import describe
 

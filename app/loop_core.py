@@ -330,6 +330,9 @@ class LoopCore:
             old, self.recorder = self.recorder, (McapRecorder(args[0]) if args[0] else None)
             if old is not None:
                 old.close()
+        elif name == "record_event":  # an audit line (JSON text) for the log
+            if self.recorder is not None:
+                self.recorder.write_event(self.sim_t_s, args[0])
         elif name == "record_image":  # (camera, frame_id, format, bytes): a frame for the log
             if self.recorder is not None:
                 camera, frame_id, image_format, data = args

@@ -660,7 +660,7 @@ class OnboardRunner(ReceivedStatus, RunnerApi):
         if name == "estop":  # also to the guard: zero torque the moment it is read
             self._control_seq += 1
             self._control.put(encode_control(name, self._control_seq, 0))
-        if name == "record_image":  # no recording with the loop on the robot ("record" says so)
+        if name in ("record_image", "record_event"):  # no recording with the loop on the robot
             return
         if name == "path":
             args = (path_to_dict(args[0]),)

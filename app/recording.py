@@ -81,6 +81,8 @@ class McapRecorder:
         self.images = 0
         self._image_channels: dict[str, int] = {}
         self._image_schema_id = None
+        self._event_channel = None
+        self.events = 0
 
     def write(self, record: dict) -> None:
         """record: FIELDS → numbers / sequences."""
@@ -120,6 +122,19 @@ class McapRecorder:
             channel, log_time=t_ns, publish_time=t_ns, data=data, sequence=self.images
         )
         self.images += 1
+
+    def write_event(self, t_s: float, line: str) -> None:
+        """An audit line (`app.audit`, JSON text) at loop time t_s on `/ductbot/audit`."""
+        if self._event_channel is None:
+            schema = self._writer.register_schema(
+                "ductbot.AuditEvent", "jsonschema",
+                json.dumps({"title": "ductbot.AuditEvent", "type": "object"}).encode(),
+            )  # fmt: skip
+            self._event_channel = self._writer.register_channel("/ductbot/audit", "json", schema)
+        t_ns = max(0, round(t_s * 1e9))
+        self._writer.add_message(self._event_channel, log_time=t_ns, publish_time=t_ns,
+                                 data=line.encode(), sequence=self.events)  # fmt: skip
+        self.events += 1
 
     def close(self) -> None:
         if self._file.closed:

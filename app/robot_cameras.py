@@ -21,7 +21,7 @@ CAMERA_PUBLISH_FPS = 10.0
 
 
 def camera_node_main(endpoint: str, wire_args: tuple, layout_dict: dict, cameras: tuple,
-                     fps: float, parent_pid: int, frames) -> None:  # fmt: skip
+                     fps: float, parent_pid: int, frames, secure=None) -> None:  # fmt: skip
     import zenoh
 
     from app.compiled_code import _die_with
@@ -39,7 +39,7 @@ def camera_node_main(endpoint: str, wire_args: tuple, layout_dict: dict, cameras
     robot = DuctRobot.load()
     coverage = CoverageGrid(scene)
     renderer = CameraRenderer(scene, coverage)
-    session = open_session(make_config(connect=[endpoint], listen=[]))
+    session = open_session(make_config(connect=[endpoint], listen=[], secure=secure))
     joints = session.declare_subscriber(
         wire.joint_states(subscribe=True), zenoh.handlers.FifoChannel(4096)
     )

@@ -26,8 +26,14 @@ import threading
 
 def main(args) -> int:
     from app.scenario import ScenarioError, load_scenario
+    from bridge.security import SecureSpec, SecurityError
     from bridge.wire import ROS_PROFILES, Wire, WireError
-    from bridge.zenoh_session import DEFAULT_ENDPOINT, ZenohConfigError, make_config
+    from bridge.zenoh_session import (
+        DEFAULT_ENDPOINT,
+        DEFAULT_SECURE_ENDPOINT,
+        ZenohConfigError,
+        make_config,
+    )
 
     hardware = getattr(args, "hardware", None)
     stock = getattr(args, "stock", False)
@@ -68,16 +74,27 @@ def main(args) -> int:
         scenario = load_scenario(args.scenario)
         ros_wire = Wire(profile or ROS_PROFILES[0], args.namespace, args.domain)
         ductbot_wire = Wire("ductbot", args.namespace)
-        listen = args.listen or ([] if (args.connect and not hardware) else [DEFAULT_ENDPOINT])
+        secure_dir = getattr(args, "secure", None)
+        default = DEFAULT_SECURE_ENDPOINT if secure_dir else DEFAULT_ENDPOINT
+        listen = args.listen or ([] if (args.connect and not hardware) else [default])
         if hardware is not None:
+            # the agent: a robot to the consoles; a controller to the robot behind it, securely
+            # when that robot's endpoints are TLS ones (a stock robot run with --secure)
+            robot_side_secure = secure_dir and all(e.startswith("tls/") for e in args.connect)
             configs = (
-                make_config(listen=[], connect=args.connect, config_file=args.zenoh_config),
-                make_config(listen=listen, connect=[], config_file=args.zenoh_config),
-            )
+                make_config(listen=[], connect=args.connect, config_file=args.zenoh_config,
+                            secure=(SecureSpec(secure_dir, "agent", "console")
+                                    if robot_side_secure else None)),
+                make_config(listen=listen, connect=[], config_file=args.zenoh_config,
+                            secure=SecureSpec(secure_dir, "agent", "robot") if secure_dir
+                            else None),
+            )  # fmt: skip
         else:
             connect = args.connect or []
-            configs = (make_config(listen=listen, connect=connect, config_file=args.zenoh_config),)
-    except (ScenarioError, WireError, ZenohConfigError) as error:
+            secure = SecureSpec(secure_dir, "robot", "robot") if secure_dir else None
+            configs = (make_config(listen=listen, connect=connect, config_file=args.zenoh_config,
+                                   secure=secure),)  # fmt: skip
+    except (ScenarioError, WireError, ZenohConfigError, SecurityError) as error:
         return _refuse(str(error))
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -97,18 +114,23 @@ def _start_cameras(args, wire, session):
     if not args.cameras_list:
         return None
     from app.robot_cameras import CameraForwarder, camera_node_main
-    from bridge.zenoh_session import DEFAULT_ENDPOINT
+    from bridge.security import SecureSpec
+    from bridge.zenoh_session import DEFAULT_ENDPOINT, DEFAULT_SECURE_ENDPOINT
     from robot_description.duct import default_layout
 
-    endpoint = (args.listen or args.connect or [DEFAULT_ENDPOINT])[0]
+    secure_dir = getattr(args, "secure", None)
+    default = DEFAULT_SECURE_ENDPOINT if secure_dir else DEFAULT_ENDPOINT
+    endpoint = (args.listen or args.connect or [default])[0]
     endpoint = endpoint.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
+    # --secure: the camera node reads the robot's keys with the robot's own certificate
+    secure = SecureSpec(secure_dir, "robot", "console") if secure_dir else None
     context = mp.get_context("spawn")
     receiver, sender = context.Pipe(duplex=False)
     process = context.Process(
         target=camera_node_main,
         args=(endpoint, (wire.profile, wire.namespace, wire.domain_id),
               default_layout().to_dict(), args.cameras_list, args.camera_fps, os.getpid(),
-              sender),
+              sender, secure),
         name="ductbot-cameras", daemon=True,
     )  # fmt: skip
     process.start()
@@ -183,6 +205,7 @@ def _serve_sim(args, scenario, wire, config, stop, node_options: dict) -> int:
             f"ductbot robot: {what} ({scenario.name}) serving {wire.profile} keys "
             f"{wire.joint_states()} / {wire.commands()} at {scenario.rate_hz:g} Hz"
             + (" (lockstep)" if getattr(args, "lockstep", False) else "")
+            + ("; secure: mutual TLS, access control" if getattr(args, "secure", None) else "")
             + (f"; {priority}" if priority else "")
             + (
                 f"; cameras {', '.join(args.cameras_list)} on "

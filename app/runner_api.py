@@ -93,6 +93,10 @@ class RunnerApi:
         """Write the headless MCAP log to `path` from now on; None stops."""
         self._send("record", str(path) if path else None)
 
+    def record_event(self, line: str) -> None:
+        """An audit line (`app.audit`) into the recording, if one is being written."""
+        self._send("record_event", str(line))
+
     def record_image(self, camera: str, frame_id: str, image_format: str, data: bytes) -> None:
         """A camera frame (JPEG or PNG bytes) into the recording, if one is being written, at
         the loop's time."""

@@ -321,6 +321,7 @@ class LinkSpec:
     listen: tuple[str, ...] = ()
     config_file: str | None = None
     control: str = "onboard"  # where the loop runs: on the robot side, or in the console
+    secure_dir: str | None = None  # --secure: mutual TLS and access control (bridge.security)
 
     def __post_init__(self):
         if self.control not in ("onboard", "console"):
@@ -331,11 +332,17 @@ class LinkSpec:
 
     def session(self, *, listen: bool = True):
         """A Zenoh session to the robot (listen=False: connect only, for a second session)."""
-        connect = list(self.connect) or ([] if self.listen else [DEFAULT_ENDPOINT])
+        from bridge.security import SecureSpec
+        from bridge.zenoh_session import DEFAULT_SECURE_ENDPOINT
+
+        default = DEFAULT_SECURE_ENDPOINT if self.secure_dir else DEFAULT_ENDPOINT
+        connect = list(self.connect) or ([] if self.listen else [default])
+        secure = SecureSpec(self.secure_dir, "console", "console") if self.secure_dir else None
         config = make_config(
             listen=list(self.listen) if listen else [],
             connect=connect or [e for e in self.listen],
             config_file=self.config_file,
+            secure=secure,
         )
         return open_session(config)
 
@@ -350,6 +357,7 @@ class LinkSpec:
             listen=tuple(args.listen or ()),
             config_file=args.zenoh_config,
             control=getattr(args, "control", "onboard"),
+            secure_dir=getattr(args, "secure", None),
         )
 
     def open(self, nominal, *, timeout_s: float = 30.0):

@@ -3,7 +3,7 @@
 `--listen` / `--connect` endpoints and `--zenoh-config FILE.json5` (passed to Zenoh as is, so
 TLS, authentication and access control configured the Zenoh way apply) become one
 `zenoh.Config`. Without a file: peer mode, multicast and gossip scouting off (only the given
-endpoints), lease 1 s.
+endpoints), lease 1 s. `--secure DIR` adds mutual TLS and access control (`bridge.security`).
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ import json
 from pathlib import Path
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7448"  # 7447 is rmw_zenoh's router
+DEFAULT_SECURE_ENDPOINT = "tls/127.0.0.1:7448"  # --secure: TLS only
 DEFAULT_LEASE_MS = 1000
 POLL_S = 20e-6  # poll a subscriber's channel this often while waiting (Linux sleeps ≥ ~60 µs)
 POLL_TIMER_SLACK_NS = 1000  # the polling thread's timer slack (Linux default 50 µs)
@@ -44,8 +45,13 @@ def make_config(
     connect: list[str] | None = None,
     config_file: str | None = None,
     lease_ms: int = DEFAULT_LEASE_MS,
+    secure=None,
 ):
+    """secure: a `bridge.security.SecureSpec` (`--secure DIR`): mutual TLS and access control
+    on top, every endpoint tls/…"""
     import zenoh
+
+    from bridge.security import SecurityError, apply_security, check_endpoints
 
     try:
         if config_file:
@@ -62,6 +68,12 @@ def make_config(
             config.insert_json5("listen/endpoints", json.dumps(list(listen)))
         if connect is not None:
             config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+        if secure is not None:
+            check_endpoints(listen or [], "--listen")
+            check_endpoints(connect or [], "--connect")
+            apply_security(config, secure)
+    except SecurityError as error:
+        raise ZenohConfigError(str(error)) from None
     except OSError as error:
         raise ZenohConfigError(f"--zenoh-config {config_file}: {error.strerror}") from None
     except Exception as error:  # zenoh raises ZError for bad JSON5 or keys

@@ -30,11 +30,12 @@ REPO = Path(__file__).resolve().parents[1]
 class RobotProcess:
     """`ductbot robot --sim` listening on a free loopback port."""
 
-    def __init__(self, *args: str, duration_s: float = 60.0, port: int | None = None, env=None):
+    def __init__(self, *args: str, duration_s: float = 60.0, port: int | None = None, env=None,
+                 scheme: str = "tcp"):  # fmt: skip
         from app.bench.link import free_port
 
         self.port = port or free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.endpoint = f"{scheme}/127.0.0.1:{self.port}"
         self.proc = subprocess.Popen(
             [
                 *ductbot_command(),

@@ -529,3 +529,73 @@ def test_the_report_refuses_a_directory_without_a_run(tmp_path):
     done = subprocess.run([*ductbot_command(), "report", str(tmp_path)], capture_output=True,
                           text=True)  # fmt: skip
     assert done.returncode == 2 and "no metrics.json" in done.stderr
+
+
+def test_one_page_drives_the_others_watch_stop_and_take_over(console, browser):
+    """`app.console.control`: the first page is in control; a second page is a spectator —
+    its Start is disabled and, forced, refused with the reason — but its E-STOP stops the robot;
+    it asks for control, the holder grants it; the new holder's page closing while the robot
+    moves stops it (a controlled stop) and control passes to the page left; the audit log
+    has it all."""
+    import json
+
+    app, url = console
+    _fresh(app)
+    first = open_console(browser, url)
+    second = None
+    try:
+        first.get_by_text("You are in control", exact=False).wait_for(timeout=20_000)
+        second = open_console(browser, url)
+        second.get_by_text("Spectating", exact=False).wait_for(timeout=20_000)
+        start_first = first.get_by_role("button", name="Start", exact=True)
+        start_second = second.get_by_role("button", name="Start", exact=True)
+        wait_until(lambda: start_second.is_disabled(), what="the spectator's Start disabled")
+        assert start_first.is_enabled()
+        assert second.get_by_role("button", name="E-STOP", exact=True).is_enabled()
+        start_second.click(force=True)  # a click on it does nothing
+        time.sleep(1.0)
+        assert not app.runner.snapshot().running
+        # a Start that reaches the console from the spectator anyway (a page that had not yet
+        # applied its disabling, a hand-made client): refused, and the page is told why
+        import types
+
+        spectator = next(c for c in app.server.get_clients().values()
+                         if c.client_id != app.gate.holder)  # fmt: skip
+        refused = app.gate.refused
+        app.gate.guard("Start", lambda _: app.runner.start())(types.SimpleNamespace(
+            client=spectator))  # fmt: skip
+        assert app.gate.refused == refused + 1 and not app.runner.snapshot().running
+        second.get_by_text("Not in control", exact=False).first.wait_for(timeout=10_000)
+        second.get_by_text("has control", exact=False).first.wait_for(timeout=10_000)
+        # the holder drives; the spectator's E-STOP stops it
+        start_first.click()
+        app.runner.wait_for(lambda s: s.running and s.sim_t_s > 0.2)
+        second.get_by_role("button", name="E-STOP", exact=True).click()
+        app.runner.wait_for(lambda s: s.estopped)
+        first.get_by_role("button", name="Reset", exact=True).click()
+        app.runner.wait_for(lambda s: not s.estopped and s.sim_t_s == 0.0)
+        # hand-over: request, grant
+        second.get_by_role("button", name="Request control").click()
+        grant = first.get_by_role("button", name=re.compile("Grant control to page"))
+        grant.wait_for(timeout=10_000)
+        grant.click()
+        second.get_by_text("You are in control", exact=False).wait_for(timeout=10_000)
+        wait_until(lambda: start_first.is_disabled(), what="the old holder's Start disabled")
+        wait_until(lambda: start_second.is_enabled(), what="the new holder's Start enabled")
+        start_second.click()
+        app.runner.wait_for(lambda s: s.running and s.sim_t_s > 0.3)
+        # the holder's page closes while the robot moves: a controlled stop, control passes
+        second.close()
+        second = None
+        app.runner.wait_for(lambda s: s.stopped, timeout=10)
+        first.get_by_text("You are in control", exact=False).wait_for(timeout=10_000)
+        events = [json.loads(line) for line in app.audit_log.path.read_text().splitlines()]
+        kinds = [e["event"] for e in events]
+        assert {"control", "refused", "E-STOP", "requested control", "page closed", "stop",
+                "Start"} <= set(kinds), kinds  # fmt: skip
+        assert any(e["event"] == "refused" and e["action"] == "Start" for e in events)
+        assert all("time" in e and "unix_s" in e for e in events)
+    finally:
+        if second is not None:
+            second.close()
+        first.close()

@@ -173,6 +173,20 @@ def test_serve_binds_loopback_and_serves_the_console():
         process.wait(timeout=20)
 
 
+def test_serve_refuses_a_remote_address_without_allow_remote():
+    """viser has no password and no TLS: another machine's address needs --allow-remote, and
+    the refusal says why and what to do instead."""
+    from app.console.server import is_loopback
+
+    result = run("serve", "--host", "0.0.0.0", "--port", "0")
+    assert result.returncode == 2, result.stderr
+    assert "--allow-remote" in result.stderr and "no password" in result.stderr
+    assert "ductbot console:" not in result.stdout  # nothing was bound
+    assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("localhost")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.20")
+    assert not is_loopback("") and not is_loopback("::")
+
+
 def test_serve_on_an_empty_compile_cache_runs_on_python_meanwhile(tmp_path, compile_children):
     """A first start on a machine: ready without waiting for the compile, saying so; the
     compile child ends with the console. A port probe that does not speak HTTP gets one line

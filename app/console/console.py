@@ -18,7 +18,9 @@ from pathlib import Path
 
 import viser
 
+from app.audit import AuditLog
 from app.console.camera_pane import CameraPane
+from app.console.control import ControlGate
 from app.console.controller_panel import ControllerPanel
 from app.console.coverage_view import CoverageView
 from app.console.gains_panel import GainsPanel
@@ -73,6 +75,8 @@ class Console:
                 link.wire().liveliness("console")
             )
         self._stop = threading.Event()
+        self._audit = AuditLog(record_dir.parent / "audit", record=self._record_audit)
+        self._link_state = None
         self.scene = SceneView(server, duct, self.robot)
         self.coverage = CoverageView(server, duct, self.robot)
         self.runner.wait_started(progress=lambda _elapsed_s: self.status.starting(started))
@@ -94,7 +98,9 @@ class Console:
             main_panel.dock_right()
         else:
             gui.configure_theme(control_layout="fixed", control_width="large")
-        self.run_panel = RunPanel(self.server, self.runner, on_reset=self.reset, say=self.say)
+        self.gate = ControlGate(self.server, self, audit=self.audit)
+        self.run_panel = RunPanel(self.server, self.runner, on_reset=self.reset, say=self.say,
+                                  gate=self.gate)  # fmt: skip
         remote = (self._zenoh, self.link.wire()) if self.link is not None else None
         self.camera = CameraPane(self.server, self, remote)
         self.controls = ControllerPanel(
@@ -105,12 +111,13 @@ class Console:
             say=self.say,
             on_reference=self._reference_chosen,
             on_view_3d=self._show_3d,
+            gate=self.gate,
         )
         self.gains = None  # `say` before the Gains folder exists writes nothing
         self.sketch = SketchPanel(self.server, self)
         self.teleop = TeleopPanel(self.server, self)
-        self.hotkeys = Hotkeys(self.server, self.runner, self.teleop)
-        self.gains = GainsPanel(self.server, self.runner, self.scenario.gains)
+        self.hotkeys = Hotkeys(self.server, self.runner, self.teleop, self.gate)
+        self.gains = GainsPanel(self.server, self.runner, self.scenario.gains, self.gate)
         self.plots = PlotsPanel(self.server)
         self.report = ReportPanel(self.server, self, record_dir.parent / "reports")
 
@@ -131,6 +138,29 @@ class Console:
     @property
     def plot_updates_sent(self) -> int:
         return self.plots.updates_sent
+
+    @property
+    def audit_log(self):
+        return self._audit
+
+    def audit(self, event: str, **fields) -> None:
+        """A line in the audit log (`app.audit`)."""
+        self._audit(event, **fields)
+
+    def _record_audit(self, line: str) -> None:
+        runner = getattr(self, "runner", None)
+        if runner is not None and runner.snapshot().recording:
+            runner.record_event(line)
+
+    def _watch_link(self, snapshot) -> None:
+        """Link losses and returns into the audit log (a robot over Zenoh)."""
+        link = snapshot.link or {}
+        state = link.get("link_state")
+        if state != self._link_state:
+            if state == "lost" or self._link_state == "lost":
+                self.audit("link " + ("lost" if state == "lost" else "back"), state=state,
+                           reason=link.get("lost_reason", ""))  # fmt: skip
+            self._link_state = state
 
     def say(self, text: str) -> None:
         """The console's message line (in the Gains folder)."""
@@ -192,6 +222,7 @@ class Console:
                     self.plots.update(self.runner.history())
                     next_plot = max(next_plot + 1.0 / PLOT_HZ, now)
                 if now >= next_status:
+                    self._watch_link(snapshot)
                     self.status.update(snapshot, self.runner.timing(), self.coverage.text())
                     next_status = max(next_status + 1.0 / STATUS_HZ, now)
             except Exception as error:  # the display must never die silently
@@ -203,6 +234,7 @@ class Console:
         self._display.join(timeout=2.0)
         self.camera.close()
         self.runner.close()
+        self._audit.close()
         if self._zenoh is not None:
             self._console_token.undeclare()
             self._zenoh.close()

@@ -26,6 +26,7 @@ class ControllerPanel:
         say,
         on_reference,
         on_view_3d,
+        gate,
     ):
         self.runner, self.record_dir, self.say = runner, record_dir, say
         self._on_reference = on_reference
@@ -62,11 +63,29 @@ class ControllerPanel:
                 "few frames per second, and the browser applies plot updates with frames).",
             )
         self._showing_reference = False
-        self.controller.on_update(lambda _: self._set_controller())
-        self.reference.on_update(lambda _: self._reference_selected())
-        self.disturbance.on_update(lambda _: runner.set_disturbance(self.disturbance.value))
-        self.payload.on_update(lambda _: runner.set_payload(self.payload.value))
-        self.reset_weights.on_click(lambda _: runner.reset_weights())
+        # driving: the page in control only (the view's switches and Record: every page)
+        self.controller.on_update(
+            gate.guard_value(self.controller, "Controller", lambda _: self._set_controller())
+        )
+        self.reference.on_update(
+            gate.guard_value(self.reference, "Reference", lambda _: self._reference_selected())
+        )
+        self.disturbance.on_update(
+            gate.guard_value(
+                self.disturbance,
+                "Disturbance",
+                lambda _: runner.set_disturbance(self.disturbance.value),
+            )
+        )
+        self.payload.on_update(
+            gate.guard_value(
+                self.payload, "Payload", lambda _: runner.set_payload(self.payload.value)
+            )
+        )
+        self.reset_weights.on_click(gate.guard(
+            "Reset network weights", lambda _: runner.reset_weights()))  # fmt: skip
+        gate.driving(self.controller, self.reference, self.disturbance, self.payload,
+                     self.reset_weights)  # fmt: skip
         self.record.on_update(lambda _: self._set_recording())
         self.view_3d.on_update(lambda _: on_view_3d(bool(self.view_3d.value)))
 

@@ -82,7 +82,7 @@ def add_gain_sliders(gui, g: Gains) -> GainSliders:
 class GainsPanel:
     """The Gains folder; `say` writes the console's message line."""
 
-    def __init__(self, server: viser.ViserServer, runner, gains: Gains):
+    def __init__(self, server: viser.ViserServer, runner, gains: Gains, gate):
         self.runner = runner
         self._lock = threading.Lock()  # slider writes made by the console itself
         self._writing = False
@@ -92,9 +92,13 @@ class GainsPanel:
             self.apply_preset = gui.add_button("Apply preset")
             self.message = gui.add_markdown("")
             self.sliders = add_gain_sliders(gui, gains)
-        self.apply_preset.on_click(lambda _: self.apply(PRESETS[self.preset.value]))
+        self.apply_preset.on_click(
+            gate.guard("Apply preset", lambda _: self.apply(PRESETS[self.preset.value]))
+        )
         for slider in self.sliders.all():
-            slider.on_update(lambda _event: self._slider_moved())
+            slider.on_update(gate.guard_value(slider, f"Gain {slider.label}",
+                                              lambda _event: self._slider_moved()))  # fmt: skip
+        gate.driving(self.preset, self.apply_preset, *self.sliders.all())
 
     def say(self, text: str) -> None:
         self.message.content = text

@@ -43,7 +43,9 @@ class Hotkeys:
     """Every page's keyboard shortcuts (registered on the shared GUI: pages that connect later
     get them too)."""
 
-    def __init__(self, server: viser.ViserServer, runner, teleop) -> None:
+    def __init__(self, server: viser.ViserServer, runner, teleop, gate) -> None:
+        """gate: the `ControlGate` — E-STOP (Space) and Stop (S) on every page, the other keys
+        for the page in control."""
         actions = {
             "E-STOP": runner.estop,
             "Start": runner.start,
@@ -54,13 +56,20 @@ class Hotkeys:
         self.presses = 0
         for name, key, what in RUN_KEYS:
             handle = server.gui.add_command(name, hotkey=key, description=what)
-            handle.on_trigger(lambda _, act=actions[name]: self._press(act))
+            press = lambda _, act=actions[name]: self._press(act)  # noqa: E731
+            if name in ("E-STOP", "Stop"):  # every page, always
+                handle.on_trigger(gate.always(f"{name} (key)", press))
+            else:
+                handle.on_trigger(gate.guard(f"{name} (key)", press))
+                gate.driving(handle)
             self.commands[name] = handle
         for name, key in JOG_KEYS:
             handle = server.gui.add_command(
                 f"Jog: {name}", hotkey=key, description="a short step (hold the key to keep on)"
             )
-            handle.on_trigger(lambda _, n=name: self._press(lambda: teleop.jog_step(n)))
+            jog = lambda _, n=name: self._press(lambda: teleop.jog_step(n))  # noqa: E731
+            handle.on_trigger(gate.guard(f"Jog {name} (key)", jog))
+            gate.driving(handle)
             self.commands[name] = handle
 
     def _press(self, action) -> None:

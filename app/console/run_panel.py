@@ -17,7 +17,9 @@ class RunPanel:
     E-STOP (zero torque now, latched until Reset); Re-arm link; the loop's placement (a
     `PlacementSwitch` runner: the robot over Zenoh)."""
 
-    def __init__(self, server: viser.ViserServer, runner, *, on_reset, say):
+    def __init__(self, server: viser.ViserServer, runner, *, on_reset, say, gate):
+        """gate: the `ControlGate` — Start, Pause, Reset and the Link folder for the page in
+        control only; Stop and E-STOP for every page."""
         gui = server.gui
         with gui.add_folder("Run"):
             self.start = gui.add_button("Start", icon=viser.Icon.PLAYER_PLAY)
@@ -36,11 +38,12 @@ class RunPanel:
                 hint="Zero torque now; latched until Reset (key: Space)",
             )
             gui.add_markdown(keys_text())
-        self.start.on_click(lambda _: runner.start())
-        self.pause.on_click(lambda _: runner.pause())
-        self.stop.on_click(lambda _: runner.stop())
-        self.estop.on_click(lambda _: runner.estop())
-        self.reset.on_click(lambda _: on_reset())
+        self.start.on_click(gate.guard("Start", lambda _: runner.start()))
+        self.pause.on_click(gate.guard("Pause", lambda _: runner.pause()))
+        self.stop.on_click(gate.always("Stop", lambda _: runner.stop()))  # every page
+        self.estop.on_click(gate.always("E-STOP", lambda _: runner.estop()))  # every page
+        self.reset.on_click(gate.guard("Reset", lambda _: on_reset()))
+        gate.driving(self.start, self.pause, self.reset)
         self.rearm = self.placement = None
         if hasattr(runner, "switch"):
             with gui.add_folder("Link"):
@@ -55,8 +58,10 @@ class RunPanel:
                     "commands and the status. In this console: the torque loop across the link "
                     "(fast links only). Switch while stopped or paused.",
                 )
-            self.rearm.on_click(lambda _: runner.rearm())
-            self.placement.on_update(lambda _: self._switch(runner, say))
+            self.rearm.on_click(gate.guard("Re-arm link", lambda _: runner.rearm()))
+            self.placement.on_update(gate.guard_value(
+                self.placement, "Loop runs", lambda _: self._switch(runner, say)))  # fmt: skip
+            gate.driving(self.rearm, self.placement)
 
     def _switch(self, runner, say) -> None:
         """Move the loop (seconds: a new runner starts) in a thread of its own."""

@@ -50,6 +50,25 @@ def quiet_handshake_failures() -> None:
         logger.addFilter(_HandshakeFailures())
 
 
+def is_loopback(host: str) -> bool:
+    """Whether binding `host` keeps the console on this machine (localhost, 127.0.0.0/8, ::1);
+    a name is resolved."""
+    import ipaddress
+    import socket
+
+    if host in ("localhost", ""):
+        return host == "localhost"
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        pass
+    try:
+        addresses = {info[4][0] for info in socket.getaddrinfo(host, None)}
+    except OSError:
+        return False
+    return bool(addresses) and all(ipaddress.ip_address(a).is_loopback for a in addresses)
+
+
 def serve(
     *,
     host: str,
@@ -59,10 +78,28 @@ def serve(
     loop_mode: str = "process",
     link=None,
     command_started_s: float | None = None,
+    allow_remote: bool = False,
 ) -> int:
     """`ductbot serve`. command_started_s: time.monotonic() when the command started, for the
-    "ready in … s" line (default: now)."""
+    "ready in … s" line (default: now). A host that is not loopback needs allow_remote
+    (`is_loopback`): viser has no authentication and no TLS."""
     started_s = time.monotonic() if command_started_s is None else command_started_s
+    if not is_loopback(host):
+        if not allow_remote:
+            print(
+                f"ductbot serve: --host {host} opens the console to other machines, and the "
+                "console has no password and no TLS: anyone who reaches the port can drive the "
+                "robot. Put an SSH tunnel or a reverse proxy with TLS and a password in front "
+                "(README 'Remote pages'), or pass --allow-remote to bind it anyway.",
+                file=sys.stderr,
+            )
+            return 2
+        print(
+            f"ductbot serve: WARNING: the console binds {host} with no password and no TLS "
+            "(--allow-remote): anyone who reaches the port can drive the robot.",
+            file=sys.stderr,
+            flush=True,
+        )
     try:
         layout = load_layout(layout_path) if layout_path else default_layout()
         scenario = load_scenario(scenario_name)

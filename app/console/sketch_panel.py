@@ -71,13 +71,17 @@ class SketchPanel:
             self.file = gui.add_text("Path file", "runs/paths/path.json")
             self.save = gui.add_button("Save path")
             self.load = gui.add_button("Load path")
-        self.undo.on_click(lambda _: self._undo())
-        self.clear.on_click(lambda _: self._clear())
-        self.run.on_click(lambda _: self.run_path())
-        self.save.on_click(lambda _: self._save())
-        self.load.on_click(lambda _: self._load())
-        self.speed.on_update(lambda _: self._refresh())
-        server.scene.on_click()(self._clicked)
+        gate = console.gate
+        self.undo.on_click(gate.guard("Undo last", lambda _: self._undo()))
+        self.clear.on_click(gate.guard("Clear all", lambda _: self._clear()))
+        self.run.on_click(gate.guard("Run path", lambda _: self.run_path()))
+        self.save.on_click(lambda _: self._save())  # writing a file drives nothing
+        self.load.on_click(gate.guard("Load path", lambda _: self._load()))
+        self.speed.on_update(gate.guard_value(self.speed, "Platform speed",
+                                              lambda _: self._refresh()))  # fmt: skip
+        server.scene.on_click()(gate.guard("A click in the duct", self._clicked))
+        gate.driving(self.mode, self.click_kind, self.pitch, self.speed, self.undo, self.clear,
+                     self.run, self.load)  # fmt: skip
 
     # --------------------------------------------------------------------------- editing
     def _clicked(self, event) -> None:
@@ -142,6 +146,11 @@ class SketchPanel:
         self._refresh()
 
     def _dragged(self, kind: str, index: int, event) -> None:
+        if not self.console.gate.allows(event.client):  # a spectator's drag: put it back
+            if event.phase == "end":
+                self.console.gate.refuse(event.client, "Moving a sketch point")
+                self._draw_markers()
+            return
         camera = np.asarray(event.client.camera.position, dtype=float)
         direction = np.asarray(event.end_position, dtype=float) - camera
         surfaces = [Surface.FLOOR] if kind == "waypoint" else None

@@ -52,8 +52,11 @@ class TeleopPanel:
             self.buttons = {}
             for name in (*JOG_PLATFORM, *JOG_BRUSH):
                 button = gui.add_button(name, hint="hold to move; release to stop")
-                button.on_hold(callback_hz=20.0)(lambda _, n=name: self._held(n))
+                button.on_hold(callback_hz=20.0)(
+                    console.gate.guard(f"Teleop {name}", lambda _, n=name: self._held(n), log=False)
+                )
                 self.buttons[name] = button
+        console.gate.driving(*self.buttons.values(), self.speed, self.turn, self.brush_speed)
         server.on_client_disconnect(lambda _: self.stop())
 
     def _held(self, name: str) -> None:
