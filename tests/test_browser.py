@@ -465,6 +465,8 @@ def test_the_camera_pane_shows_new_frames_of_the_duct(console, browser, tmp_path
         app.runner.wait_for(lambda s: s.recording)
         frames = app.camera.frames
         wait_until(lambda: app.camera.frames >= frames + 4, timeout=30, what="recorded frames")
+        app.audit("note", client="test", text="an audit line while recording")
+        time.sleep(0.3)
         app.runner.set_recording(None)
         app.runner.wait_for(lambda s: not s.recording)
         with open(recording, "rb") as handle:
@@ -472,6 +474,8 @@ def test_the_camera_pane_shows_new_frames_of_the_duct(console, browser, tmp_path
         images = [(sc, ch, m) for sc, ch, m in messages if ch.topic == "/ductbot/camera/front"]
         ticks = [m for _, ch, m in messages if ch.topic == "/ductbot/control"]
         assert len(images) >= 2 and len(ticks) > 100, (len(images), len(ticks))
+        audit = [json.loads(m.data) for _, ch, m in messages if ch.topic == "/ductbot/audit"]
+        assert any(a.get("text") == "an audit line while recording" for a in audit), audit
         schema, _, message = images[-1]
         assert schema.name == "foxglove.CompressedImage"
         frame = json.loads(message.data)

@@ -110,14 +110,17 @@ def bare_echo(seconds: float = 10.0, rate_hz: float = 1000.0) -> dict:
     return _summary(rtts, int(seconds * rate_hz))
 
 
-def ductbot_round_trip(seconds: float = 10.0) -> dict:
-    """Round trips [ms] of state → command with `ductbot robot --sim` in its own process."""
+def ductbot_round_trip(seconds: float = 10.0, secure_dir: str | None = None) -> dict:
+    """Round trips [ms] of state → command with `ductbot robot --sim` in its own process;
+    secure_dir: both ends with `--secure` (mutual TLS and access control, `bridge.security`)."""
+    from bridge.security import SecureSpec
     from bridge.wire import Wire
     from bridge.zenoh_client import ZenohRobot
     from bridge.zenoh_session import make_config, open_session
     from robot_description import DuctRobot
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = f"{'tls' if secure_dir else 'tcp'}/127.0.0.1:{free_port()}"
+    secure = SecureSpec(secure_dir, "console", "console") if secure_dir else None
     script = Path(sys.executable).with_name("ductbot")
     command = [str(script)] if script.exists() else [sys.executable, "-m", "app.cli"]
     robot = subprocess.Popen(
@@ -129,6 +132,7 @@ def ductbot_round_trip(seconds: float = 10.0) -> dict:
             endpoint,
             "--duration",
             str(seconds + 20),
+            *(["--secure", secure_dir] if secure_dir else []),
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -136,7 +140,8 @@ def ductbot_round_trip(seconds: float = 10.0) -> dict:
     )
     try:
         robot.stdout.readline()
-        with open_session(make_config(connect=[endpoint], listen=[])) as session:
+        config = make_config(connect=[endpoint], listen=[], secure=secure)
+        with open_session(config) as session:
             link = ZenohRobot(session, Wire(), DuctRobot.load())
             link.wait_for_robot(10)
             answered = 0
@@ -237,6 +242,37 @@ def compare(seconds: float = 4.0, rounds: int = 3) -> dict:
     return result
 
 
+def compare_secure(seconds: float = 4.0, rounds: int = 3) -> dict:
+    """ductbot's round trip with `--secure` against the plain TCP link, alternating rounds in
+    one run (fresh certificates in a temporary directory)."""
+    import tempfile
+
+    from bridge.security import make_keys
+
+    with tempfile.TemporaryDirectory() as keys:
+        make_keys(keys)
+        plain, secure = [], []
+        for _ in range(rounds):
+            plain.append(ductbot_round_trip(seconds))
+            secure.append(ductbot_round_trip(seconds, secure_dir=keys))
+    result = {}
+    for name, runs in (("plain", plain), ("secure", secure)):
+        result[name] = {key: float(np.median([r[key] for r in runs if r[key] is not None]))
+                        for key in ("median_ms", "p99_ms")}  # fmt: skip
+    return result
+
+
+def secure_figures(quick: bool) -> list[Figure]:
+    result = compare_secure(seconds=2.0 if quick else 5.0, rounds=1 if quick else 3)
+    plain, secure = result["plain"], result["secure"]
+    return [
+        Figure(f"link round trip with --secure (mutual TLS + access control), {key[:-3]} "
+               "(baseline: plain TCP, same run)", secure[key], "ms", plain[key],
+               secure[key] / max(plain[key], 1e-9))
+        for key in ("median_ms", "p99_ms")
+    ]  # fmt: skip
+
+
 def measure_link(quick: bool) -> list[Figure]:
     """3. State → command round trip over Zenoh with `ductbot robot --sim`, against a bare
     zenoh-python echo between two processes with the same configuration (alternating rounds)."""
@@ -266,6 +302,7 @@ def measure_link(quick: bool) -> list[Figure]:
             result["ratio"]["p99_ms"] <= 1.5,
             "≤ 1.5× bare echo",
         ),
+        *secure_figures(quick),
         *closed_loop_figures(quick),
     ]
 
