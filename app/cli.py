@@ -8,6 +8,7 @@
     ductbot schema     the JSON Schema of a file format: scenario, path or layout
     ductbot report     a run's cleaning report: one self-contained HTML file
     ductbot keys       a CA and certificates for a secure robot link (--secure DIR)
+    ductbot tune       gains tuned over many simulated plant variants (optuna)
 
 Exit codes: 0 success, 1 a run failed (e.g. diverged), 2 bad input or not available.
 """
@@ -101,6 +102,9 @@ def _add_serve(sub) -> None:
     p.add_argument("--port", type=int, default=8080, help="port (default 8080; 0 = any free)")
     p.add_argument("--layout", default=None, help="duct layout JSON (default: packaged layout)")
     p.add_argument("--scenario", default="paper", help="'paper' or a scenario .toml file")
+    p.add_argument("--gains", default=None, metavar="FILE.toml",
+                   help="start from these gains (a [controller.gains] table: `ductbot tune`'s "
+                   "gains.toml)")  # fmt: skip
     p.add_argument(
         "--loop",
         choices=("process", "thread"),
@@ -119,6 +123,9 @@ def _add_headless(sub) -> None:
         "paper's figures. Exit 0 completed, 1 diverged, 2 bad input.",
     )
     p.add_argument("--scenario", default="paper", help="'paper' or a scenario .toml file")
+    p.add_argument("--gains", default=None, metavar="FILE.toml",
+                   help="the scenario with these gains (a [controller.gains] table: `ductbot "
+                   "tune`'s gains.toml)")  # fmt: skip
     p.add_argument(
         "--path",
         default=None,
@@ -216,6 +223,31 @@ def _add_keys(sub) -> None:
     )
 
 
+def _add_tune(sub) -> None:
+    p = sub.add_parser(
+        "tune",
+        help="tune the gains over many simulated plant variants (optuna)",
+        description="Tune the gains with optuna over a Monte Carlo set of plant variants "
+        "(payload, friction, d(t), rate, noise); write gains.toml, the study's figures and a "
+        "table on held-out variants. Workers on other machines join with the same --storage "
+        "and --study.",
+    )
+    p.add_argument("--scenario", default="paper", help="'paper' or a scenario .toml file")
+    p.add_argument("--path", default=None, metavar="FILE.json", help="tune on a sketched path")
+    p.add_argument("--layout", default=None, help="duct layout JSON the path is checked against")
+    p.add_argument("--trials", type=int, default=200, help="trials to run (default 200)")
+    p.add_argument("--variants", type=int, default=16, help="plant variants (default 16)")
+    p.add_argument("--workers", type=int, default=2, help="worker processes here (default 2)")
+    p.add_argument("--duration", type=float, default=None, help="seconds per run (default: "
+                   "the scenario's)")  # fmt: skip
+    p.add_argument("--storage", default=None, help="optuna storage: sqlite:///FILE (default "
+                   "OUT/study.db), postgresql://…, or journal:///FILE (a shared disk)")  # fmt: skip
+    p.add_argument("--study", default=None, help="study name (default ductbot-<scenario>)")
+    p.add_argument("--sampler", choices=("tpe", "cmaes", "random"), default="tpe")
+    p.add_argument("--seed", type=int, default=0, help="seeds the variants and the sampler")
+    p.add_argument("--out", required=True, help="output directory")
+
+
 def _add_schema(sub) -> None:
     p = sub.add_parser(
         "schema",
@@ -307,6 +339,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_schema(sub)
     _add_report(sub)
     _add_keys(sub)
+    _add_tune(sub)
     return parser
 
 
@@ -342,6 +375,7 @@ def main(argv: list[str] | None = None) -> int:
             link=link,
             command_started_s=STARTED_S,
             allow_remote=args.allow_remote,
+            gains_path=args.gains,
         )
     if args.command == "robot":
         from app.robot_node import main as robot_main
@@ -355,6 +389,10 @@ def main(argv: list[str] | None = None) -> int:
         from app.report import main as report_main
 
         return report_main(args)
+    if args.command == "tune":
+        from app.tune import main as tune_main
+
+        return tune_main(args)
     if args.command == "keys":
         from bridge.security import SecurityError, make_keys
 

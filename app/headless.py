@@ -7,6 +7,7 @@ the machine allows at a fixed control period (sim time, not wall time): `app.sim
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -31,6 +32,10 @@ def main(args) -> int:
     duct = None  # with a path: the duct it runs in (coverage)
     try:
         scenario = load_scenario(args.scenario)
+        if getattr(args, "gains", None):  # a gains file (`ductbot tune`'s gains.toml)
+            from app.tune import load_gains_file
+
+            scenario = dataclasses.replace(scenario, gains=load_gains_file(args.gains))
         if getattr(args, "path", None):
             scenario = scenario.with_path(plan_path_file(args.path, getattr(args, "layout", None)))
             duct = load_duct(getattr(args, "layout", None))

@@ -352,10 +352,15 @@ def test_space_e_stops_from_anywhere_on_the_page_and_keys_drive(console, browser
         app.select_reference("teleop")
         wait_until(lambda: app.runner.snapshot().reference_kind == "teleop", what="teleop")
         start = app.runner.snapshot().state.base_pose.copy()
+        presses = app.hotkeys.presses
         page.keyboard.press("ArrowUp")
-        wait_until(lambda: app.runner.snapshot().ref_dq1d[0] > 0.1, what="↑ to jog")
+        wait_until(lambda: app.hotkeys.presses > presses, what="↑ to reach the console")
+        # the step is short (≈ 0.13 s at 0.1 m/s): its motion, not its rate, is waited for
+        wait_until(lambda: np.linalg.norm(app.runner.snapshot().state.base_pose[:2] - start[:2])
+                   > 0.0005, what="↑ to move the platform")  # fmt: skip
         wait_until(lambda: not np.any(app.runner.snapshot().ref_dq1d), timeout=5,
                    what="the step to end by itself")  # fmt: skip
+        time.sleep(0.3)  # the blend to rest
         moved = np.linalg.norm(app.runner.snapshot().state.base_pose[:2] - start[:2])
         print(f"↑: one press moved the platform {1e3 * moved:.1f} mm")
         assert 0.0005 < moved < 0.1

@@ -79,6 +79,7 @@ def serve(
     link=None,
     command_started_s: float | None = None,
     allow_remote: bool = False,
+    gains_path: str | None = None,
 ) -> int:
     """`ductbot serve`. command_started_s: time.monotonic() when the command started, for the
     "ready in … s" line (default: now). A host that is not loopback needs allow_remote
@@ -103,6 +104,12 @@ def serve(
     try:
         layout = load_layout(layout_path) if layout_path else default_layout()
         scenario = load_scenario(scenario_name)
+        if gains_path:  # a gains file (`ductbot tune`'s gains.toml): the sliders start there
+            import dataclasses
+
+            from app.tune import load_gains_file
+
+            scenario = dataclasses.replace(scenario, gains=load_gains_file(gains_path))
     except (DuctLayoutError, ScenarioError, OSError) as error:
         print(f"ductbot serve: {error}")
         return 2

@@ -1,0 +1,656 @@
+"""`ductbot tune`: gains from many simulated runs over robots the controller will meet, with
+optuna; on one machine (K worker processes) or many (one shared optuna storage).
+
+**Plant variants** (`draw_variants`): a Monte Carlo set drawn from the scenario with a seed —
+payload at the brush 0–1.5 kg and a step to another 0–1.5 kg mid-run, friction ×0.5–2, d(t)
+×0–2 with each term's phase drawn anew, the control rate one of 500, 750, 1000, 1500, 2000 Hz,
+measurement noise σ_q ≤ 1e-4 rad and σ_q̇ ≤ 2e-3 rad/s. Held-out variants are drawn with another
+seed (`HELD_OUT_SEED_OFFSET`) and never used in tuning.
+
+**The cost of one variant** (`variant_cost`), against the gains the scenario has (its
+*baseline*, run once per variant): the worst joint's tracking RMS after the transient over the
+baseline's, plus `TORQUE_WEIGHT` × the amount by which the mean torque RMS ratio exceeds 1 (more
+torque than the baseline is paid for; less is free), plus `SATURATION_WEIGHT` × the share of
+periods with a saturated joint. A run that diverges costs `DIVERGED_COST`. A trial's cost is the
+mean over its variants.
+
+**A trial** (`objective`): the gains from the sampler (log-uniform within `GAIN_RANGES`), first
+through the stability check at every variant's rate — a refused set is pruned and counted
+(`refused` in the trial's user attributes) before any run; then the variants in a shuffled
+order, each cost reported as a step (`trial.report(cost, step=variant)`), so optuna's
+`WilcoxonPruner` (made for "a mean over problem instances") prunes a trial as soon as it is
+significantly worse than the best on the variants it has seen.
+
+**Scale-out**: optuna has no master — every worker runs `study.optimize` against one storage.
+`--storage` defaults to an SQLite file in the output directory (one machine); `--workers K`
+starts K processes on it; `--storage postgresql://…` (or a journal file on a shared disk,
+`journal:///path`) lets `ductbot tune` started on N machines join one `--study`. With one worker
+and `--seed` a study is reproducible (the sampler and the variants are seeded; each worker k
+seeds its sampler with seed + k).
+
+Output in DIR: `gains.toml` (a `[controller.gains]` table: `ductbot headless --gains`, `ductbot
+serve --gains`), `history.png` and `importances.png`, `held_out.json` and `held_out.md` (tuned
+vs the scenario's gains on held-out variants, and the stability check of the tuned gains at
+500–2000 Hz).
+
+Each variant runs the compiled headless loop (`app.simulate.simulate`, `app.batch`): ≈ 0.2 s for
+20 s at 1 kHz here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import multiprocessing as mp
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from app.scenario import Scenario, UncertaintyChange
+from controller.gains import Gains
+
+RATES_HZ = (500.0, 750.0, 1000.0, 1500.0, 2000.0)
+HELD_OUT_SEED_OFFSET = 1_000_003
+TORQUE_WEIGHT = 2.0
+SATURATION_WEIGHT = 5.0
+DIVERGED_COST = 1e3
+# log-uniform ranges of each gain (per joint for the vectors); the presets lie inside
+GAIN_RANGES = {
+    "alpha": (2.0, 60.0),
+    "delta": (0.5, 100.0),
+    "mu": (0.05, 20.0),
+    "K1": (10.0, 5000.0),
+    "Lambda": (0.3, 100.0),
+    "P": (0.3, 100.0),
+    "K_d": (1.0, 500.0),
+}
+VECTOR_GAINS = ("Lambda", "P", "K_d")
+
+
+class TuneError(ValueError):
+    """A tuning request that cannot be run (names the option)."""
+
+
+# ------------------------------------------------------------------------------ variants
+@dataclass(frozen=True)
+class Variant:
+    """One plant the gains must hold on (module docstring)."""
+
+    index: int
+    payload_kg: float
+    payload_step_kg: float  # the payload after the step at mid-run
+    friction_scale: float
+    disturbance_scale: float
+    disturbance_phase_rad: tuple[float, ...]  # one per sinusoid term and joint, flattened
+    rate_hz: float
+    noise_q_rad: float
+    noise_dq_radps: float
+    seed: int
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def draw_variants(n: int, seed: int) -> list[Variant]:
+    """n plant variants from `seed` (the same n and seed give the same variants)."""
+    rng = np.random.default_rng(seed)
+    variants = []
+    for index in range(n):
+        variants.append(Variant(
+            index=index,
+            payload_kg=float(rng.uniform(0.0, 1.5)),
+            payload_step_kg=float(rng.uniform(0.0, 1.5)),
+            friction_scale=float(np.exp(rng.uniform(np.log(0.5), np.log(2.0)))),
+            disturbance_scale=float(rng.uniform(0.0, 2.0)),
+            disturbance_phase_rad=tuple(float(p) for p in rng.uniform(0, 2 * np.pi, 10 * 5)),
+            rate_hz=float(rng.choice(RATES_HZ)),
+            noise_q_rad=float(rng.uniform(0.0, 1e-4)),
+            noise_dq_radps=float(rng.uniform(0.0, 2e-3)),
+            seed=int(rng.integers(0, 2**31 - 1)),
+        ))  # fmt: skip
+    return variants
+
+
+def _scaled_friction(scenario: Scenario, scale: float):
+    from bridge.friction import CoulombViscousFriction, PaperFriction
+
+    friction = scenario.friction
+    if isinstance(friction, CoulombViscousFriction):
+        return dataclasses.replace(friction, coulomb_Nm=friction.coulomb_Nm * scale,
+                                   viscous_Nms=friction.viscous_Nms * scale)  # fmt: skip
+    if scenario.friction_kind == "paper":
+        from robot_description import DuctRobot
+
+        paper = PaperFriction.from_robot(DuctRobot.load())
+        return dataclasses.replace(paper, masses_kg=tuple(m * scale for m in paper.masses_kg))
+    if isinstance(friction, PaperFriction):
+        return dataclasses.replace(friction, masses_kg=tuple(m * scale for m in friction.masses_kg))
+    return friction  # none: nothing to scale
+
+
+def _varied_disturbance(scenario: Scenario, scale: float, phases) -> tuple:
+    """(model, kind): the scenario's d(t) with amplitudes × scale and each term's phase drawn
+    anew (the paper's d(t) as its five sinusoids)."""
+    from bridge.disturbance import (
+        NoDisturbance,
+        PaperDisturbance,
+        SinusoidDisturbance,
+        StepDisturbance,
+    )
+
+    d = scenario.disturbance
+    if isinstance(d, PaperDisturbance):
+        amplitude = np.diag([3.0, 2.0, 0.8, 0.7, 4.0])  # one term per joint
+        omega = np.diag([1.0, 1.0, 1.0, 3.0, 4.0])
+        d = SinusoidDisturbance(amplitude, omega + (omega == 0), np.zeros((5, 5)))
+    if isinstance(d, SinusoidDisturbance):
+        rows = d.amplitude_Nm.shape[0]
+        phase = np.asarray(phases[: rows * 5]).reshape(rows, 5)
+        if rows * 5 > len(phases):
+            raise TuneError(f"scenario's d(t) has {rows} terms; at most 10 are varied")
+        return SinusoidDisturbance(d.amplitude_Nm * scale, d.omega_radps, phase), "sinusoid"
+    if isinstance(d, StepDisturbance):
+        return StepDisturbance(d.times_s, d.values_Nm * scale), "step"
+    if isinstance(d, NoDisturbance) or scenario.disturbance_kind == "none":
+        return d, scenario.disturbance_kind
+    raise TuneError(f"cannot vary a {type(d).__name__} disturbance (use sinusoid or step terms)")
+
+
+def variant_scenario(base: Scenario, variant: Variant, gains: Gains | None = None) -> Scenario:
+    """The scenario as this variant's plant, with `gains` (default: the scenario's)."""
+    disturbance, kind = _varied_disturbance(base, variant.disturbance_scale,
+                                            variant.disturbance_phase_rad)  # fmt: skip
+    return dataclasses.replace(
+        base,
+        gains=gains if gains is not None else base.gains,
+        rate_hz=variant.rate_hz,
+        seed=variant.seed,
+        payload_kg=variant.payload_kg,
+        changes=(UncertaintyChange(base.duration_s / 2, variant.payload_step_kg, base.mass_scale),),
+        friction=_scaled_friction(base, variant.friction_scale),
+        # "paper" would rebuild the unscaled friction from the robot (Scenario.friction_model)
+        friction_kind=f"{base.friction_kind} ×{variant.friction_scale:.2f}",
+        disturbance=disturbance,
+        disturbance_kind=kind,
+        noise=(variant.noise_q_rad, variant.noise_dq_radps),
+    )
+
+
+# ---------------------------------------------------------------------------------- cost
+@dataclass(frozen=True)
+class VariantRun:
+    """What a variant's run gives the cost: RMS per joint after the transient [rad], torque
+    RMS per joint [N·m], share of periods with a saturated joint, whether it diverged."""
+
+    rms_rad: tuple[float, ...]
+    tau_rms_Nm: tuple[float, ...]
+    saturated_fraction: float
+    diverged: bool
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def run_variant(base: Scenario, variant: Variant, gains: Gains | None = None) -> VariantRun:
+    """One variant's closed loop (compiled); UnstableGains if the check refuses the gains."""
+    from app.simulate import simulate
+
+    scenario = variant_scenario(base, variant, gains)
+    run = simulate(scenario)
+    after = run.t >= scenario.transient_s
+    e, tau = run.signals["e"][after], run.signals["tau"][after]
+    if run.diverged or not len(e):
+        return VariantRun((math.inf,) * 5, (math.inf,) * 5, 1.0, True)
+    return VariantRun(
+        tuple(float(x) for x in np.sqrt(np.mean(e**2, axis=0))),
+        tuple(float(x) for x in np.sqrt(np.mean(tau**2, axis=0))),
+        float(np.mean(np.any(run.saturated, axis=1))),
+        False,
+    )
+
+
+def variant_cost(run: VariantRun, baseline: VariantRun) -> float:
+    """The cost of one variant's run against the baseline's (module docstring)."""
+    if run.diverged or not all(math.isfinite(x) for x in run.rms_rad):
+        return DIVERGED_COST
+    rms = np.asarray(run.rms_rad) / np.maximum(np.asarray(baseline.rms_rad), 1e-12)
+    tau = np.asarray(run.tau_rms_Nm) / np.maximum(np.asarray(baseline.tau_rms_Nm), 1e-12)
+    return float(np.max(rms) + TORQUE_WEIGHT * max(0.0, float(np.mean(tau)) - 1.0)
+                 + SATURATION_WEIGHT * run.saturated_fraction)  # fmt: skip
+
+
+# ------------------------------------------------------------------------------- gains
+def gains_from_params(params: dict) -> Gains:
+    """optuna's parameters (alpha, …, Lambda_0 … K_d_4) → Gains (InvalidGain if refused)."""
+    return Gains(**{k: params[k] for k in ("alpha", "delta", "mu", "K1")},
+                 **{k: [params[f"{k}_{j}"] for j in range(5)] for k in VECTOR_GAINS})  # fmt: skip
+
+
+def params_from_gains(gains: Gains) -> dict:
+    params = {k: float(getattr(gains, k)) for k in ("alpha", "delta", "mu", "K1")}
+    for k in VECTOR_GAINS:
+        params.update({f"{k}_{j}": float(v) for j, v in enumerate(getattr(gains, k))})
+    return params
+
+
+def suggest_gains(trial) -> Gains:
+    params = {}
+    for name, (low, high) in GAIN_RANGES.items():
+        if name in VECTOR_GAINS:
+            for j in range(5):
+                params[f"{name}_{j}"] = trial.suggest_float(f"{name}_{j}", low, high, log=True)
+        else:
+            params[name] = trial.suggest_float(name, low, high, log=True)
+    return gains_from_params(params)
+
+
+def gains_toml(gains: Gains, comment: str = "") -> str:
+    """A `[controller.gains]` table, as a scenario file has it (`app.scenario`)."""
+    lines = [f"# {line}" for line in comment.splitlines()] + ["[controller.gains]"]
+    for name, value in gains.to_dict().items():
+        if isinstance(value, list):
+            value = "[" + ", ".join(f"{v:.6g}" for v in value) + "]"
+        else:
+            value = f"{value:.6g}"
+        lines.append(f"{name} = {value}")
+    return "\n".join(lines) + "\n"
+
+
+def load_gains_file(path: str | Path) -> Gains:
+    """A gains file (`gains_toml`, or any scenario file's [controller.gains]; a table without
+    a preset starts from "sim-tuned"); ScenarioError naming the field if it is not one."""
+    import tomllib
+
+    from app.scenario import ScenarioError, parse_scenario
+
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_bytes().decode("utf-8"))
+    except OSError as error:
+        raise ScenarioError(f"--gains {path}: {error.strerror}") from None
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as error:
+        raise ScenarioError(f"--gains {path}: not a TOML file: {error}") from None
+    controller = data.get("controller")
+    table = controller.get("gains") if isinstance(controller, dict) else None
+    if not isinstance(table, dict | str):
+        raise ScenarioError(f"--gains {path}: no [controller.gains] table")
+    try:
+        return parse_scenario({"controller": {"gains": table}}, name=path.stem).gains
+    except ScenarioError as error:
+        raise ScenarioError(f"--gains {path}: {error}") from None
+
+
+# ------------------------------------------------------------------------------- study
+@dataclass(frozen=True)
+class TuneSetup:
+    """What every worker of one study needs (picklable: workers are spawned processes)."""
+
+    scenario_name: str  # a packaged name or a TOML file
+    path_file: str | None
+    layout_file: str | None
+    variants: int
+    seed: int
+    duration_s: float | None  # override of the scenario's (a path: its own)
+
+    def scenario(self) -> Scenario:
+        from app.headless import plan_path_file
+        from app.scenario import load_scenario
+
+        scenario = load_scenario(self.scenario_name)
+        if self.path_file:
+            scenario = scenario.with_path(plan_path_file(self.path_file, self.layout_file))
+        if self.duration_s is not None:
+            scenario = dataclasses.replace(scenario, duration_s=self.duration_s,
+                                           transient_s=min(scenario.transient_s,
+                                                           self.duration_s / 4))  # fmt: skip
+        return scenario
+
+
+def _baselines(scenario: Scenario, variants: list[Variant]) -> list[VariantRun]:
+    return [run_variant(scenario, v) for v in variants]
+
+
+def make_objective(setup: TuneSetup, baselines: list[VariantRun], seed: int, worker: int = 0):
+    """optuna's objective for this study (module docstring)."""
+    import optuna
+
+    from app.simulate import preflight
+    from controller.exceptions import ControllerError
+
+    scenario = setup.scenario()
+    variants = draw_variants(setup.variants, setup.seed)
+    rates = sorted({v.rate_hz for v in variants})
+    order_rng = np.random.default_rng(seed)
+
+    def objective(trial) -> float:
+        trial.set_user_attr("worker", f"{os.uname().nodename}:{os.getpid()}:{worker}")
+        try:
+            gains = suggest_gains(trial)
+            for rate in rates:  # the stability check at every variant's rate, before any run
+                preflight(dataclasses.replace(scenario, gains=gains, rate_hz=rate))
+        except ControllerError as error:
+            trial.set_user_attr("refused", str(error)[:300])
+            raise optuna.TrialPruned(f"refused: {error}") from None
+        costs = []
+        for step, i in enumerate(order_rng.permutation(len(variants))):
+            try:
+                run = run_variant(scenario, variants[i], gains)
+            except ControllerError as error:
+                trial.set_user_attr("refused", str(error)[:300])
+                raise optuna.TrialPruned(f"refused: {error}") from None
+            cost = variant_cost(run, baselines[i])
+            costs.append(cost)
+            trial.report(cost, step=int(i))
+            if step >= 1 and trial.should_prune():
+                trial.set_user_attr("pruned_after", step + 1)
+                raise optuna.TrialPruned()
+        return float(np.mean(costs))
+
+    return objective
+
+
+def open_study(storage: str, study_name: str, *, seed: int | None, sampler: str = "tpe"):
+    import warnings
+
+    import optuna
+
+    # WilcoxonPruner and the samplers' options are marked experimental: said once, in the docs
+    warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+
+    if sampler == "tpe":
+        chosen = optuna.samplers.TPESampler(seed=seed, multivariate=True, n_startup_trials=20)
+    elif sampler == "cmaes":
+        chosen = optuna.samplers.CmaEsSampler(seed=seed, n_startup_trials=5)
+    elif sampler == "random":
+        chosen = optuna.samplers.RandomSampler(seed=seed)
+    else:
+        raise TuneError(f"--sampler must be tpe, cmaes or random, got {sampler!r}")
+    return optuna.create_study(
+        study_name=study_name,
+        storage=_storage(storage),
+        direction="minimize",
+        sampler=chosen,
+        pruner=optuna.pruners.WilcoxonPruner(p_threshold=0.1, n_startup_steps=2),
+        load_if_exists=True,
+    )
+
+
+def _storage(url: str):
+    """An optuna storage: a database URL, or journal:///path (a journal file, shared disk)."""
+    if url.startswith("journal://"):
+        from optuna.storages import JournalStorage
+        from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock
+
+        path = url[len("journal://") :]
+        return JournalStorage(JournalFileBackend(path, lock_obj=JournalFileOpenLock(path)))
+    return url
+
+
+def worker_main(setup: TuneSetup, storage: str, study_name: str, trials: int, worker: int,
+                sampler: str, baselines_json: str, total_trials: int) -> None:  # fmt: skip
+    """One worker: `trials` trials of the study (stops early when the study has
+    `total_trials` finished trials, from any worker on any machine)."""
+    import optuna
+    from optuna.study import MaxTrialsCallback
+    from optuna.trial import TrialState
+
+    os.nice(10)  # a tuning worker yields to a control loop on the same machine
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    baselines = [VariantRun(**d) for d in json.loads(baselines_json)]
+    study = open_study(storage, study_name, seed=setup.seed + worker, sampler=sampler)
+    study.optimize(
+        make_objective(setup, baselines, seed=setup.seed + 7919 * (worker + 1), worker=worker),
+        n_trials=trials,
+        callbacks=[MaxTrialsCallback(total_trials,
+                                     states=(TrialState.COMPLETE, TrialState.PRUNED))],
+    )  # fmt: skip
+
+
+# ------------------------------------------------------------------------------- outputs
+def held_out(setup: TuneSetup, tuned: Gains) -> dict:
+    """Tuned vs the scenario's gains on variants drawn with another seed (never tuned on), and
+    the tuned gains' stability check at every rate 500–2000 Hz."""
+    from app.simulate import preflight
+    from controller.exceptions import ControllerError
+
+    scenario = setup.scenario()
+    variants = draw_variants(setup.variants, setup.seed + HELD_OUT_SEED_OFFSET)
+    rows = []
+    for variant in variants:
+        current, ours = run_variant(scenario, variant), run_variant(scenario, variant, tuned)
+        rows.append({
+            "variant": variant.to_dict(),
+            "current_worst_rms_rad": max(current.rms_rad),
+            "tuned_worst_rms_rad": max(ours.rms_rad),
+            "current_tau_rms_Nm": float(np.mean(current.tau_rms_Nm)),
+            "tuned_tau_rms_Nm": float(np.mean(ours.tau_rms_Nm)),
+            "tuned_diverged": ours.diverged,
+        })  # fmt: skip
+    refused = {}
+    for rate in RATES_HZ:
+        try:
+            preflight(dataclasses.replace(scenario, gains=tuned, rate_hz=rate))
+        except ControllerError as error:
+            refused[f"{rate:g}"] = str(error)[:300]
+    worst_current = float(np.mean([r["current_worst_rms_rad"] for r in rows]))
+    worst_tuned = float(np.mean([r["tuned_worst_rms_rad"] for r in rows]))
+    tau_current = float(np.mean([r["current_tau_rms_Nm"] for r in rows]))
+    tau_tuned = float(np.mean([r["tuned_tau_rms_Nm"] for r in rows]))
+    return {
+        "variants": len(rows),
+        "seed": setup.seed + HELD_OUT_SEED_OFFSET,
+        "mean_worst_rms_rad": {"current": worst_current, "tuned": worst_tuned},
+        "improvement": worst_current / max(worst_tuned, 1e-15),
+        "mean_tau_rms_Nm": {"current": tau_current, "tuned": tau_tuned},
+        "refused_rates_hz": refused,
+        "rows": rows,
+    }
+
+
+def held_out_markdown(result: dict) -> str:
+    lines = [
+        f"Held-out variants: {result['variants']} (seed {result['seed']}, never tuned on)",
+        "",
+        "| variant | rate [Hz] | worst-joint RMS, current [rad] | tuned [rad] | ratio | "
+        "torque RMS, current [N·m] | tuned [N·m] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for row in result["rows"]:
+        v = row["variant"]
+        lines.append(
+            f"| {v['index']} | {v['rate_hz']:g} | {row['current_worst_rms_rad']:.3e} | "
+            f"{row['tuned_worst_rms_rad']:.3e} | "
+            f"{row['current_worst_rms_rad'] / max(row['tuned_worst_rms_rad'], 1e-15):.2f} | "
+            f"{row['current_tau_rms_Nm']:.2f} | {row['tuned_tau_rms_Nm']:.2f} |"
+        )
+    refused = result["refused_rates_hz"]
+    rms, tau = result["mean_worst_rms_rad"], result["mean_tau_rms_Nm"]
+    check = "passes at every rate" if not refused else f"REFUSED at {sorted(refused)} Hz"
+    lines += [
+        "",
+        f"Mean worst-joint RMS: {rms['current']:.3e} → {rms['tuned']:.3e} rad "
+        f"({result['improvement']:.2f}× lower); mean torque RMS {tau['current']:.2f} → "
+        f"{tau['tuned']:.2f} N·m; stability check of the tuned gains at 500–2000 Hz: {check}",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def write_study_figures(study, out: Path) -> list[str]:
+    """history.png and importances.png (optuna's matplotlib plots); the files written."""
+    import warnings
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from optuna.visualization import matplotlib as plots
+
+    written = []
+    for name, draw in (("history.png", plots.plot_optimization_history),
+                       ("importances.png", plots.plot_param_importances)):  # fmt: skip
+        try:
+            with warnings.catch_warnings():  # optuna marks its matplotlib plots experimental
+                warnings.simplefilter("ignore")
+                axes = draw(study)
+            figure = axes.figure
+            figure.set_size_inches(9, 5 if name == "history.png" else 7)
+            figure.tight_layout()
+            figure.savefig(out / name, dpi=110)
+            plt.close(figure)
+            written.append(name)
+        except (ValueError, RuntimeError) as error:  # too few complete trials for importances
+            print(f"ductbot tune: {name} not drawn: {error}")
+    return written
+
+
+# ---------------------------------------------------------------------------- command
+def _check(name: str, value, low, high, *, integer: bool = False):
+    ok = isinstance(value, int) if integer else (isinstance(value, int | float)
+                                                 and math.isfinite(value))  # fmt: skip
+    if not ok or not (low <= value <= high):
+        kind = "an integer" if integer else "a number"
+        raise TuneError(f"{name} must be {kind} in [{low:g}, {high:g}], got {value!r}")
+    return value
+
+
+def main(args) -> int:
+    """`ductbot tune` (args from app.cli)."""
+    import sys
+
+    import optuna
+
+    from app.paths import PathFileError
+    from app.scenario import ScenarioError
+    from controller.exceptions import ControllerError
+
+    try:
+        trials = _check("--trials", args.trials, 1, 100_000, integer=True)
+        variants = _check("--variants", args.variants, 1, 1000, integer=True)
+        workers = _check("--workers", args.workers, 1, 64, integer=True)
+        seed = _check("--seed", args.seed, 0, 2**31 - 1, integer=True)
+        if args.duration is not None:
+            _check("--duration", args.duration, 0.5, 3600.0)
+        out = Path(args.out)
+        setup = TuneSetup(args.scenario, args.path, args.layout, variants, seed, args.duration)
+        scenario = setup.scenario()
+        out.mkdir(parents=True, exist_ok=True)
+        storage = args.storage or f"sqlite:///{(out / 'study.db').resolve()}"
+        study_name = args.study or f"ductbot-{scenario.name}"
+        study = open_study(storage, study_name, seed=seed, sampler=args.sampler)
+    except (TuneError, ScenarioError, PathFileError, ControllerError, OSError) as error:
+        print(f"ductbot tune: {error}", file=sys.stderr)
+        return 2
+    except Exception as error:  # optuna's storage refusals (a bad URL, a locked database)
+        print(f"ductbot tune: --storage {args.storage}: {error}", file=sys.stderr)
+        return 2
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    started = time.monotonic()
+    baselines_json = study.user_attrs.get("baselines")
+    if baselines_json is None or study.user_attrs.get("setup") != _setup_key(setup):
+        print(f"ductbot tune: the baseline (the scenario's gains) on {variants} variants…",
+              flush=True)  # fmt: skip
+        baselines_json = json.dumps([b.to_dict() for b in _baselines(scenario,
+                                     draw_variants(variants, seed))])  # fmt: skip
+        study.set_user_attr("baselines", baselines_json)
+        study.set_user_attr("setup", _setup_key(setup))
+        study.set_user_attr("current_gains", scenario.gains.to_dict())
+    done_before = _finished(study)
+    total = done_before + trials
+    print(f"ductbot tune: study {study_name!r} on {storage} — {trials} trials × {variants} "
+          f"variants of {scenario.duration_s:g} s, {workers} worker(s)", flush=True)  # fmt: skip
+    context = mp.get_context("spawn")
+    per_worker = math.ceil(trials / workers)
+    processes = [context.Process(
+        target=worker_main, name=f"ductbot-tune-{k}", daemon=True,
+        args=(setup, storage, study_name, per_worker, k, args.sampler, baselines_json, total),
+    ) for k in range(workers)]  # fmt: skip
+    for process in processes:
+        process.start()
+    try:
+        while any(p.is_alive() for p in processes):
+            for p in processes:
+                p.join(timeout=5.0 / len(processes))
+            _progress(study, done_before, trials, started)
+    except KeyboardInterrupt:
+        for p in processes:
+            p.terminate()
+        print("\nductbot tune: stopped; the study keeps what it finished", file=sys.stderr)
+    _progress(study, done_before, trials, started)
+    print()
+    return _write_outputs(study, setup, scenario, out, time.monotonic() - started)
+
+
+def _setup_key(setup: TuneSetup) -> str:
+    return json.dumps(dataclasses.asdict(setup), sort_keys=True)
+
+
+def _finished(study) -> int:
+    from optuna.trial import TrialState
+
+    return len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.PRUNED)))
+
+
+def _progress(study, done_before: int, trials: int, started: float) -> None:
+    done = _finished(study) - done_before
+    elapsed = time.monotonic() - started
+    try:
+        best = f"{study.best_value:.3f}"
+    except ValueError:
+        best = "–"
+    left = elapsed / done * (trials - done) if done else float("nan")
+    import sys
+
+    line = (f"ductbot tune: {done}/{trials} trials, best cost {best}, {elapsed:.0f} s, "
+            f"≈ {left:.0f} s left")  # fmt: skip
+    if sys.stdout.isatty():
+        print(f"\r{line}   ", end="", flush=True)
+    elif done != getattr(_progress, "last_done", None):  # a log: a line when it changes
+        _progress.last_done = done
+        print(line, flush=True)
+
+
+def _write_outputs(study, setup: TuneSetup, scenario: Scenario, out: Path, wall_s: float) -> int:
+    import sys
+
+    from optuna.trial import TrialState
+
+    complete = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+    pruned = study.get_trials(deepcopy=False, states=(TrialState.PRUNED,))
+    refused = [t for t in pruned if "refused" in t.user_attrs]
+    if not complete:
+        print("ductbot tune: no trial completed (all refused or pruned): nothing to write",
+              file=sys.stderr)  # fmt: skip
+        return 1
+    best = study.best_trial
+    tuned = gains_from_params(best.params)
+    (out / "gains.toml").write_text(gains_toml(tuned, (
+        f"ductbot tune: study {study.study_name}, trial {best.number}, cost {best.value:.4f}\n"
+        f"(the scenario's own gains cost 1.0 on the same {setup.variants} variants)\n"
+        "ductbot headless --gains FILE / ductbot serve --gains FILE")))  # fmt: skip
+    figures = write_study_figures(study, out)
+    result = held_out(setup, tuned)
+    (out / "held_out.json").write_text(json.dumps(result, indent=2) + "\n")
+    (out / "held_out.md").write_text(held_out_markdown(result))
+    summary = {
+        "study": study.study_name,
+        "trials_complete": len(complete),
+        "trials_pruned": len(pruned) - len(refused),
+        "trials_refused": len(refused),
+        "best_cost": best.value,
+        "best_trial": best.number,
+        "wall_s": wall_s,
+        "tuned_gains": tuned.to_dict(),
+        "current_gains": scenario.gains.to_dict(),
+        "held_out_improvement": result["improvement"],
+        "figures": figures,
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"ductbot tune: {len(complete)} complete, {summary['trials_pruned']} pruned, "
+          f"{len(refused)} refused by the stability check, in {wall_s:.0f} s; best cost "
+          f"{best.value:.3f}; on held-out variants the worst joint's RMS is "
+          f"{result['improvement']:.2f}× lower; wrote {out / 'gains.toml'}")  # fmt: skip
+    return 0
