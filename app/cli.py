@@ -234,6 +234,8 @@ def _add_tune(sub) -> None:
     )
     p.add_argument("--scenario", default="paper", help="'paper' or a scenario .toml file")
     p.add_argument("--path", default=None, metavar="FILE.json", help="tune on a sketched path")
+    p.add_argument("--gains", default=None, metavar="FILE.toml",
+                   help="the gains to beat (the baseline; default the scenario's)")  # fmt: skip
     p.add_argument("--layout", default=None, help="duct layout JSON the path is checked against")
     p.add_argument("--trials", type=int, default=200, help="trials to run (default 200)")
     p.add_argument("--variants", type=int, default=16, help="plant variants (default 16)")

@@ -58,15 +58,17 @@ HELD_OUT_SEED_OFFSET = 1_000_003
 TORQUE_WEIGHT = 2.0
 SATURATION_WEIGHT = 5.0
 DIVERGED_COST = 1e3
-# log-uniform ranges of each gain (per joint for the vectors); the presets lie inside
+# log-uniform ranges of each gain (per joint for the vectors): the presets lie inside, and
+# they lie inside the console's sliders (`app.console.gains_panel`: the tuned gains show as
+# they are, never clamped; a test holds the two together)
 GAIN_RANGES = {
-    "alpha": (2.0, 60.0),
-    "delta": (0.5, 100.0),
-    "mu": (0.05, 20.0),
-    "K1": (10.0, 5000.0),
-    "Lambda": (0.3, 100.0),
-    "P": (0.3, 100.0),
-    "K_d": (1.0, 500.0),
+    "alpha": (2.0, 40.0),
+    "delta": (0.5, 50.0),
+    "mu": (0.1, 20.0),
+    "K1": (10.0, 3000.0),
+    "Lambda": (0.3, 60.0),
+    "P": (0.3, 60.0),
+    "K_d": (1.0, 300.0),
 }
 VECTOR_GAINS = ("Lambda", "P", "K_d")
 
@@ -295,12 +297,15 @@ class TuneSetup:
     variants: int
     seed: int
     duration_s: float | None  # override of the scenario's (a path: its own)
+    gains_file: str | None = None  # the baseline's gains (default: the scenario's)
 
     def scenario(self) -> Scenario:
         from app.headless import plan_path_file
         from app.scenario import load_scenario
 
         scenario = load_scenario(self.scenario_name)
+        if self.gains_file:
+            scenario = dataclasses.replace(scenario, gains=load_gains_file(self.gains_file))
         if self.path_file:
             scenario = scenario.with_path(plan_path_file(self.path_file, self.layout_file))
         if self.duration_s is not None:
@@ -353,7 +358,10 @@ def make_objective(setup: TuneSetup, baselines: list[VariantRun], seed: int, wor
     return objective
 
 
-def open_study(storage: str, study_name: str, *, seed: int | None, sampler: str = "tpe"):
+def open_study(storage: str, study_name: str, *, seed: int | None, sampler: str = "tpe",
+               start: Gains | None = None):  # fmt: skip
+    """The study (created, or joined if it exists). start: the baseline's gains, CMA-ES's
+    mean to start from (TPE gets them as the study's first trial: `main`)."""
     import warnings
 
     import optuna
@@ -364,7 +372,8 @@ def open_study(storage: str, study_name: str, *, seed: int | None, sampler: str 
     if sampler == "tpe":
         chosen = optuna.samplers.TPESampler(seed=seed, multivariate=True, n_startup_trials=20)
     elif sampler == "cmaes":
-        chosen = optuna.samplers.CmaEsSampler(seed=seed, n_startup_trials=5)
+        x0 = params_from_gains(start) if start is not None and _inside(start) else None
+        chosen = optuna.samplers.CmaEsSampler(x0=x0, seed=seed, n_startup_trials=0 if x0 else 5)
     elif sampler == "random":
         chosen = optuna.samplers.RandomSampler(seed=seed)
     else:
@@ -377,6 +386,15 @@ def open_study(storage: str, study_name: str, *, seed: int | None, sampler: str 
         pruner=optuna.pruners.WilcoxonPruner(p_threshold=0.1, n_startup_steps=2),
         load_if_exists=True,
     )
+
+
+def _inside(gains: Gains) -> bool:
+    """Whether every gain lies within GAIN_RANGES (a start point the sampler can take)."""
+    return all(
+        np.all((low <= np.atleast_1d(getattr(gains, name)))
+               & (np.atleast_1d(getattr(gains, name)) <= high))
+        for name, (low, high) in GAIN_RANGES.items()
+    )  # fmt: skip
 
 
 def _storage(url: str):
@@ -401,7 +419,8 @@ def worker_main(setup: TuneSetup, storage: str, study_name: str, trials: int, wo
     os.nice(10)  # a tuning worker yields to a control loop on the same machine
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     baselines = [VariantRun(**d) for d in json.loads(baselines_json)]
-    study = open_study(storage, study_name, seed=setup.seed + worker, sampler=sampler)
+    study = open_study(storage, study_name, seed=setup.seed + worker, sampler=sampler,
+                       start=setup.scenario().gains)  # fmt: skip
     study.optimize(
         make_objective(setup, baselines, seed=setup.seed + 7919 * (worker + 1), worker=worker),
         n_trials=trials,
@@ -428,6 +447,7 @@ def held_out(setup: TuneSetup, tuned: Gains) -> dict:
             "tuned_worst_rms_rad": max(ours.rms_rad),
             "current_tau_rms_Nm": float(np.mean(current.tau_rms_Nm)),
             "tuned_tau_rms_Nm": float(np.mean(ours.tau_rms_Nm)),
+            "current_diverged": current.diverged,
             "tuned_diverged": ours.diverged,
         })  # fmt: skip
     refused = {}
@@ -436,16 +456,31 @@ def held_out(setup: TuneSetup, tuned: Gains) -> dict:
             preflight(dataclasses.replace(scenario, gains=tuned, rate_hz=rate))
         except ControllerError as error:
             refused[f"{rate:g}"] = str(error)[:300]
-    worst_current = float(np.mean([r["current_worst_rms_rad"] for r in rows]))
-    worst_tuned = float(np.mean([r["tuned_worst_rms_rad"] for r in rows]))
-    tau_current = float(np.mean([r["current_tau_rms_Nm"] for r in rows]))
-    tau_tuned = float(np.mean([r["tuned_tau_rms_Nm"] for r in rows]))
+    # over the variants both sets finished; a divergence is counted, not averaged
+    both = [r for r in rows if not (r["current_diverged"] or r["tuned_diverged"])]
+
+    def mean(key):
+        return float(np.mean([r[key] for r in both])) if both else float("nan")
+
+    ratios = [r["current_worst_rms_rad"] / max(r["tuned_worst_rms_rad"], 1e-15) for r in both]
     return {
         "variants": len(rows),
         "seed": setup.seed + HELD_OUT_SEED_OFFSET,
-        "mean_worst_rms_rad": {"current": worst_current, "tuned": worst_tuned},
-        "improvement": worst_current / max(worst_tuned, 1e-15),
-        "mean_tau_rms_Nm": {"current": tau_current, "tuned": tau_tuned},
+        "diverged": {
+            "current": sum(r["current_diverged"] for r in rows),
+            "tuned": sum(r["tuned_diverged"] for r in rows),
+        },
+        "mean_worst_rms_rad": {
+            "current": mean("current_worst_rms_rad"),
+            "tuned": mean("tuned_worst_rms_rad"),
+        },
+        # the median over variants of current ÷ tuned worst-joint RMS
+        "improvement": float(np.median(ratios)) if ratios else float("nan"),
+        "improvement_min": float(np.min(ratios)) if ratios else float("nan"),
+        "mean_tau_rms_Nm": {
+            "current": mean("current_tau_rms_Nm"),
+            "tuned": mean("tuned_tau_rms_Nm"),
+        },
         "refused_rates_hz": refused,
         "rows": rows,
     }
@@ -461,19 +496,25 @@ def held_out_markdown(result: dict) -> str:
     ]
     for row in result["rows"]:
         v = row["variant"]
+        current = "diverged" if row["current_diverged"] else f"{row['current_worst_rms_rad']:.3e}"
+        tuned = "diverged" if row["tuned_diverged"] else f"{row['tuned_worst_rms_rad']:.3e}"
+        ratio = "–"
+        if not (row["current_diverged"] or row["tuned_diverged"]):
+            ratio = f"{row['current_worst_rms_rad'] / max(row['tuned_worst_rms_rad'], 1e-15):.2f}"
         lines.append(
-            f"| {v['index']} | {v['rate_hz']:g} | {row['current_worst_rms_rad']:.3e} | "
-            f"{row['tuned_worst_rms_rad']:.3e} | "
-            f"{row['current_worst_rms_rad'] / max(row['tuned_worst_rms_rad'], 1e-15):.2f} | "
+            f"| {v['index']} | {v['rate_hz']:g} | {current} | {tuned} | {ratio} | "
             f"{row['current_tau_rms_Nm']:.2f} | {row['tuned_tau_rms_Nm']:.2f} |"
         )
     refused = result["refused_rates_hz"]
     rms, tau = result["mean_worst_rms_rad"], result["mean_tau_rms_Nm"]
     check = "passes at every rate" if not refused else f"REFUSED at {sorted(refused)} Hz"
+    diverged = result["diverged"]
     lines += [
         "",
-        f"Mean worst-joint RMS: {rms['current']:.3e} → {rms['tuned']:.3e} rad "
-        f"({result['improvement']:.2f}× lower); mean torque RMS {tau['current']:.2f} → "
+        f"Worst-joint RMS, current ÷ tuned: median {result['improvement']:.2f}×, least "
+        f"{result['improvement_min']:.2f}× (mean {rms['current']:.3e} → {rms['tuned']:.3e} rad "
+        f"where both finished); diverged: current {diverged['current']}, tuned "
+        f"{diverged['tuned']} of {result['variants']}; mean torque RMS {tau['current']:.2f} → "
         f"{tau['tuned']:.2f} N·m; stability check of the tuned gains at 500–2000 Hz: {check}",
     ]
     return "\n".join(lines) + "\n"
@@ -535,12 +576,21 @@ def main(args) -> int:
         if args.duration is not None:
             _check("--duration", args.duration, 0.5, 3600.0)
         out = Path(args.out)
-        setup = TuneSetup(args.scenario, args.path, args.layout, variants, seed, args.duration)
+        setup = TuneSetup(
+            args.scenario,
+            args.path,
+            args.layout,
+            variants,
+            seed,
+            args.duration,
+            getattr(args, "gains", None),
+        )
         scenario = setup.scenario()
         out.mkdir(parents=True, exist_ok=True)
         storage = args.storage or f"sqlite:///{(out / 'study.db').resolve()}"
         study_name = args.study or f"ductbot-{scenario.name}"
-        study = open_study(storage, study_name, seed=seed, sampler=args.sampler)
+        study = open_study(storage, study_name, seed=seed, sampler=args.sampler,
+                           start=scenario.gains)  # fmt: skip
     except (TuneError, ScenarioError, PathFileError, ControllerError, OSError) as error:
         print(f"ductbot tune: {error}", file=sys.stderr)
         return 2
@@ -558,6 +608,8 @@ def main(args) -> int:
         study.set_user_attr("baselines", baselines_json)
         study.set_user_attr("setup", _setup_key(setup))
         study.set_user_attr("current_gains", scenario.gains.to_dict())
+        if _inside(scenario.gains) and not study.trials:  # the first trial: the gains to beat
+            study.enqueue_trial(params_from_gains(scenario.gains), user_attrs={"baseline": True})
     done_before = _finished(study)
     total = done_before + trials
     print(f"ductbot tune: study {study_name!r} on {storage} — {trials} trials × {variants} "
@@ -635,8 +687,15 @@ def _write_outputs(study, setup: TuneSetup, scenario: Scenario, out: Path, wall_
     result = held_out(setup, tuned)
     (out / "held_out.json").write_text(json.dumps(result, indent=2) + "\n")
     (out / "held_out.md").write_text(held_out_markdown(result))
+    finished = [t for t in complete + pruned if t.datetime_start and t.datetime_complete]
+    span_s = 0.0
+    if finished:
+        first = min(t.datetime_start for t in finished)
+        span_s = (max(t.datetime_complete for t in finished) - first).total_seconds()
     summary = {
         "study": study.study_name,
+        # while the workers ran (their start-up not counted): the scale-out figure
+        "trials_per_min": 60.0 * len(finished) / span_s if span_s > 0 else float("nan"),
         "trials_complete": len(complete),
         "trials_pruned": len(pruned) - len(refused),
         "trials_refused": len(refused),
@@ -646,11 +705,14 @@ def _write_outputs(study, setup: TuneSetup, scenario: Scenario, out: Path, wall_
         "tuned_gains": tuned.to_dict(),
         "current_gains": scenario.gains.to_dict(),
         "held_out_improvement": result["improvement"],
+        "held_out_diverged": result["diverged"],
         "figures": figures,
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"ductbot tune: {len(complete)} complete, {summary['trials_pruned']} pruned, "
           f"{len(refused)} refused by the stability check, in {wall_s:.0f} s; best cost "
           f"{best.value:.3f}; on held-out variants the worst joint's RMS is "
-          f"{result['improvement']:.2f}× lower; wrote {out / 'gains.toml'}")  # fmt: skip
+          f"{result['improvement']:.2f}× lower (median; tuned diverged on "
+          f"{result['diverged']['tuned']}, current on {result['diverged']['current']} of "
+          f"{result['variants']}); wrote {out / 'gains.toml'}")  # fmt: skip
     return 0

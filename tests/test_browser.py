@@ -608,3 +608,31 @@ def test_one_page_drives_the_others_watch_stop_and_take_over(console, browser):
         if second is not None:
             second.close()
         first.close()
+
+
+def test_the_tune_folder_tunes_in_the_background_and_applies_the_best(console, browser, tmp_path):
+    """`app.console.tune_panel`: Start tuning runs `ductbot tune` on the console's scenario in
+    a process of its own, the page shows its progress, and Apply best puts the tuned gains
+    through the stability check into the loop and onto the sliders."""
+    from app.tune import load_gains_file
+
+    app, url = console
+    _fresh(app)
+    app.tuning.tune_dir = tmp_path
+    app.tuning.trials.value, app.tuning.variants.value, app.tuning.seconds.value = 6, 2, 2.0
+    page = open_console(browser, url)
+    try:
+        page.get_by_text("Tune", exact=True).click()
+        page.get_by_role("button", name="Start tuning").click()
+        page.get_by_text(re.compile(r"tuning: \d+/6 trials")).first.wait_for(timeout=120_000)
+        apply = page.get_by_role("button", name="Apply best")
+        apply.wait_for(timeout=240_000)
+        tuned = load_gains_file(app.tuning.out / "gains.toml")
+        apply.click()
+        app.runner.wait_for(lambda s: s.gains == tuned, timeout=10)
+        slider = app.sliders.Lambda[0]
+        assert abs(slider.value - tuned.Lambda[0]) < 1e-3 * tuned.Lambda[0] + 0.01
+        assert (app.tuning.out / "held_out.md").is_file()
+    finally:
+        page.close()
+        app.gains.apply(app.scenario.gains)

@@ -84,6 +84,18 @@ def test_gains_round_trip_through_params_and_the_gains_file(tmp_path):
     for name, (low, high) in GAIN_RANGES.items():  # the presets lie inside the search ranges
         values = np.atleast_1d(getattr(SIM_TUNED, name))
         assert np.all((low <= values) & (values <= high)), name
+    import viser
+
+    from app.console.gains_panel import add_gain_sliders
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:  # every tuned gain can be shown on the console's sliders as it is
+        sliders = add_gain_sliders(server.gui, SIM_TUNED)
+        for name, (low, high) in GAIN_RANGES.items():
+            for slider in np.atleast_1d(getattr(sliders, name)):
+                assert slider.min <= low and high <= slider.max, (name, slider.min, slider.max)
+    finally:
+        server.stop()
     file = tmp_path / "gains.toml"
     file.write_text(gains_toml(SIM_TUNED, "a comment"))
     assert load_gains_file(file) == SIM_TUNED

@@ -19,6 +19,7 @@ from app.bench.live import browser_unavailable_reason, measure_live
 from app.bench.model import measure_model
 from app.bench.placement import measure_placement
 from app.bench.start import measure_start_up
+from app.bench.tune import measure_tune
 
 
 def machine() -> dict[str, object]:
@@ -40,6 +41,7 @@ def run_bench(*, quick: bool, json_path: str | None, soak_s: float = 0.0) -> int
     figures += measure_link(quick)
     figures += measure_placement(quick)
     figures += measure_camera(quick)
+    figures += measure_tune(quick)
     figures += measure_start_up(quick, browser_reason)
     if browser_reason is None:
         figures += measure_live(quick, soak_s)

@@ -32,6 +32,7 @@ from app.console.scene import SceneView
 from app.console.sketch_panel import SketchPanel
 from app.console.status import StatusPanel
 from app.console.teleop_panel import TeleopPanel
+from app.console.tune_panel import TunePanel
 from app.runner import PlacementSwitch, make_runner
 from app.scenario import Scenario
 from robot_description import DuctRobot
@@ -120,6 +121,7 @@ class Console:
         self.gains = GainsPanel(self.server, self.runner, self.scenario.gains, self.gate)
         self.plots = PlotsPanel(self.server)
         self.report = ReportPanel(self.server, self, record_dir.parent / "reports")
+        self.tuning = TunePanel(self.server, self, record_dir.parent / "tune")
 
     # ------------------------------------------------------------------- what panels share
     @property
@@ -233,6 +235,7 @@ class Console:
         self._stop.set()
         self._display.join(timeout=2.0)
         self.camera.close()
+        self.tuning.close()
         self.runner.close()
         self._audit.close()
         if self._zenoh is not None:

@@ -113,15 +113,17 @@ class GainsPanel:
             return
         self.apply(gains)
 
-    def apply(self, gains: Gains) -> None:
-        """Check and apply `gains`; the sliders show what the loop uses either way."""
+    def apply(self, gains: Gains) -> bool:
+        """Check and apply `gains`; the sliders show what the loop uses either way. Whether
+        they were applied."""
         try:
             report = self.runner.set_gains(gains)
         except ControllerError as error:
             self._refuse(f"**Refused:** {error}")
-            return
+            return False
         self._write(gains)
         self.say(f"applied · ρ = {report.spectral_radius:.4f}")
+        return True
 
     def _refuse(self, text: str) -> None:
         self.say(text)
