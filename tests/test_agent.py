@@ -342,3 +342,32 @@ def test_the_agent_relays_the_robots_cameras_to_the_consoles(processes):
         for session in (console, camera_session):
             if session is not None:
                 session.close()
+
+
+def test_a_secured_console_drives_the_stock_robot_through_the_secured_agent(processes, tmp_path):
+    """`--secure` between the consoles and the agent (TLS, access control); the agent's own
+    hop to the stock robot on the robot's computer stays as the robot's Zenoh has it (plain
+    loopback here) — the onboard loop tracks paper-coulomb as it does without --secure
+    (4e-4 rad worst RMS here either way; the paper's printed friction through the agent at
+    1 kHz is 0.04–0.6 rad with or without TLS: the placement bench's figure)."""
+    from bridge.security import make_keys
+
+    keys = tmp_path / "keys"
+    make_keys(keys)
+    robot, consoles = f"tcp/127.0.0.1:{free_port()}", f"tls/127.0.0.1:{free_port()}"
+    scenario = ("--scenario", "paper-coulomb")
+    processes("robot", "--sim", "--stock", "--listen", robot, *scenario)
+    processes("robot", "--hardware", "ros2", "--secure", str(keys), "--connect", robot,
+              "--listen", consoles, *scenario, ready="guard")  # fmt: skip
+    out = tmp_path / "run"
+    done = subprocess.run(
+        [*ductbot_command(), "headless", "--robot", "zenoh", "--secure", str(keys), "--connect",
+         consoles, *scenario, "--out", str(out), "--quiet", "--no-overlay"],
+        capture_output=True, text=True, cwd=REPO, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    metrics = json.loads((out / "metrics.json").read_text())
+    rms = metrics["rms_error_after_transient"]
+    print("secured agent, worst RMS:", max(rms))
+    assert metrics["control"] == "onboard" and not metrics.get("error"), metrics
+    assert max(rms) < 0.05  # 4e-4 here; the agent at 1 kHz on a loaded CI machine: up to 140×
