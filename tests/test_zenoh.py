@@ -209,7 +209,10 @@ def test_a_frozen_controller_makes_the_robot_hold_within_50_ms_then_lose_the_lin
         assert held, "the robot never left the command"
         hold_after_ms = (held[0] - last_sent_ns) * 1e-6
         print(f"robot held {hold_after_ms:.1f} ms after the last command")
-        assert hold_after_ms <= 50 + 2
+        # 50 ms validity + a period, as seen here: the state that shows the hold still has to
+        # arrive (0.4 ms median; 2.9 ms once in CI under load) — a robot that ignored the
+        # deadline would hold at the 100 ms link loss, or never
+        assert hold_after_ms <= 50 + 6
         assert all(not np.allclose(e, tau) for t, e in after if t >= held[0])  # never again
         assert any(np.any(e) for t, e in after if t >= held[0])  # a hold, not zero torque
         _wait(lambda: link.get("mode") == "lost", 2, f"link lost: {link}")
