@@ -183,6 +183,12 @@ def _screen_point(client, canvas_box, p_world):
 
 
 def _fresh(app):
+    # the pages of the test before are gone first: a page in control that closes while the
+    # robot moves stops it (`app.console.control`), and that must not land in this test
+    wait_until(lambda: not app.server.get_clients() and not app.gate._pages, timeout=20,
+               what="earlier pages closed")  # fmt: skip
+    with app.gate._lock:  # and the disconnect handler done with them (it holds the lock)
+        pass
     app.reset()  # what the Reset button does: paused, at the start, paper reference
     app.sketch._clear()
     wait_until(lambda: app.runner.snapshot().sim_t_s == 0.0, what="reset")
