@@ -199,6 +199,7 @@ class VariantRun:
 
 def run_variant(base: Scenario, variant: Variant, gains: Gains | None = None) -> VariantRun:
     """One variant's closed loop (compiled); UnstableGains if the check refuses the gains."""
+    from app.outputs import rms_per_joint
     from app.simulate import simulate
 
     scenario = variant_scenario(base, variant, gains)
@@ -208,8 +209,8 @@ def run_variant(base: Scenario, variant: Variant, gains: Gains | None = None) ->
     if run.diverged or not len(e):
         return VariantRun((math.inf,) * 5, (math.inf,) * 5, 1.0, True)
     return VariantRun(
-        tuple(float(x) for x in np.sqrt(np.mean(e**2, axis=0))),
-        tuple(float(x) for x in np.sqrt(np.mean(tau**2, axis=0))),
+        tuple(rms_per_joint(e)),
+        tuple(rms_per_joint(tau)),
         float(np.mean(np.any(run.saturated, axis=1))),
         False,
     )

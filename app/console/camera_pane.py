@@ -27,8 +27,8 @@ CHOICES = ("off", "front", "brush")
 
 
 def _render_main(layout_dict: dict, requests, replies) -> None:
-    """The render process: ("render", camera, q) → (image, render_ms); ("brush", q) marks the
-    coverage; ("clear",) clears it; None ends."""
+    """The render process: ("render", camera, q, want_jpeg) → (image, render_ms, frame id,
+    JPEG bytes or None); ("brush", q) marks the coverage; ("clear",) clears it; None ends."""
     from robot_description import DuctRobot
     from robot_description.camera import CAMERAS, CameraRenderer, encode_jpeg
     from robot_description.coverage import CoverageGrid

@@ -94,6 +94,7 @@ class ReportPanel:
 def session_metrics(snapshot, history: dict, scenario, *, remote: bool) -> dict:
     """metrics.json of a console session, in the headless run's names where they mean the
     same (`app.outputs.metrics`)."""
+    from app.outputs import rms_per_joint
     from robot_description import Q1_JOINT_NAMES
 
     e = history["e"]
@@ -111,9 +112,7 @@ def session_metrics(snapshot, history: dict, scenario, *, remote: bool) -> dict:
         "reference": snapshot.reference_kind,
         "joints": list(Q1_JOINT_NAMES),
         "errors_over_s": window_s,
-        "rms_error_after_transient": (
-            np.sqrt(np.mean(e**2, axis=0)).tolist() if len(e) else [float("nan")] * 5
-        ),
+        "rms_error_after_transient": rms_per_joint(e),
         "max_error_after_transient": (
             np.max(np.abs(e), axis=0).tolist() if len(e) else [float("nan")] * 5
         ),
