@@ -14,8 +14,10 @@ runs' signals (to ≈ 1e-9 rad), and `simulate(..., engine="python")` runs it.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from bridge.plant_compiled import rk4_period_into
 from controller.law_compiled import (
@@ -114,3 +116,270 @@ def run_periods(
                 return k, STATUS_NONFINITE, 0, x, W_a, integral
         x, x_next = x_next, x
     return k_stop, STATUS_OK, 0, x, W_a, integral
+
+
+# ------------------------------------------------------------------- many runs, one call
+CHUNK = 512  # periods `variant_stats` runs through `run_periods` between two reductions
+# columns of a row of `variant_stats`'s out
+(STAT_STATUS, STAT_PERIODS, STAT_AFTER, STAT_SATURATED) = range(4)
+STAT_E2, STAT_TAU2 = 4, 9  # then 5 columns each: Σ e² and Σ τ² after the transient
+N_STATS = 14
+_SIG_E, _SIG_TAU = 5, 7  # rows of run_periods' out_signals (app.simulate.SIGNALS5)
+
+
+@njit(cache=True, nogil=True)
+def variant_stats(
+    law, gains, models, stops, seg_start, s0, s1, friction_kind, friction_params, sines,
+    step_times, step_values, half_r, r_over_R, substeps, dt_s, t_s, q1d, dq1d, ddq1d, noise_q,
+    noise_dq, x0, W0, k_transient, bound_rad, out,
+):  # fmt: skip
+    """One whole closed-loop run through `run_periods`, kept as the sums a cost needs, not as
+    signals: out (N_STATS,) gets the status (STATUS_*), the periods completed, the periods after
+    the transient (k ≥ k_transient), the periods with a saturated joint, Σ e² and Σ τ² per joint
+    after the transient. The plant's inertias change between segments s0 … s1 − 1: models[s] and
+    stops[s] (4, 5) from period seg_start[s] on (seg_start[s0] = 0; a payload step starts
+    another); periods run CHUNK at a time into scratch rows.
+    """
+    n = t_s.shape[0]
+    buf_q, buf_dq = np.empty((CHUNK, 6)), np.empty((CHUNK, 6))
+    buf_signals = np.empty((10, CHUNK, 5))
+    buf_norm = np.empty(CHUNK)
+    buf_saturated = np.empty((CHUNK, 5), dtype=np.bool_)
+    x, W_hat, integral = x0.copy(), W0.copy(), np.zeros(5)
+    for i in range(N_STATS):
+        out[i] = 0.0
+    k, segment, status = 0, s0, STATUS_OK
+    while k < n:
+        while segment + 1 < s1 and seg_start[segment + 1] <= k:
+            segment += 1
+        stop = min(n, k + CHUNK)
+        if segment + 1 < s1:
+            stop = min(stop, seg_start[segment + 1])
+        m = stop - k
+        done, status, _, x, W_hat, integral = run_periods(
+            law, gains, models[segment], friction_kind, friction_params, stops[segment], sines,
+            step_times, step_values, half_r, r_over_R, substeps, dt_s, t_s[k:stop], q1d[k:stop],
+            dq1d[k:stop], ddq1d[k:stop], noise_q[k:stop], noise_dq[k:stop], x, W_hat, integral,
+            0, m, bound_rad, buf_q, buf_dq, buf_signals, buf_norm, buf_saturated,
+        )  # fmt: skip
+        for r in range(done):
+            for j in range(5):
+                if buf_saturated[r, j]:
+                    out[STAT_SATURATED] += 1.0
+                    break
+            if k + r >= k_transient:
+                out[STAT_AFTER] += 1.0
+                for j in range(5):
+                    e, tau = buf_signals[_SIG_E, r, j], buf_signals[_SIG_TAU, r, j]
+                    out[STAT_E2 + j] += e * e
+                    out[STAT_TAU2 + j] += tau * tau
+        k += done
+        if status != STATUS_OK:
+            break
+    out[STAT_STATUS] = status
+    out[STAT_PERIODS] = k
+
+
+@njit(cache=True, parallel=True)
+def run_variants(
+    lane_start, lane_runs, laws, gains, models, seg_offset, seg_start, friction_kind,
+    friction_params, stops, sines, step_times, step_values, half_r, r_over_R, substeps, dt_s,
+    t_offset, t_s, q1d, dq1d, ddq1d, noise_q, noise_dq, x0, W0, k_transient, bound_rad, out,
+):  # fmt: skip
+    """Many closed-loop runs in one call, parallel over lanes (Numba's threads, one lane each
+    at a time): lane l runs runs lane_runs[lane_start[l] : lane_start[l + 1]] one after another
+    (`ScenarioBatch` balances the lanes' periods). Run v: laws[v], its segments' models and
+    stops [seg_offset[v], seg_offset[v + 1]) starting at periods seg_start, its periods
+    [t_offset[v], t_offset[v + 1]) of the flat t_s, q1d, …, noise arrays, its friction
+    parameters, d̄(t) terms, sub-steps, period, initial plant state x0[v], Ŵ W0[v] and transient;
+    its sums into out[v] (`variant_stats`). Every run has its own law and models (their scratch
+    arrays are not for concurrent use)."""
+    for lane in prange(len(lane_start) - 1):
+        for i in range(lane_start[lane], lane_start[lane + 1]):
+            v = lane_runs[i]
+            a, b = t_offset[v], t_offset[v + 1]
+            variant_stats(
+                laws[v], gains, models, stops, seg_start, seg_offset[v], seg_offset[v + 1],
+                friction_kind, friction_params[v], sines[v], step_times[v], step_values[v],
+                half_r, r_over_R, substeps[v], dt_s[v], t_s[a:b], q1d[a:b], dq1d[a:b],
+                ddq1d[a:b], noise_q[a:b], noise_dq[a:b], x0[v], W0[v], k_transient[v],
+                bound_rad[v], out[v],
+            )  # fmt: skip
+
+
+class BatchUnsupported(ValueError):
+    """A scenario `ScenarioBatch` cannot run in one compiled call (says which and why)."""
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """What `ScenarioBatch.run` gives, one row per run: diverged (V,) bool (the divergence
+    bound, a non-finite state or a singular M̄ stopped it), rms_rad (V, 5) tracking RMS per
+    joint after the transient, tau_rms_Nm (V, 5) commanded torque RMS per joint after it,
+    saturated_fraction (V,) the share of periods with a saturated joint, periods (V,) the
+    periods completed. A diverged run's RMS are inf."""
+
+    diverged: np.ndarray
+    rms_rad: np.ndarray
+    tau_rms_Nm: np.ndarray
+    saturated_fraction: np.ndarray
+    periods: np.ndarray
+
+
+class ScenarioBatch:
+    """Many scenarios' closed loops with one set of gains, in one compiled call over both
+    cores (`run_variants`): what `ductbot tune` runs a trial with.
+
+    Built once (each scenario's compiled law and plant models, its reference sampled and its
+    measurement noise drawn as `app.simulate.simulate` does, its payload changes as segments),
+    then `run(gains)` any number of times: each run starts from the scenario's initial state, and
+    gives the same sums as `simulate(scenario)` does (a test holds them to 1e-9). The scenarios
+    must share the friction model's kind and shape of d̄(t) (variants of one scenario do), and
+    each must have a compiled law and plant (an RBF network, a friction and disturbance model
+    with compiled forms); else BatchUnsupported.
+    """
+
+    def __init__(self, scenarios):
+        from numba.typed import List
+
+        from app.assembly import build_controller, build_plant
+        from app.simulate import measurement_noise, sampled_reference
+        from robot_description import DuctRobot
+        from robot_description.compiled import compiled_model
+
+        if not scenarios:
+            raise BatchUnsupported("no scenarios to run")
+        self.scenarios = list(scenarios)
+        nominal = DuctRobot.load()
+        self._laws, self._models = List(), List()
+        stops, seg_start, seg_offset, t_offset = [], [], [0], [0]
+        columns = {name: [] for name in ("t", "q1d", "dq1d", "ddq1d", "noise_q", "noise_dq")}
+        per_run = {name: [] for name in ("params", "sines", "times", "values", "substeps",
+                                         "dt", "x0", "W0", "transient", "bound")}  # fmt: skip
+        kinds, geometry = set(), set()
+        for scenario in self.scenarios:
+            controller = build_controller(scenario, nominal)
+            law = controller._compiled
+            plant = build_plant(scenario)
+            if law is None or plant._compiled_model() is None:
+                raise BatchUnsupported(
+                    f"scenario {scenario.name!r}: its controller or plant has no compiled form "
+                    "(the paper's sigmoid network, or a friction or disturbance model of one's "
+                    "own); run it with app.simulate.simulate"
+                )
+            dt = 1.0 / scenario.rate_hz
+            n = round(scenario.duration_s * scenario.rate_hz)
+            t = np.arange(n) * dt
+            reference = sampled_reference(scenario, nominal, t)
+            for name, value in zip(("q1d", "dq1d", "ddq1d"), reference, strict=True):
+                columns[name].append(value)
+            noise = measurement_noise(plant.measurement_noise, scenario.seed, n)
+            columns["t"].append(t)
+            columns["noise_q"].append(noise[0])
+            columns["noise_dq"].append(noise[1])
+            robot = plant.robot
+            # segments: the inertias as simulate has them before each period (changes apply
+            # before the period at their time; several at one period, in order)
+            changes = sorted(scenario.changes, key=lambda c: c.time_s)
+            k = 0
+            while True:
+                while changes and min(n, int(np.searchsorted(t, changes[0].time_s))) <= k:
+                    change = changes.pop(0)
+                    robot.set_inertial_uncertainty(payload_kg=change.payload_kg,
+                                                   mass_scale=change.mass_scale)  # fmt: skip
+                plant._use_stops(dt / plant.substeps)
+                self._models.append(compiled_model(robot))
+                stops.append(plant._stops.copy())
+                seg_start.append(k)
+                if not changes:
+                    break
+                k = min(n, int(np.searchsorted(t, changes[0].time_s)))
+            seg_offset.append(len(seg_start))
+            t_offset.append(t_offset[-1] + n)
+            self._laws.append(law)
+            kind, params = plant._friction_compiled
+            sines, times, values = plant._disturbance_compiled
+            kinds.add((kind, params.shape, sines.shape, times.shape))
+            geometry.add((robot._half_r, robot._r_over_R))
+            per_run["params"].append(params)
+            per_run["sines"].append(sines)
+            per_run["times"].append(times)
+            per_run["values"].append(values.reshape(len(times), 5))
+            per_run["substeps"].append(plant.substeps)
+            per_run["dt"].append(dt)
+            per_run["x0"].append(plant._x.copy())
+            per_run["W0"].append(np.array(controller.initial_state().W_hat, dtype=float))
+            per_run["transient"].append(int(np.searchsorted(t, scenario.transient_s)))
+            per_run["bound"].append(scenario.divergence_bound_rad)
+        if len(kinds) > 1 or len(geometry) > 1:
+            raise BatchUnsupported(
+                "the scenarios differ in friction model, shape of d(t) or platform geometry; "
+                "a batch runs variants of one scenario"
+            )
+        shapes = {w.shape for w in per_run["W0"]}
+        if len(shapes) > 1:
+            raise BatchUnsupported(f"the scenarios' networks differ in size: {sorted(shapes)}")
+        self._friction_kind = next(iter(kinds))[0]
+        self._half_r, self._r_over_R = next(iter(geometry))
+        self._flat = {name: np.ascontiguousarray(np.concatenate(v)) for name, v in columns.items()}
+        self._per_run = {name: np.ascontiguousarray(np.array(v)) for name, v in per_run.items()}
+        self._stops = np.ascontiguousarray(np.array(stops))
+        self._seg_start = np.array(seg_start, dtype=np.int64)
+        self._seg_offset = np.array(seg_offset, dtype=np.int64)
+        self._t_offset = np.array(t_offset, dtype=np.int64)
+        # a run's work: its periods × RK4 sub-steps (+1: the law's share)
+        self.work = np.diff(self._t_offset) * (self._per_run["substeps"] + 1)
+
+    def __len__(self) -> int:
+        return len(self.scenarios)
+
+    @property
+    def periods(self) -> int:
+        """The closed-loop periods of one `run` of every scenario."""
+        return int(self._t_offset[-1])
+
+    def lanes(self, which, n_lanes: int) -> tuple[np.ndarray, np.ndarray]:
+        """(lane_start, lane_runs): the runs `which` over n_lanes lanes, each next-longest run to
+        the lane with the least work so far (longest processing time first)."""
+        load = np.zeros(n_lanes)
+        lanes = [[] for _ in range(n_lanes)]
+        for v in sorted(which, key=lambda v: -self.work[v]):
+            lane = int(np.argmin(load))
+            lanes[lane].append(v)
+            load[lane] += self.work[v]
+        start = np.cumsum([0] + [len(lane) for lane in lanes]).astype(np.int64)
+        return start, np.array([v for lane in lanes for v in lane], dtype=np.int64)
+
+    def run(self, gains, which=None, *, threads: int | None = None) -> BatchResult:
+        """Run the scenarios `which` (default: all; indices into `scenarios`) with `gains`, on
+        `threads` lanes (default: Numba's thread count). Rows of the result in `which`'s
+        order."""
+        import numba
+
+        from controller.law_compiled import pack_gains
+
+        which = list(range(len(self))) if which is None else [int(v) for v in which]
+        threads = numba.get_num_threads() if threads is None else threads
+        lane_start, lane_runs = self.lanes(which, max(1, min(threads, len(which))))
+        flat, per = self._flat, self._per_run
+        out = np.zeros((len(self), N_STATS))
+        run_variants(
+            lane_start, lane_runs, self._laws, pack_gains(gains), self._models, self._seg_offset,
+            self._seg_start, self._friction_kind, per["params"], self._stops, per["sines"],
+            per["times"], per["values"], self._half_r, self._r_over_R, per["substeps"],
+            per["dt"], self._t_offset, flat["t"], flat["q1d"], flat["dq1d"], flat["ddq1d"],
+            flat["noise_q"], flat["noise_dq"], per["x0"], per["W0"], per["transient"],
+            per["bound"], out,
+        )  # fmt: skip
+        out = out[which]
+        diverged = out[:, STAT_STATUS] != STATUS_OK
+        after = np.maximum(out[:, STAT_AFTER : STAT_AFTER + 1], 1.0)
+        rms = np.sqrt(out[:, STAT_E2 : STAT_E2 + 5] / after)
+        tau = np.sqrt(out[:, STAT_TAU2 : STAT_TAU2 + 5] / after)
+        empty = out[:, STAT_AFTER] == 0
+        rms[diverged | empty], tau[diverged | empty] = np.inf, np.inf
+        return BatchResult(
+            diverged | empty, rms, tau,
+            out[:, STAT_SATURATED] / np.maximum(out[:, STAT_PERIODS], 1.0),
+            out[:, STAT_PERIODS].astype(np.int64),
+        )  # fmt: skip

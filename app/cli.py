@@ -240,6 +240,8 @@ def _add_tune(sub) -> None:
     p.add_argument("--trials", type=int, default=200, help="trials to run (default 200)")
     p.add_argument("--variants", type=int, default=16, help="plant variants (default 16)")
     p.add_argument("--workers", type=int, default=2, help="worker processes here (default 2)")
+    p.add_argument("--threads", type=int, default=None, help="compiled threads per worker, "
+                   "each running variants (default: this machine's cores ÷ workers)")  # fmt: skip
     p.add_argument("--duration", type=float, default=None, help="seconds per run (default: "
                    "the scenario's)")  # fmt: skip
     p.add_argument("--storage", default=None, help="optuna storage: sqlite:///FILE (default "

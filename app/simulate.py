@@ -145,7 +145,6 @@ def _simulate_compiled(scenario, nominal, controller, plant, stability, progress
     compiled form (then the Python loop runs)."""
     from app.batch import STATUS_BOUND, STATUS_SINGULAR, run_periods
     from controller.law_compiled import pack_gains
-    from controller.reference import hold_before_limits, sample_many
 
     law = controller._compiled
     if law is None or plant._compiled_model() is None:
@@ -154,23 +153,8 @@ def _simulate_compiled(scenario, nominal, controller, plant, stability, progress
     n = round(scenario.duration_s * scenario.rate_hz)
     started = time.perf_counter()
     t = np.arange(n) * dt
-    limits = nominal.limits  # held back before the joint limits, as ControlLoop.tick does
-    *sampled, _ = hold_before_limits(*sample_many(scenario.reference, t),
-                                     limits.lower_rad, limits.upper_rad)  # fmt: skip
-    q1d, dq1d, ddq1d = (np.ascontiguousarray(a) for a in sampled)
-    sigma_q, sigma_dq = plant.measurement_noise
-    noise_q, noise_dq = np.zeros((n, 5)), np.zeros((n, 5))
-    # The plant's generator, drawn in its order: the Python loop reads the state twice a period
-    # (the tick's read, then the one `step` returns, unused), q's noise before q̇'s each time.
-    rng = np.random.default_rng(scenario.seed)
-    if sigma_q > 0 and sigma_dq > 0:
-        z = rng.standard_normal((n, 2, 2, 5))
-        noise_q, noise_dq = sigma_q * z[:, 0, 0], sigma_dq * z[:, 0, 1]
-    elif sigma_q > 0:
-        noise_q = sigma_q * rng.standard_normal((n, 2, 5))[:, 0]
-    elif sigma_dq > 0:
-        noise_dq = sigma_dq * rng.standard_normal((n, 2, 5))[:, 0]
-    noise_q, noise_dq = np.ascontiguousarray(noise_q), np.ascontiguousarray(noise_dq)
+    q1d, dq1d, ddq1d = sampled_reference(scenario, nominal, t)
+    noise_q, noise_dq = measurement_noise(plant.measurement_noise, scenario.seed, n)
     q, dq = np.full((n, 6), np.nan), np.full((n, 6), np.nan)
     signals = np.full((len(SIGNALS5), n, 5), np.nan)
     weight_norm = np.full(n, np.nan)
@@ -241,6 +225,34 @@ def _simulate_compiled(scenario, nominal, controller, plant, stability, progress
     run.extra["engine"] = "compiled"
     run.brush_desired, run.brush_actual = brush_positions(run, nominal, scenario)
     return run
+
+
+def sampled_reference(scenario: Scenario, nominal: DuctRobot, t: np.ndarray) -> tuple:
+    """(q1d, q̇1d, q̈1d), each (n, 5) C-contiguous, at the times t (n,): the reference held back
+    before the joint limits, as `ControlLoop.tick` samples it period by period."""
+    from controller.reference import hold_before_limits, sample_many
+
+    limits = nominal.limits
+    *sampled, _ = hold_before_limits(*sample_many(scenario.reference, t),
+                                     limits.lower_rad, limits.upper_rad)  # fmt: skip
+    return tuple(np.ascontiguousarray(a) for a in sampled)
+
+
+def measurement_noise(sigma: tuple[float, float], seed: int, n: int) -> tuple:
+    """(noise on q1, noise on q̇1), each (n, 5), as the plant seeded with `seed` draws them
+    period by period: the Python loop reads the state twice a period (the tick's read, then the
+    one `step` returns, unused), q's noise before q̇'s each time."""
+    sigma_q, sigma_dq = sigma
+    noise_q, noise_dq = np.zeros((n, 5)), np.zeros((n, 5))
+    rng = np.random.default_rng(seed)
+    if sigma_q > 0 and sigma_dq > 0:
+        z = rng.standard_normal((n, 2, 2, 5))
+        noise_q, noise_dq = sigma_q * z[:, 0, 0], sigma_dq * z[:, 0, 1]
+    elif sigma_q > 0:
+        noise_q = sigma_q * rng.standard_normal((n, 2, 5))[:, 0]
+    elif sigma_dq > 0:
+        noise_dq = sigma_dq * rng.standard_normal((n, 2, 5))[:, 0]
+    return np.ascontiguousarray(noise_q), np.ascontiguousarray(noise_dq)
 
 
 def brush_positions(run: Run, nominal: DuctRobot, scenario: Scenario):

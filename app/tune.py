@@ -58,6 +58,10 @@ HELD_OUT_SEED_OFFSET = 1_000_003
 TORQUE_WEIGHT = 2.0
 SATURATION_WEIGHT = 5.0
 DIVERGED_COST = 1e3
+# CMA-ES's first step from the baseline, in optuna's search space scaled to [0, 1] per gain:
+# 0.05 of K1's log range is ×1.3; the default (1/6) moves all 35 gains by up to ×2.6 at once,
+# and in 80 trials no sample beat the baseline
+CMA_SIGMA0 = 0.05
 # log-uniform ranges of each gain (per joint for the vectors): the presets lie inside, and
 # they lie inside the console's sliders (`app.console.gains_panel`: the tuned gains show as
 # they are, never clamped; a test holds the two together)
@@ -316,45 +320,88 @@ class TuneSetup:
         return scenario
 
 
-def _baselines(scenario: Scenario, variants: list[Variant]) -> list[VariantRun]:
-    return [run_variant(scenario, v) for v in variants]
+class VariantRunner:
+    """The variants' closed loops with any gains: all in one compiled call over both cores
+    (`app.batch.ScenarioBatch`: built once, then ≈ 2 s a trial of 16 × 20 s here), or — a
+    scenario without compiled forms (`BatchUnsupported`) — one `run_variant` after another."""
+
+    def __init__(self, base: Scenario, variants: list[Variant]):
+        from app.batch import BatchUnsupported, ScenarioBatch
+
+        self.base, self.variants = base, variants
+        try:
+            self.batch = ScenarioBatch([variant_scenario(base, v) for v in variants])
+        except BatchUnsupported:
+            self.batch = None
+
+    def runs(self, gains: Gains | None = None, which=None) -> list[VariantRun]:
+        """The runs of the variants `which` (default: all) with `gains` (default: the
+        scenario's), in `which`'s order."""
+        which = list(range(len(self.variants))) if which is None else list(which)
+        gains = gains if gains is not None else self.base.gains
+        if self.batch is None:
+            return [run_variant(self.base, self.variants[i], gains) for i in which]
+        result = self.batch.run(gains, which)
+        return [
+            VariantRun(tuple(map(float, result.rms_rad[r])),
+                       tuple(map(float, result.tau_rms_Nm[r])),
+                       float(result.saturated_fraction[r]), bool(result.diverged[r]))
+            for r in range(len(which))
+        ]  # fmt: skip
+
+    @property
+    def chunk(self) -> int:
+        """Variants per compiled call between two pruning checks: two per thread (a lane of
+        each gets one long and one short run, on average)."""
+        import numba
+
+        return 2 * numba.get_num_threads() if self.batch is not None else 1
+
+
+def trial_cost(costs) -> float:
+    """A trial's cost from its variants' (`variant_cost`): their mean plus the mean of the
+    worst quarter (CVaR at 75 %), so gains that do well on most robots and badly on a few
+    lose to gains that hold on all."""
+    costs = np.sort(np.asarray(costs, dtype=float))
+    worst = costs[-max(1, len(costs) // 4) :]
+    return float(np.mean(costs) + np.mean(worst)) / 2.0
 
 
 def make_objective(setup: TuneSetup, baselines: list[VariantRun], seed: int, worker: int = 0):
     """optuna's objective for this study (module docstring)."""
     import optuna
 
-    from app.simulate import preflight
+    from app.assembly import GainsChecker
     from controller.exceptions import ControllerError
+    from controller.stability import require_stable
 
     scenario = setup.scenario()
     variants = draw_variants(setup.variants, setup.seed)
-    rates = sorted({v.rate_hz for v in variants})
+    runner = VariantRunner(scenario, variants)
+    checkers = [GainsChecker(dataclasses.replace(scenario, rate_hz=rate))
+                for rate in sorted({v.rate_hz for v in variants})]  # fmt: skip
     order_rng = np.random.default_rng(seed)
 
     def objective(trial) -> float:
         trial.set_user_attr("worker", f"{os.uname().nodename}:{os.getpid()}:{worker}")
         try:
             gains = suggest_gains(trial)
-            for rate in rates:  # the stability check at every variant's rate, before any run
-                preflight(dataclasses.replace(scenario, gains=gains, rate_hz=rate))
+            for checker in checkers:  # the stability check at every variant's rate, first
+                require_stable(checker.check(gains, scenario.controller))
         except ControllerError as error:
             trial.set_user_attr("refused", str(error)[:300])
             raise optuna.TrialPruned(f"refused: {error}") from None
-        costs = []
-        for step, i in enumerate(order_rng.permutation(len(variants))):
-            try:
-                run = run_variant(scenario, variants[i], gains)
-            except ControllerError as error:
-                trial.set_user_attr("refused", str(error)[:300])
-                raise optuna.TrialPruned(f"refused: {error}") from None
-            cost = variant_cost(run, baselines[i])
-            costs.append(cost)
-            trial.report(cost, step=int(i))
-            if step >= 1 and trial.should_prune():
-                trial.set_user_attr("pruned_after", step + 1)
+        costs, order = [], order_rng.permutation(len(variants))
+        for start in range(0, len(order), runner.chunk):
+            which = order[start : start + runner.chunk]
+            for i, run in zip(which, runner.runs(gains, which), strict=True):
+                cost = variant_cost(run, baselines[i])
+                costs.append(cost)
+                trial.report(cost, step=int(i))
+            if len(costs) < len(order) and trial.should_prune():
+                trial.set_user_attr("pruned_after", len(costs))
                 raise optuna.TrialPruned()
-        return float(np.mean(costs))
+        return trial_cost(costs)
 
     return objective
 
@@ -369,12 +416,17 @@ def open_study(storage: str, study_name: str, *, seed: int | None, sampler: str 
 
     # WilcoxonPruner and the samplers' options are marked experimental: said once, in the docs
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+    # optuna 4.9 marks CmaEsSampler's x0 and sigma0 for removal in 6.0 (pinned below it in
+    # pyproject.toml): the start from the baseline is what makes CMA-ES useful here
+    warnings.filterwarnings("ignore", category=FutureWarning, module="optuna")
 
     if sampler == "tpe":
         chosen = optuna.samplers.TPESampler(seed=seed, multivariate=True, n_startup_trials=20)
     elif sampler == "cmaes":
         x0 = params_from_gains(start) if start is not None and _inside(start) else None
-        chosen = optuna.samplers.CmaEsSampler(x0=x0, seed=seed, n_startup_trials=0 if x0 else 5)
+        chosen = optuna.samplers.CmaEsSampler(
+            x0=x0, sigma0=CMA_SIGMA0 if x0 else None, seed=seed, n_startup_trials=0 if x0 else 5
+        )
     elif sampler == "random":
         chosen = optuna.samplers.RandomSampler(seed=seed)
     else:
@@ -410,24 +462,37 @@ def _storage(url: str):
 
 
 def worker_main(setup: TuneSetup, storage: str, study_name: str, trials: int, worker: int,
-                sampler: str, baselines_json: str, total_trials: int) -> None:  # fmt: skip
+                sampler: str, baselines_json: str, total_trials: int,
+                threads: int = 1) -> None:  # fmt: skip
     """One worker: `trials` trials of the study (stops early when the study has
-    `total_trials` finished trials, from any worker on any machine)."""
+    `total_trials` finished trials, from any worker on any machine), its variants on `threads`
+    of Numba's threads (K workers on a machine share its cores)."""
+    import sys
+
+    import numba
     import optuna
     from optuna.study import MaxTrialsCallback
     from optuna.trial import TrialState
 
     os.nice(10)  # a tuning worker yields to a control loop on the same machine
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+    # a failed trial's log carries a traceback: the worker says the error in one line instead
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
     baselines = [VariantRun(**d) for d in json.loads(baselines_json)]
     study = open_study(storage, study_name, seed=setup.seed + worker, sampler=sampler,
                        start=setup.scenario().gains)  # fmt: skip
-    study.optimize(
-        make_objective(setup, baselines, seed=setup.seed + 7919 * (worker + 1), worker=worker),
-        n_trials=trials,
-        callbacks=[MaxTrialsCallback(total_trials,
-                                     states=(TrialState.COMPLETE, TrialState.PRUNED))],
-    )  # fmt: skip
+    try:
+        study.optimize(
+            make_objective(setup, baselines, seed=setup.seed + 7919 * (worker + 1),
+                           worker=worker),
+            n_trials=trials,
+            callbacks=[MaxTrialsCallback(total_trials,
+                                         states=(TrialState.COMPLETE, TrialState.PRUNED))],
+        )  # fmt: skip
+    except Exception as error:  # a trial that failed (not refused, not pruned): say it, stop
+        print(f"ductbot tune: worker {worker} stopped: {type(error).__name__}: {error}",
+              file=sys.stderr, flush=True)  # fmt: skip
+        sys.exit(1)
 
 
 # ------------------------------------------------------------------------------- outputs
@@ -439,9 +504,9 @@ def held_out(setup: TuneSetup, tuned: Gains) -> dict:
 
     scenario = setup.scenario()
     variants = draw_variants(setup.variants, setup.seed + HELD_OUT_SEED_OFFSET)
+    runner = VariantRunner(scenario, variants)
     rows = []
-    for variant in variants:
-        current, ours = run_variant(scenario, variant), run_variant(scenario, variant, tuned)
+    for variant, current, ours in zip(variants, runner.runs(), runner.runs(tuned), strict=True):
         rows.append({
             "variant": variant.to_dict(),
             "current_worst_rms_rad": max(current.rms_rad),
@@ -574,6 +639,10 @@ def main(args) -> int:
         variants = _check("--variants", args.variants, 1, 1000, integer=True)
         workers = _check("--workers", args.workers, 1, 64, integer=True)
         seed = _check("--seed", args.seed, 0, 2**31 - 1, integer=True)
+        cores = len(os.sched_getaffinity(0))
+        threads = getattr(args, "threads", None)
+        threads = max(1, cores // workers) if threads is None else threads
+        _check("--threads", threads, 1, 1024, integer=True)
         if args.duration is not None:
             _check("--duration", args.duration, 0.5, 3600.0)
         out = Path(args.out)
@@ -604,8 +673,8 @@ def main(args) -> int:
     if baselines_json is None or study.user_attrs.get("setup") != _setup_key(setup):
         print(f"ductbot tune: the baseline (the scenario's gains) on {variants} variants…",
               flush=True)  # fmt: skip
-        baselines_json = json.dumps([b.to_dict() for b in _baselines(scenario,
-                                     draw_variants(variants, seed))])  # fmt: skip
+        runs = VariantRunner(scenario, draw_variants(variants, seed)).runs()
+        baselines_json = json.dumps([b.to_dict() for b in runs])
         study.set_user_attr("baselines", baselines_json)
         study.set_user_attr("setup", _setup_key(setup))
         study.set_user_attr("current_gains", scenario.gains.to_dict())
@@ -614,12 +683,14 @@ def main(args) -> int:
     done_before = _finished(study)
     total = done_before + trials
     print(f"ductbot tune: study {study_name!r} on {storage} — {trials} trials × {variants} "
-          f"variants of {scenario.duration_s:g} s, {workers} worker(s)", flush=True)  # fmt: skip
+          f"variants of {scenario.duration_s:g} s, {workers} worker(s) × {threads} thread(s)",
+          flush=True)  # fmt: skip
     context = mp.get_context("spawn")
     per_worker = math.ceil(trials / workers)
     processes = [context.Process(
         target=worker_main, name=f"ductbot-tune-{k}", daemon=True,
-        args=(setup, storage, study_name, per_worker, k, args.sampler, baselines_json, total),
+        args=(setup, storage, study_name, per_worker, k, args.sampler, baselines_json, total,
+              threads),
     ) for k in range(workers)]  # fmt: skip
     for process in processes:
         process.start()
@@ -634,7 +705,13 @@ def main(args) -> int:
         print("\nductbot tune: stopped; the study keeps what it finished", file=sys.stderr)
     _progress(study, done_before, trials, started)
     print()
-    return _write_outputs(study, setup, scenario, out, time.monotonic() - started)
+    failed = [p.name for p in processes if p.exitcode not in (0, None) and p.exitcode > 0]
+    written = _write_outputs(study, setup, scenario, out, time.monotonic() - started)
+    if failed:
+        print(f"ductbot tune: {len(failed)} of {workers} worker(s) stopped on an error (above); "
+              "the outputs are of the trials that finished", file=sys.stderr)  # fmt: skip
+        return 1
+    return written
 
 
 def _setup_key(setup: TuneSetup) -> str:

@@ -186,6 +186,59 @@ def test_compiled_headless_run_draws_the_plants_measurement_noise():
         np.testing.assert_allclose(compiled.signals["dq1"], python.signals["dq1"], atol=1e-10)
 
 
+def test_a_batch_of_runs_gives_what_each_run_gives_alone():
+    """`app.batch.ScenarioBatch` (one compiled call, parallel over lanes): the same RMS, torque
+    RMS and saturation as `simulate` of each scenario — other rates, payloads, two payload
+    steps (one inside a chunk, one at 0), noise, friction; a run that diverges stops as
+    simulate's does; a subset and one lane give the same rows."""
+    import dataclasses
+
+    from app.batch import ScenarioBatch
+    from app.outputs import rms_per_joint
+    from app.scenario import UncertaintyChange
+    from app.simulate import simulate
+
+    base = dataclasses.replace(load_scenario("paper-coulomb"), duration_s=1.6, transient_s=0.4)
+    scenarios = [
+        base,
+        dataclasses.replace(
+            base,
+            rate_hz=500.0,
+            payload_kg=1.2,
+            noise=(1e-4, 1e-3),
+            seed=5,
+            changes=(UncertaintyChange(0.7371, 0.3, 1.1), UncertaintyChange(1.3, 1.5, 1.0)),
+        ),
+        dataclasses.replace(base, rate_hz=2000.0, changes=(UncertaintyChange(0.0, 0.8, 1.0),)),
+        dataclasses.replace(
+            load_scenario("paper"), duration_s=1.0, transient_s=0.2, divergence_bound_rad=1e-3
+        ),
+    ]
+    with pytest.raises(Exception, match="differ"):
+        ScenarioBatch(scenarios)  # paper and paper-coulomb: other friction models
+    batch = ScenarioBatch(scenarios[:3])
+    result = batch.run(base.gains)
+    assert not result.diverged.any()
+    for row, scenario in enumerate(scenarios[:3]):
+        run = simulate(scenario)
+        after = run.t >= scenario.transient_s
+        np.testing.assert_allclose(result.rms_rad[row], rms_per_joint(run.signals["e"][after]),
+                                   rtol=1e-9)  # fmt: skip
+        np.testing.assert_allclose(result.tau_rms_Nm[row],
+                                   rms_per_joint(run.signals["tau"][after]), rtol=1e-9)  # fmt: skip
+        assert result.saturated_fraction[row] == pytest.approx(np.mean(run.saturated.any(axis=1)))
+        assert result.periods[row] == len(run.t)
+    again = batch.run(base.gains, [2, 0], threads=1)  # each run starts afresh
+    np.testing.assert_array_equal(again.rms_rad, result.rms_rad[[2, 0]])
+    other = batch.run(dataclasses.replace(base.gains, K1=base.gains.K1 * 3))
+    assert not np.allclose(other.rms_rad, result.rms_rad)
+
+    diverging = ScenarioBatch([scenarios[3]]).run(scenarios[3].gains)
+    alone = simulate(scenarios[3], enforce_stability=False)
+    assert alone.diverged and diverging.diverged[0] and np.isinf(diverging.rms_rad[0]).all()
+    assert diverging.periods[0] == len(alone.t) - 1  # the period that stopped it: not counted
+
+
 def test_largest_eigenvalue_matches_lapack_on_hard_matrices():
     """Householder + Newton from Gershgorin's bound (controller.law_compiled): simple, double
     and nearly double top eigenvalues, diagonal and negative definite matrices, tiny and huge

@@ -12,7 +12,8 @@ Goals are printed, never asserted.
 - `start`: time to controls and to state on the wire, cold and warm; the engine swap;
 - `placement`: where the loop runs (onboard, console, the agent), E-STOP latency, an outage;
 - `camera`: a camera frame's time, the coverage grid's cost;
-- `tune`: `ductbot tune`'s trials a minute with one and two workers (full: its size goal and
+- `tune`: closed-loop steps a second of a batch of variants in one compiled call against one
+  headless run (full: `ductbot tune`'s trials a minute with one and two workers, its size goal,
   TPE against CMA-ES);
 - `live`: the console's loop with Chromium clients, plots applied in the browser, CPU, memory;
 - `report`: `run_bench`, which runs them all and prints / writes the table.

@@ -1,9 +1,11 @@
-"""Tuning figures (`ductbot tune`, `app.tune`): trials a minute with one worker process and with
-two on one study (the same settings and seed, one after the other in one run); in the full
-bench also the issue's size — 200 trials × 16 variants × 20 s on both cores — and TPE against
-CMA-ES: the best cost each reaches in the same number of trials.
+"""Tuning figures (`ductbot tune`, `app.tune`): closed-loop steps a second of a batch of
+variants in one compiled call on every core (`app.batch.ScenarioBatch`) against one compiled
+headless run (`app.simulate.simulate`) and the batch on one thread; in the full bench also trials a
+minute with one worker process and with two on one study (one thread each, the same settings and
+seed, one after the other in one run), the issue's size — 200 trials × 16 variants × 20 s on both
+cores — and TPE against CMA-ES: the best cost each reaches in the same number of trials.
 
-    python -m app.bench.tune [--part workers|size|samplers]
+    python -m app.bench.tune [--part batch|workers|size|samplers]
 """
 
 from __future__ import annotations
@@ -32,15 +34,62 @@ def _tune(out: Path, *args: str) -> tuple[float, dict]:
     return wall, json.loads((out / "summary.json").read_text())
 
 
+def batch_figures(quick: bool) -> list[Figure]:
+    """Closed-loop steps a second: 16 variants (8 quick) of the paper scenario, 20 s (2 s
+    quick) at their rates, in one `ScenarioBatch.run` on every core and on one thread, against
+    `simulate` of the same variants one after another (best of two rounds each)."""
+    import dataclasses
+
+    import numba
+
+    from app.batch import ScenarioBatch
+    from app.scenario import load_scenario
+    from app.simulate import simulate
+    from app.tune import draw_variants, variant_scenario
+
+    count, seconds = (8, 2.0) if quick else (16, 20.0)
+    base = dataclasses.replace(load_scenario("paper"), duration_s=seconds,
+                               transient_s=min(5.0, seconds / 4))  # fmt: skip
+    scenarios = [variant_scenario(base, v) for v in draw_variants(count, 0)]
+    batch = ScenarioBatch(scenarios)
+    threads = numba.get_num_threads()
+    batch.run(base.gains, [0])  # loads (or compiles) the kernel
+
+    def best(run) -> float:
+        return min(_wall(run) for _ in range(2))
+
+    every = batch.periods / best(lambda: batch.run(base.gains))
+    one_thread = batch.periods / best(lambda: batch.run(base.gains, threads=1))
+    simulate(scenarios[0])
+    alone = batch.periods / best(lambda: [simulate(s) for s in scenarios])
+    name = f"{count} variants × {seconds:g} s"
+    return [
+        Figure(f"tune: closed-loop steps/s, a batch of {name} on {threads} threads "
+               "(baseline: one compiled headless run after another)", every, "steps/s", alone,
+               every / alone),
+        Figure("tune: closed-loop steps/s, the same batch on 1 thread (baseline: one compiled "
+               "headless run after another)", one_thread, "steps/s", alone, one_thread / alone),
+    ]  # fmt: skip
+
+
+def _wall(run) -> float:
+    started = time.perf_counter()
+    run()
+    return time.perf_counter() - started
+
+
 def workers_figures(quick: bool) -> list[Figure]:
-    """Trials a minute: one worker against two on one study (goal ≥ 1.8×)."""
+    """Trials a minute: one worker against two on one study, one thread each (goal ≥ 1.8×:
+    the scale-out over machines, measured on this one's two cores)."""
     trials, variants, seconds = (16, 4, 4) if quick else (60, 8, 10)
     common = ("--scenario", "paper-coulomb", "--trials", str(trials), "--variants",
               str(variants), "--duration", str(seconds), "--seed", "3")  # fmt: skip
     rates = {}
     with tempfile.TemporaryDirectory() as tmp:
         for workers in (1, 2):
-            _, summary = _tune(Path(tmp) / f"w{workers}", *common, "--workers", str(workers))
+            _, summary = _tune(
+                Path(tmp) / f"w{workers}", *common, "--workers", str(workers), "--threads", "1"
+            )
             rates[workers] = summary["trials_per_min"]  # while the workers ran
     ratio = rates[2] / rates[1]
     return [with_goal(
@@ -79,17 +128,18 @@ def sampler_figures() -> list[Figure]:
 
 
 def measure_tune(quick: bool) -> list[Figure]:
-    figures = workers_figures(quick)
+    figures = batch_figures(quick)
     if not quick:
-        figures += sampler_figures() + size_figures()
+        figures += workers_figures(quick) + sampler_figures() + size_figures()
     return figures
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--part", choices=("workers", "size", "samplers"), default=None)
+    parser.add_argument("--part", choices=("batch", "workers", "size", "samplers"), default=None)
     args = parser.parse_args()
-    parts = {"workers": lambda: workers_figures(False), "size": size_figures,
+    parts = {"batch": lambda: batch_figures(False), "workers": lambda: workers_figures(False),
+             "size": size_figures,
              "samplers": sampler_figures}  # fmt: skip
     figures = parts[args.part]() if args.part else measure_tune(quick=False)
     print(format_table(figures))
