@@ -10,6 +10,15 @@ generator in the order the plant draws it, payload changes applied between segme
 the same rows and stops on the same conditions (divergence bound, non-finite state, singular
 mass matrix) with the same messages. The Python loop stays the reference: tests compare the two
 runs' signals (to ≈ 1e-9 rad), and `simulate(..., engine="python")` runs it.
+
+Many runs in one call (`ScenarioBatch`, what `ductbot tune` evaluates a trial with): `run_variants`
+runs a set of scenarios — each with its own compiled law, plant models (one per payload segment),
+reference, noise, friction and d̄(t) — in parallel over Numba's threads, each run through
+`run_periods` CHUNK periods at a time and kept as the sums a cost needs (`variant_stats`), not as
+signals (16 runs × 20 s at 500–2000 Hz would be ≈ 0.2–0.35 GB of them). The runs go to lanes by
+longest-first, one lane a thread, so a 2 kHz run and a 500 Hz one share the cores evenly. The sums
+equal those of `simulate` of each scenario (tested to 1e-9);
+`ductbot bench` measures the steps a second against one `simulate` after another.
 """
 
 from __future__ import annotations

@@ -9,17 +9,35 @@ seed (`HELD_OUT_SEED_OFFSET`) and never used in tuning.
 
 **The cost of one variant** (`variant_cost`), against the gains the scenario has (its
 *baseline*, run once per variant): the worst joint's tracking RMS after the transient over the
-baseline's, plus `TORQUE_WEIGHT` × the amount by which the mean torque RMS ratio exceeds 1 (more
-torque than the baseline is paid for; less is free), plus `SATURATION_WEIGHT` × the share of
-periods with a saturated joint. A run that diverges costs `DIVERGED_COST`. A trial's cost is the
-mean over its variants.
+baseline's, plus `TORQUE_WEIGHT` × the amount by which the mean torque RMS ratio exceeds 1, plus
+`SATURATION_WEIGHT` × the share of periods with a saturated joint beyond the baseline's (more
+torque or saturation than the baseline is paid for; less is free). A run that diverges costs
+`DIVERGED_COST`. The baseline costs exactly 1 on every variant. A trial's cost (`trial_cost`)
+is the mean of its variants' and of its worst quarter's (CVaR 75 %), halved: gains that are
+much better on most plants and worse on a few lose to gains that hold on all.
 
 **A trial** (`objective`): the gains from the sampler (log-uniform within `GAIN_RANGES`), first
 through the stability check at every variant's rate — a refused set is pruned and counted
 (`refused` in the trial's user attributes) before any run; then the variants in a shuffled
-order, each cost reported as a step (`trial.report(cost, step=variant)`), so optuna's
-`WilcoxonPruner` (made for "a mean over problem instances") prunes a trial as soon as it is
-significantly worse than the best on the variants it has seen.
+order, a few at a time (`VariantRunner.chunk`: two per compiled thread), each cost reported as
+a step (`trial.report(cost, step=variant)`), so optuna's `WilcoxonPruner` (made for "a mean
+over problem instances") prunes a trial as soon as it is significantly worse than the best on
+the variants it has seen.
+
+**Batched evaluation** (`VariantRunner`, `app.batch.ScenarioBatch`): the variants' plants,
+compiled laws, sampled references and noise are built once per worker; a chunk of variants then
+runs in one compiled call, parallel over Numba's threads (`run_variants`), each run through the
+same `run_periods` kernel as `ductbot headless`, kept as the sums the cost needs. A scenario
+without compiled forms runs its variants one `simulate` after another.
+
+**Parameters and samplers**: the gains, log-scaled within `GAIN_RANGES`, each joint's own
+(`--space per-joint`, 35; `--space scaled`: α, δ, μ, K1 and a factor on each of the baseline's
+per-joint vectors, 7). CMA-ES (the default) starts from the baseline with step `CMA_SIGMA0`;
+TPE (`--sampler tpe`) starts from 20 random trials. On the paper scenario (200 trials × 16
+variants, 2026-12-18) CMA-ES lowered the held-out worst-joint RMS 1.4–1.65× where TPE found
+nothing better than the baseline (it samples the whole 35-dimensional box; the baseline is a
+hand-tuned point in it), and the scaled space nothing with either: the worst joint is θ3 and
+its gains must move alone. `ductbot bench` measures both samplers on one study.
 
 **Scale-out**: optuna has no master — every worker runs `study.optimize` against one storage.
 `--storage` defaults to an SQLite file in the output directory (one machine); `--workers K`
@@ -33,8 +51,6 @@ serve --gains`), `history.png` and `importances.png`, `held_out.json` and `held_
 vs the scenario's gains on held-out variants, and the stability check of the tuned gains at
 500–2000 Hz).
 
-Each variant runs the compiled headless loop (`app.simulate.simulate`, `app.batch`): ≈ 0.2 s for
-20 s at 1 kHz here.
 """
 
 from __future__ import annotations
@@ -44,6 +60,7 @@ import json
 import math
 import multiprocessing as mp
 import os
+import signal
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -59,9 +76,10 @@ TORQUE_WEIGHT = 2.0
 SATURATION_WEIGHT = 5.0
 DIVERGED_COST = 1e3
 # CMA-ES's first step from the baseline, in optuna's search space scaled to [0, 1] per gain:
-# 0.05 of K1's log range is ×1.3; the default (1/6) moves all 35 gains by up to ×2.6 at once,
-# and in 80 trials no sample beat the baseline
-CMA_SIGMA0 = 0.05
+# 0.1 of K1's log range is ×1.8. On the paper scenario (400 trials, 2026-12-18) 0.1 lowered the
+# held-out worst-joint RMS 1.65×, 0.05 1.41× in 200 trials; 0.2 found nothing better than the
+# baseline in 400 (35 gains moved that far at once break some variant every time)
+CMA_SIGMA0 = 0.1
 # log-uniform ranges of each gain (per joint for the vectors): the presets lie inside, and
 # they lie inside the console's sliders (`app.console.gains_panel`: the tuned gains show as
 # they are, never clamped; a test holds the two together)
@@ -75,6 +93,10 @@ GAIN_RANGES = {
     "K_d": (1.0, 300.0),
 }
 VECTOR_GAINS = ("Lambda", "P", "K_d")
+# what a trial's parameters are: "scaled" — α, δ, μ, K1 and one factor on each of the baseline's
+# per-joint Λ, P, K_d (7; the baseline's shape across the joints kept); "per-joint" — all 19
+# numbers (35 parameters)
+SPACES = ("scaled", "per-joint")
 
 
 class TuneError(ValueError):
@@ -226,33 +248,70 @@ def variant_cost(run: VariantRun, baseline: VariantRun) -> float:
         return DIVERGED_COST
     rms = np.asarray(run.rms_rad) / np.maximum(np.asarray(baseline.rms_rad), 1e-12)
     tau = np.asarray(run.tau_rms_Nm) / np.maximum(np.asarray(baseline.tau_rms_Nm), 1e-12)
+    more_saturated = max(0.0, run.saturated_fraction - baseline.saturated_fraction)
     return float(np.max(rms) + TORQUE_WEIGHT * max(0.0, float(np.mean(tau)) - 1.0)
-                 + SATURATION_WEIGHT * run.saturated_fraction)  # fmt: skip
+                 + SATURATION_WEIGHT * more_saturated)  # fmt: skip
 
 
 # ------------------------------------------------------------------------------- gains
-def gains_from_params(params: dict) -> Gains:
-    """optuna's parameters (alpha, …, Lambda_0 … K_d_4) → Gains (InvalidGain if refused)."""
-    return Gains(**{k: params[k] for k in ("alpha", "delta", "mu", "K1")},
-                 **{k: [params[f"{k}_{j}"] for j in range(5)] for k in VECTOR_GAINS})  # fmt: skip
+def scale_range(name: str, baseline: Gains) -> tuple[float, float]:
+    """The factors on the baseline's per-joint `name` (Λ, P or K_d) that keep every joint
+    inside GAIN_RANGES[name] (space "scaled")."""
+    low, high = GAIN_RANGES[name]
+    vector = np.asarray(getattr(baseline, name), dtype=float)
+    lo, hi = float(np.max(low / vector)), float(np.min(high / vector))
+    if not lo < hi:
+        raise TuneError(
+            f"--space scaled: the baseline's {name} {vector.tolist()} spans more than the tuned "
+            f"range [{low:g}, {high:g}] allows when scaled as one; use --space per-joint"
+        )
+    return lo, hi
 
 
-def params_from_gains(gains: Gains) -> dict:
+def gains_from_params(params: dict, baseline: Gains | None = None) -> Gains:
+    """optuna's parameters → Gains (InvalidGain if refused): alpha, delta, mu, K1, and per
+    vector gain either one value a joint (Lambda_0 … K_d_4, space "per-joint") or a factor on
+    the baseline's (Lambda_scale, P_scale, K_d_scale, space "scaled")."""
+    vectors = {}
+    for k in VECTOR_GAINS:
+        if f"{k}_scale" in params:
+            if baseline is None:
+                raise TuneError(f"{k}_scale needs the baseline's gains")
+            vectors[k] = (np.asarray(getattr(baseline, k)) * params[f"{k}_scale"]).tolist()
+        else:
+            vectors[k] = [params[f"{k}_{j}"] for j in range(5)]
+    return Gains(**{k: params[k] for k in ("alpha", "delta", "mu", "K1")}, **vectors)
+
+
+def params_from_gains(gains: Gains, space: str = "per-joint", baseline: Gains | None = None):
+    """The parameters of `gains` in `space` ("scaled": each vector gain must be a multiple of
+    the baseline's; used for the baseline itself, factor 1)."""
     params = {k: float(getattr(gains, k)) for k in ("alpha", "delta", "mu", "K1")}
     for k in VECTOR_GAINS:
-        params.update({f"{k}_{j}": float(v) for j, v in enumerate(getattr(gains, k))})
+        vector = np.asarray(getattr(gains, k), dtype=float)
+        if space == "scaled":
+            factors = vector / np.asarray(getattr(baseline, k), dtype=float)
+            if not np.allclose(factors, factors[0], rtol=1e-9):
+                raise TuneError(f"{k} {vector.tolist()} is not a multiple of the baseline's")
+            params[f"{k}_scale"] = float(factors[0])
+        else:
+            params.update({f"{k}_{j}": float(v) for j, v in enumerate(vector)})
     return params
 
 
-def suggest_gains(trial) -> Gains:
+def suggest_gains(trial, space: str = "per-joint", baseline: Gains | None = None) -> Gains:
+    """The sampler's next gains in `space` (SPACES), log-uniform."""
     params = {}
     for name, (low, high) in GAIN_RANGES.items():
-        if name in VECTOR_GAINS:
+        if name not in VECTOR_GAINS:
+            params[name] = trial.suggest_float(name, low, high, log=True)
+        elif space == "scaled":
+            lo, hi = scale_range(name, baseline)
+            params[f"{name}_scale"] = trial.suggest_float(f"{name}_scale", lo, hi, log=True)
+        else:
             for j in range(5):
                 params[f"{name}_{j}"] = trial.suggest_float(f"{name}_{j}", low, high, log=True)
-        else:
-            params[name] = trial.suggest_float(name, low, high, log=True)
-    return gains_from_params(params)
+    return gains_from_params(params, baseline)
 
 
 def gains_toml(gains: Gains, comment: str = "") -> str:
@@ -303,6 +362,7 @@ class TuneSetup:
     seed: int
     duration_s: float | None  # override of the scenario's (a path: its own)
     gains_file: str | None = None  # the baseline's gains (default: the scenario's)
+    space: str = "per-joint"  # SPACES
 
     def scenario(self) -> Scenario:
         from app.headless import plan_path_file
@@ -385,7 +445,7 @@ def make_objective(setup: TuneSetup, baselines: list[VariantRun], seed: int, wor
     def objective(trial) -> float:
         trial.set_user_attr("worker", f"{os.uname().nodename}:{os.getpid()}:{worker}")
         try:
-            gains = suggest_gains(trial)
+            gains = suggest_gains(trial, setup.space, scenario.gains)
             for checker in checkers:  # the stability check at every variant's rate, first
                 require_stable(checker.check(gains, scenario.controller))
         except ControllerError as error:
@@ -406,8 +466,8 @@ def make_objective(setup: TuneSetup, baselines: list[VariantRun], seed: int, wor
     return objective
 
 
-def open_study(storage: str, study_name: str, *, seed: int | None, sampler: str = "tpe",
-               start: Gains | None = None):  # fmt: skip
+def open_study(storage: str, study_name: str, *, seed: int | None, sampler: str = "cmaes",
+               start: Gains | None = None, space: str = "per-joint"):  # fmt: skip
     """The study (created, or joined if it exists). start: the baseline's gains, CMA-ES's
     mean to start from (TPE gets them as the study's first trial: `main`)."""
     import warnings
@@ -423,7 +483,8 @@ def open_study(storage: str, study_name: str, *, seed: int | None, sampler: str 
     if sampler == "tpe":
         chosen = optuna.samplers.TPESampler(seed=seed, multivariate=True, n_startup_trials=20)
     elif sampler == "cmaes":
-        x0 = params_from_gains(start) if start is not None and _inside(start) else None
+        x0 = (params_from_gains(start, space, start)
+              if start is not None and _inside(start) else None)  # fmt: skip
         chosen = optuna.samplers.CmaEsSampler(
             x0=x0, sigma0=CMA_SIGMA0 if x0 else None, seed=seed, n_startup_trials=0 if x0 else 5
         )
@@ -436,7 +497,11 @@ def open_study(storage: str, study_name: str, *, seed: int | None, sampler: str 
         storage=_storage(storage),
         direction="minimize",
         sampler=chosen,
-        pruner=optuna.pruners.WilcoxonPruner(p_threshold=0.1, n_startup_steps=2),
+        pruner=(
+            optuna.pruners.NopPruner()
+            if sampler == "cmaes"
+            else optuna.pruners.WilcoxonPruner(p_threshold=0.1, n_startup_steps=2)
+        ),
         load_if_exists=True,
     )
 
@@ -474,12 +539,14 @@ def worker_main(setup: TuneSetup, storage: str, study_name: str, trials: int, wo
     from optuna.study import MaxTrialsCallback
     from optuna.trial import TrialState
 
-    os.nice(10)  # a tuning worker yields to a control loop on the same machine
+    lowest_priority()  # a tuning worker yields to a control loop on the same machine
+    _exit_with_parent()
     numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
     # a failed trial's log carries a traceback: the worker says the error in one line instead
     optuna.logging.set_verbosity(optuna.logging.ERROR)
     baselines = [VariantRun(**d) for d in json.loads(baselines_json)]
     study = open_study(storage, study_name, seed=setup.seed + worker, sampler=sampler,
+                       space=setup.space,
                        start=setup.scenario().gains)  # fmt: skip
     try:
         study.optimize(
@@ -493,6 +560,34 @@ def worker_main(setup: TuneSetup, storage: str, study_name: str, trials: int, wo
         print(f"ductbot tune: worker {worker} stopped: {type(error).__name__}: {error}",
               file=sys.stderr, flush=True)  # fmt: skip
         sys.exit(1)
+
+
+def _exit_with_parent() -> None:
+    """A worker ends when `ductbot tune` does (a SIGKILL, the console's *Stop tuning*): a
+    thread watches for the parent to go (the worker is then re-parented)."""
+    import threading
+
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="ductbot-tune-parent", daemon=True).start()
+
+
+def lowest_priority() -> str:
+    """This process at the lowest CPU priority there is: SCHED_IDLE (Linux: it runs only when
+    no other process wants the core), else nice 19. Returns which. Beside the console's Tune
+    folder at nice 19 its loop missed 1.8 % of its periods (0.46 % not tuning, 30 s, two pages);
+    at SCHED_IDLE 0.89 % (1.09 %), p99 0.14 ms (0.13): unchanged within the machine's noise."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        return "SCHED_IDLE"
+    except (AttributeError, OSError):
+        os.nice(19 - os.nice(0))
+        return "nice 19"
 
 
 # ------------------------------------------------------------------------------- outputs
@@ -654,12 +749,18 @@ def main(args) -> int:
             seed,
             args.duration,
             getattr(args, "gains", None),
+            getattr(args, "space", "per-joint"),
         )
+        if setup.space not in SPACES:
+            raise TuneError(f"--space must be one of {', '.join(SPACES)}, got {setup.space!r}")
         scenario = setup.scenario()
+        if setup.space == "scaled":
+            for name in VECTOR_GAINS:
+                scale_range(name, scenario.gains)
         out.mkdir(parents=True, exist_ok=True)
         storage = args.storage or f"sqlite:///{(out / 'study.db').resolve()}"
         study_name = args.study or f"ductbot-{scenario.name}"
-        study = open_study(storage, study_name, seed=seed, sampler=args.sampler,
+        study = open_study(storage, study_name, seed=seed, sampler=args.sampler, space=setup.space,
                            start=scenario.gains)  # fmt: skip
     except (TuneError, ScenarioError, PathFileError, ControllerError, OSError) as error:
         print(f"ductbot tune: {error}", file=sys.stderr)
@@ -679,7 +780,8 @@ def main(args) -> int:
         study.set_user_attr("setup", _setup_key(setup))
         study.set_user_attr("current_gains", scenario.gains.to_dict())
         if _inside(scenario.gains) and not study.trials:  # the first trial: the gains to beat
-            study.enqueue_trial(params_from_gains(scenario.gains), user_attrs={"baseline": True})
+            study.enqueue_trial(params_from_gains(scenario.gains, setup.space, scenario.gains),
+                                user_attrs={"baseline": True})  # fmt: skip
     done_before = _finished(study)
     total = done_before + trials
     print(f"ductbot tune: study {study_name!r} on {storage} — {trials} trials × {variants} "
@@ -694,6 +796,7 @@ def main(args) -> int:
     ) for k in range(workers)]  # fmt: skip
     for process in processes:
         process.start()
+    signal.signal(signal.SIGTERM, _interrupted)  # terminated (Stop tuning): as Ctrl-C
     try:
         while any(p.is_alive() for p in processes):
             for p in processes:
@@ -712,6 +815,10 @@ def main(args) -> int:
               "the outputs are of the trials that finished", file=sys.stderr)  # fmt: skip
         return 1
     return written
+
+
+def _interrupted(signum, frame) -> None:
+    raise KeyboardInterrupt
 
 
 def _setup_key(setup: TuneSetup) -> str:
@@ -756,7 +863,7 @@ def _write_outputs(study, setup: TuneSetup, scenario: Scenario, out: Path, wall_
               file=sys.stderr)  # fmt: skip
         return 1
     best = study.best_trial
-    tuned = gains_from_params(best.params)
+    tuned = gains_from_params(best.params, scenario.gains)
     (out / "gains.toml").write_text(gains_toml(tuned, (
         f"ductbot tune: study {study.study_name}, trial {best.number}, cost {best.value:.4f}\n"
         f"(the scenario's own gains cost 1.0 on the same {setup.variants} variants)\n"

@@ -636,8 +636,11 @@ def test_the_tune_folder_tunes_in_the_background_and_applies_the_best(console, b
         tuned = load_gains_file(app.tuning.out / "gains.toml")
         apply.click()
         app.runner.wait_for(lambda s: s.gains == tuned, timeout=10)
-        slider = app.sliders.Lambda[0]
-        assert abs(slider.value - tuned.Lambda[0]) < 1e-3 * tuned.Lambda[0] + 0.01
+        slider = app.sliders.Lambda[0]  # moved right after the loop took the gains
+        end = time.monotonic() + 10
+        while abs(slider.value - tuned.Lambda[0]) >= 1e-3 * tuned.Lambda[0] + 0.01:
+            assert time.monotonic() < end, (slider.value, tuned.Lambda[0])
+            time.sleep(0.05)
         assert (app.tuning.out / "held_out.md").is_file()
     finally:
         page.close()

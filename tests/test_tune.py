@@ -22,6 +22,8 @@ from app.tune import (
     load_gains_file,
     params_from_gains,
     run_variant,
+    scale_range,
+    trial_cost,
     variant_cost,
     variant_scenario,
 )
@@ -76,11 +78,29 @@ def test_the_cost_is_one_for_the_baseline_and_pays_for_torque_and_divergence():
     worst_joint = VariantRun((5e-4, 5e-4, 5e-4, 5e-4, 3e-3), (2.0,) * 5, 0.0, False)
     assert variant_cost(worst_joint, base) == pytest.approx(3.0)  # the worst joint counts
     assert variant_cost(VariantRun((np.inf,) * 5, (np.inf,) * 5, 1.0, True), base) == DIVERGED_COST
+    saturating = VariantRun((1e-3,) * 5, (2.0,) * 5, 0.3, False)  # a plant past the effort limit
+    assert variant_cost(saturating, saturating) == pytest.approx(1.0)  # the baseline costs 1
+    more = VariantRun((1e-3,) * 5, (2.0,) * 5, 0.5, False)
+    assert variant_cost(more, saturating) == pytest.approx(1.0 + 5.0 * 0.2)
+    assert trial_cost([1.0] * 16) == pytest.approx(1.0)
+    # most variants twice as good, a quarter twice as bad: worse than the baseline
+    assert trial_cost([0.5] * 12 + [2.0] * 4) > 1.0 > float(np.mean([0.5] * 12 + [2.0] * 4))
 
 
 def test_gains_round_trip_through_params_and_the_gains_file(tmp_path):
     for gains in PRESETS.values():
         assert gains_from_params(params_from_gains(gains)) == gains
+    # "scaled": one factor on each of the baseline's per-joint gains, inside GAIN_RANGES
+    params = params_from_gains(SIM_TUNED, "scaled", SIM_TUNED)
+    assert params["K_d_scale"] == 1.0 and "K_d_0" not in params
+    assert gains_from_params(params, SIM_TUNED) == SIM_TUNED
+    doubled = gains_from_params(dict(params, K_d_scale=2.0), SIM_TUNED)
+    np.testing.assert_allclose(doubled.K_d, 2 * np.asarray(SIM_TUNED.K_d))
+    for name in ("Lambda", "P", "K_d"):
+        low, high = scale_range(name, SIM_TUNED)
+        assert low < 1.0 < high
+        vector = np.asarray(getattr(SIM_TUNED, name))
+        assert np.max(vector * high) == pytest.approx(GAIN_RANGES[name][1])
     for name, (low, high) in GAIN_RANGES.items():  # the presets lie inside the search ranges
         values = np.atleast_1d(getattr(SIM_TUNED, name))
         assert np.all((low <= values) & (values <= high)), name
@@ -150,11 +170,14 @@ def test_a_seeded_study_is_reproducible_and_its_gains_run_headless(tmp_path):
 
 
 def test_two_workers_share_one_journal_study(tmp_path):
+    """…with CMA-ES (its `cmaes` package missing, every trial failed: the study then held the
+    baseline alone)."""
     import optuna
 
     journal = tmp_path / "study.journal"
     done = _tune(tmp_path / "out", "--trials", "8", "--workers", "2", "--seed", "5",
-                 "--storage", f"journal://{journal}", "--study", "shared")  # fmt: skip
+                 "--storage", f"journal://{journal}", "--study", "shared",
+                 "--sampler", "cmaes")  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]
     from app.tune import _storage
 
@@ -162,6 +185,7 @@ def test_two_workers_share_one_journal_study(tmp_path):
     finished = [t for t in study.trials if t.state.is_finished()]
     assert len(finished) >= 8
     assert len({t.user_attrs.get("worker") for t in finished}) == 2  # both processes tuned
+    assert not [t for t in study.trials if t.state == optuna.trial.TrialState.FAIL]
 
 
 @pytest.mark.parametrize(
@@ -169,6 +193,7 @@ def test_two_workers_share_one_journal_study(tmp_path):
     [
         (["--trials", "0"], "--trials must be an integer in [1, 100000]"),
         (["--workers", "99"], "--workers must be an integer in [1, 64]"),
+        (["--threads", "0"], "--threads must be an integer in [1, 1024]"),
         (["--duration", "nan"], "--duration must be a number"),
         (["--storage", "nosuch://x"], "--storage"),
         (["--scenario", "missing.toml"], "missing.toml"),

@@ -14,7 +14,7 @@ Goals are printed, never asserted.
 - `camera`: a camera frame's time, the coverage grid's cost;
 - `tune`: closed-loop steps a second of a batch of variants in one compiled call against one
   headless run (full: `ductbot tune`'s trials a minute with one and two workers, its size goal,
-  TPE against CMA-ES);
+  CMA-ES against TPE);
 - `live`: the console's loop with Chromium clients, plots applied in the browser, CPU, memory;
 - `report`: `run_bench`, which runs them all and prints / writes the table.
 """

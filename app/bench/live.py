@@ -10,7 +10,11 @@ measured in the same run.
   exposes (`window.__viserTestpoints.uplots`) and counts changes of each chart's last x — plot
   updates the page actually applied, read once at the start and once at the end of the window;
 - CPU: this process's (the console's GUI side) CPU time over the window / wall time;
-- memory: this process's RSS before and after a soak of running.
+- memory: this process's RSS before and after a soak of running;
+- tuning: the same console with its Tune folder running (`ductbot tune` at SCHED_IDLE, one worker
+  on all cores but one) against it not tuning.
+
+    python -m app.bench.live [--part tuning] [--seconds S]
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import time
 
 import numpy as np
 
-from app.bench.figure import Figure, with_goal
+from app.bench.figure import Figure, format_table, with_goal
 from bridge.clock import FixedRateClock
 
 LAUNCH_ARGS = [
@@ -133,11 +137,13 @@ VIEWPORT = {"width": 1000, "height": 720}
 
 def live_loop(
     seconds: float, clients: int = 2, soak_s: float = 0.0, *, view_3d: bool = True,
-    camera: str = "front",
+    camera: str = "front", tuning: bool = False,
 ) -> dict:  # fmt: skip
     """The console with `clients` Chromium pages: loop timing, browser plot rate, camera
     frames, CPU, RSS. view_3d False: the console's "3D view" switched off (plots only) before
-    measuring; camera: the camera pane's choice (front, brush or off)."""
+    measuring; camera: the camera pane's choice (front, brush or off); tuning: its Tune folder
+    started (`ductbot tune` in the background at SCHED_IDLE, one worker on all cores but one) and
+    measured once its workers run."""
     import viser
     from playwright.sync_api import sync_playwright
 
@@ -166,6 +172,8 @@ def live_loop(
                 console.view_3d.value = False
             console.camera.choice.value = camera
             console.runner.start()
+            if tuning:
+                _start_tuning(console)
             time.sleep(4.0)  # the first seconds clear a backlog (browser-testing.md)
             loop_pid = getattr(getattr(console.runner, "_process", None), "pid", None)
 
@@ -189,6 +197,7 @@ def live_loop(
             last = pages[0].evaluate(READ_JS)
             timing = console.runner.timing()
             idle = idle_beside()
+            trials = console.tuning.line.content if tuning else ""
             browser.close()
     finally:
         console.close()
@@ -216,7 +225,21 @@ def live_loop(
         "soak_s": soak_s,
         "clients": clients,
         "idle_beside": idle,  # the idle loop at the same priority, under the same load
+        "tuning": trials,
     }
+
+
+def _start_tuning(console, timeout_s: float = 300.0) -> None:
+    """Start the console's Tune folder (1000 trials × 16 variants of the paper scenario) and
+    wait until its workers run trials (the baseline before them runs in the tune process)."""
+    panel = console.tuning
+    panel.trials.value, panel.variants.value = 1000, 16
+    panel.begin()
+    end = time.monotonic() + timeout_s
+    while "trials ·" not in panel.line.content:
+        if time.monotonic() > end or (panel.process and panel.process.poll() is not None):
+            raise RuntimeError(f"the Tune folder did not start: {panel.line.content}")
+        time.sleep(0.5)
 
 
 def measure_live(quick: bool, soak_s: float) -> list[Figure]:
@@ -288,17 +311,8 @@ def measure_live(quick: bool, soak_s: float) -> list[Figure]:
         ),
     ]
     figures.append(_camera_figure(live, "3D view on, 2 pages"))
-    no_camera = live_loop(seconds, clients=2, camera="off")
-    if "error" not in no_camera:
-        figures += [
-            Figure("live loop p99 period error, camera pane front (baseline: camera off, "
-                   "same run)", live["p99_ms"], "ms", no_camera["p99_ms"],
-                   live["p99_ms"] / max(no_camera["p99_ms"], 1e-9)),
-            Figure("live loop missed periods, camera pane front (baseline: camera off)",
-                   100 * live["missed_fraction"], "%", 100 * no_camera["missed_fraction"]),
-            Figure("console GUI-side CPU share, camera front (baseline: camera off)",
-                   100 * live["gui_cpu_share"], "% of a core", 100 * no_camera["gui_cpu_share"]),
-        ]  # fmt: skip
+    if not quick:  # quick: no camera-off and tuning comparisons (they take a minute more)
+        figures += _comparison_figures(live, seconds)
     plots_only = live_loop(8.0 if quick else 20.0, clients=1, view_3d=False)
     if "error" not in plots_only:
         figures.append(_camera_figure(plots_only, "3D view off, 1 page"))
@@ -333,6 +347,62 @@ def measure_live(quick: bool, soak_s: float) -> list[Figure]:
     return figures
 
 
+def _comparison_figures(live: dict, seconds: float) -> list[Figure]:
+    """The live run against the console with its camera off, and that against it tuning."""
+    figures = []
+    no_camera = live_loop(seconds, clients=2, camera="off")
+    if "error" not in no_camera:
+        figures += [
+            Figure("live loop p99 period error, camera pane front (baseline: camera off, "
+                   "same run)", live["p99_ms"], "ms", no_camera["p99_ms"],
+                   live["p99_ms"] / max(no_camera["p99_ms"], 1e-9)),
+            Figure("live loop missed periods, camera pane front (baseline: camera off)",
+                   100 * live["missed_fraction"], "%", 100 * no_camera["missed_fraction"]),
+            Figure("console GUI-side CPU share, camera front (baseline: camera off)",
+                   100 * live["gui_cpu_share"], "% of a core", 100 * no_camera["gui_cpu_share"]),
+        ]  # fmt: skip
+    if "error" not in no_camera:
+        figures += tuning_figures(seconds, no_camera)
+    return figures
+
+
+def tuning_figures(seconds: float, not_tuning: dict | None = None) -> list[Figure]:
+    """The console's loop with its Tune folder running (`ductbot tune` at SCHED_IDLE, one worker)
+    against the same console not tuning (2 pages, camera off both; `not_tuning`: that run, if
+    measured already)."""
+    not_tuning = not_tuning or live_loop(seconds, clients=2, camera="off")
+    tuning = live_loop(seconds, clients=2, camera="off", tuning=True)
+    if "error" in tuning or "error" in not_tuning:
+        return [Figure(f"live loop, tuning: {tuning.get('error') or not_tuning['error']}",
+                       float("nan"), "")]  # fmt: skip
+    return [
+        Figure("live loop p99 period error, tuning beside it (Tune folder, SCHED_IDLE, 1 worker; "
+               "baseline: not tuning, camera off both)", tuning["p99_ms"], "ms",
+               not_tuning["p99_ms"], tuning["p99_ms"] / max(not_tuning["p99_ms"], 1e-9)),
+        with_goal(
+            Figure("live loop missed periods, tuning beside it (baseline: not tuning)",
+                   100 * tuning["missed_fraction"], "%", 100 * not_tuning["missed_fraction"]),
+            tuning["missed_fraction"] <= max(0.001, 2 * not_tuning["missed_fraction"]),
+            "≤ 0.1 % or 2× not tuning"),
+        Figure("plot updates applied in the browser, tuning beside it (baseline: not tuning)",
+               tuning["plot_updates_per_s"], "Hz", not_tuning["plot_updates_per_s"]),
+    ]  # fmt: skip
+
+
+def main() -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(description="the console's loop with Chromium clients")
+    parser.add_argument("--part", choices=("all", "tuning"), default="all")
+    parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--quick", action="store_true")
+    args = parser.parse_args()
+    figures = (tuning_figures(args.seconds) if args.part == "tuning"
+               else measure_live(args.quick, 0.0))  # fmt: skip
+    print(format_table(figures))
+    return 0 if figures else 1
+
+
 def _camera_figure(live: dict, what: str) -> Figure:
     """Camera frames the page applied (its picture's source changed) against those the
     console rendered and sent, over the same window."""
@@ -344,3 +414,7 @@ def _camera_figure(live: dict, what: str) -> Figure:
                applied, "fps", sent, applied / max(sent, 1e-9)),
         applied >= 0.9 * CAMERA_FPS, f"≥ {0.9 * CAMERA_FPS:g} fps",
     )  # fmt: skip
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -3,7 +3,7 @@ variants in one compiled call on every core (`app.batch.ScenarioBatch`) against 
 headless run (`app.simulate.simulate`) and the batch on one thread; in the full bench also trials a
 minute with one worker process and with two on one study (one thread each, the same settings and
 seed, one after the other in one run), the issue's size — 200 trials × 16 variants × 20 s on both
-cores — and TPE against CMA-ES: the best cost each reaches in the same number of trials.
+cores — and CMA-ES against TPE: the best cost each reaches in the same number of trials.
 
     python -m app.bench.tune [--part batch|workers|size|samplers]
 """
@@ -115,7 +115,7 @@ def size_figures() -> list[Figure]:
 
 
 def sampler_figures() -> list[Figure]:
-    """TPE against CMA-ES: the best cost after the same trials (lower is better)."""
+    """CMA-ES against TPE: the best cost after the same trials (lower is better)."""
     best = {}
     with tempfile.TemporaryDirectory() as tmp:
         for sampler in ("tpe", "cmaes"):
@@ -123,8 +123,9 @@ def sampler_figures() -> list[Figure]:
                                "80", "--variants", "8", "--duration", "8", "--workers", "2",
                                "--seed", "1", "--sampler", sampler)  # fmt: skip
             best[sampler] = summary["best_cost"]
-    return [Figure("tune: best cost after 80 trials, TPE (baseline: CMA-ES, same settings)",
-                   best["tpe"], "cost", best["cmaes"], best["tpe"] / best["cmaes"])]  # fmt: skip
+    return [Figure("tune: best cost after 80 trials, CMA-ES from the current gains (the "
+                   "default; baseline: TPE, same settings; the current gains cost 1)",
+                   best["cmaes"], "cost", best["tpe"], best["cmaes"] / best["tpe"])]  # fmt: skip
 
 
 def measure_tune(quick: bool) -> list[Figure]:

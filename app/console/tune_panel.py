@@ -1,14 +1,15 @@
 """The console's Tune folder: `ductbot tune` on the running scenario (or the sketched path) with
-the gains in use as the baseline, in a background process at low priority (its workers run at
-nice 10: the control loop keeps its figures — `ductbot bench`), a progress bar with the trials
-done, the best cost and the time left; *Apply best* puts the tuned gains through the stability
-check at the loop's rate and moves the sliders (the Gains folder's `apply`).
+the gains in use as the baseline, in a background process at the lowest priority (SCHED_IDLE, one
+worker on every core but one: the control loop keeps its figures — `ductbot bench`), a progress bar
+with the trials done, the best cost and the time left; *Apply best* puts the tuned gains through the
+stability check at the loop's rate and moves the sliders (the Gains folder's `apply`).
 
 The study goes to `runs/tune/console-<date>/` (its SQLite storage, gains.toml, figures and the
 held-out table), so a tuning run the console started can be read, resumed or joined later."""
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -68,7 +69,8 @@ class TunePanel:
         command = [sys.executable, "-m", "app.cli", "tune", "--scenario",
                    console.scenario.source or console.scenario.name, "--gains", str(gains_file),
                    "--trials", str(int(self.trials.value)), "--variants",
-                   str(int(self.variants.value)), "--out", str(out)]  # fmt: skip
+                   str(int(self.variants.value)), "--out", str(out),
+                   "--workers", "1", "--threads", str(tuning_threads())]  # fmt: skip
         if console.reference.value != "path":
             command += ["--duration", f"{float(self.seconds.value):g}"]
         if console.reference.value == "path":  # the sketched path the loop runs
@@ -134,7 +136,18 @@ class TunePanel:
             self.process.terminate()
 
 
-def _lower_priority() -> None:
+def tuning_threads() -> int:
+    """The console's tuning runs one worker on every core but one: the loop and the browsers
+    keep a core (the tuning also runs at SCHED_IDLE)."""
     import os
 
-    os.nice(10)
+    return max(1, len(os.sched_getaffinity(0)) - 1)
+
+
+def _lower_priority() -> None:
+    """The tuning process at the lowest CPU priority (as `app.tune.lowest_priority`; here in
+    the forked child before exec, where nothing may be imported: the console has threads)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError):
+        os.nice(19 - os.nice(0))
