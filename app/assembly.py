@@ -11,7 +11,7 @@ import numpy as np
 
 from app.compiled_code import LOOP, BackgroundCompile, compile_notice, is_cached, mark_cached
 from app.scenario import Scenario
-from bridge.interface import RobotState
+from bridge.interface import PlantDivergedError, RobotState
 from bridge.sim_plant import SimulatedPlant
 from controller.gains import Gains
 from controller.law import STEP_GAIN_LIMIT, AdaptiveRobustController
@@ -178,7 +178,10 @@ def warm_up_compiled(scenario: Scenario) -> float:
                 state, scenario.gains, plant.read_state(), scenario.reference.sample(k * 1e-3)
             )
     plant.send_torque(np.zeros(5))
-    plant.step(1.0 / scenario.rate_hz)
+    try:
+        plant.step(1.0 / scenario.rate_hz)
+    except PlantDivergedError:  # compiled and run all the same; the run reports the divergence
+        pass
     mark_cached(LOOP)
     return time.perf_counter() - started
 

@@ -247,7 +247,12 @@ def _add_tune(sub) -> None:
     p.add_argument("--storage", default=None, help="optuna storage: sqlite:///FILE (default "
                    "OUT/study.db), postgresql://…, or journal:///FILE (a shared disk)")  # fmt: skip
     p.add_argument("--study", default=None, help="study name (default ductbot-<scenario>)")
-    p.add_argument("--sampler", choices=("tpe", "cmaes", "random"), default="tpe")
+    p.add_argument("--sampler", choices=("cmaes", "tpe", "random"), default="cmaes",
+                   help="CMA-ES from the current gains (default) or TPE")  # fmt: skip
+    p.add_argument("--space", choices=("per-joint", "scaled"), default="per-joint",
+                   help="the parameters: every gain of every joint (per-joint, 35), or α, δ, "
+                   "μ, K1 and one factor on each of the current per-joint Λ, P, K_d (scaled, "
+                   "7)")  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="seeds the variants and the sampler")
     p.add_argument("--out", required=True, help="output directory")
 
@@ -347,6 +352,33 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+SOAK_MAX_S = 86_400.0  # `ductbot bench --soak`: a day at the most
+
+
+def _refused_numbers(args) -> str:
+    """Why an option's value is refused before anything starts ("" if none is): the Zenoh
+    endpoints of every sub-command that takes them (`check_endpoint_syntax`: a port beyond
+    65535 would otherwise be refused by Zenoh only once a run or a server is under way), and
+    bench's --soak. The sub-commands check their other numbers themselves, against the one
+    range each is declared with (headless: --rate and --substeps against the scenario file's;
+    serve: --port; robot: --duration, --hold-timeout, --camera-fps, --answer-wait; tune: its
+    counts)."""
+    import math
+
+    if getattr(args, "listen", None) or getattr(args, "connect", None):
+        from bridge.zenoh_session import ZenohConfigError, check_endpoint_syntax
+
+        try:
+            check_endpoint_syntax(args.listen or [], "--listen")
+            check_endpoint_syntax(args.connect or [], "--connect")
+        except ZenohConfigError as error:
+            return str(error)
+    soak = getattr(args, "soak", 0.0)
+    if args.command == "bench" and not (math.isfinite(soak) and 0.0 <= soak <= SOAK_MAX_S):
+        return f"--soak must be in [0, {SOAK_MAX_S:g}] s, got {soak}"
+    return ""
+
+
 def main(argv: list[str] | None = None) -> int:
     args, unknown = build_parser().parse_known_args(argv)
     if unknown and args.command not in NOT_YET:
@@ -357,6 +389,10 @@ def main(argv: list[str] | None = None) -> int:
             f"ductbot {args.command} is not available yet: it arrives with issue {issue} ({what}).",
             file=sys.stderr,
         )
+        return 2
+    refused = _refused_numbers(args)
+    if refused:
+        print(f"ductbot {args.command}: {refused}", file=sys.stderr)
         return 2
     if args.command == "headless":
         from app.headless import main as headless_main

@@ -12,6 +12,7 @@ import numpy as np
 from app.outputs import metrics, write_outputs
 from app.scenario import Scenario
 from app.simulate import Run, preflight, simulate
+from bridge.sim_plant import MAX_SUBSTEPS
 from robot_description import Q1_JOINT_NAMES
 
 
@@ -102,9 +103,10 @@ def robustness(scenario: Scenario) -> tuple[dict[str, Scenario], dict[str, str]]
             runs[f"arc-on-{rate:g}Hz"] = variant
         except UnstableGains as error:
             refused[f"arc-on-{rate:g}Hz"] = str(error)
-    runs[f"arc-on-{arc.plant_substeps * 2}substeps"] = arc.with_overrides(
-        plant_substeps=arc.plant_substeps * 2
-    )
+    if arc.plant_substeps * 2 <= MAX_SUBSTEPS:  # a scenario at the most has no finer plant
+        runs[f"arc-on-{arc.plant_substeps * 2}substeps"] = arc.with_overrides(
+            plant_substeps=arc.plant_substeps * 2
+        )
     return runs, refused
 
 
@@ -149,4 +151,9 @@ def run_compare(scenario: Scenario, variants: dict[str, Scenario], out: Path) ->
     (out / "compare.json").write_text(json.dumps(report, indent=2) + "\n")
     (out / "compare.txt").write_text(table + "\n")
     print(f"\nwrote {out}/<controller>-<on|off>/, {out}/compare.json and compare.txt")
-    return 1 if any(r["diverged"] for r in [*results.values(), *extra_results.values()]) else 0
+    failed = {key: r["outputs_failed"] for key, r in results.items() if r["outputs_failed"]}
+    if failed:  # one line: which outputs of which variant (their metrics.json say why too)
+        what = "; ".join(f"{key}/{name}" for key, names in failed.items() for name in names)
+        print(f"ductbot headless: not written in {out}: {what}", file=sys.stderr)
+    diverged = any(r["diverged"] for r in [*results.values(), *extra_results.values()])
+    return 1 if diverged or failed else 0

@@ -9,6 +9,7 @@ torques.png               τ per joint and ‖Ŵ‖                      (cf. pa
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -44,7 +45,13 @@ def _colour(run: Run) -> str:
     return COLOURS["off"] if run.scenario.disturbance_kind == "none" else COLOURS["on"]
 
 
-def write_figures(run: Run, out_dir: Path, *, companion: Run | None = None) -> list[str]:
+def write_figures(
+    run: Run, out_dir: Path, *, companion: Run | None = None, failed: dict[str, str] | None = None
+) -> list[str]:
+    """The figures of `FIGURES` in out_dir, each on its own: one that cannot be drawn or saved
+    (a run that diverged to 1e308 rad has no axis matplotlib can tick) is left out and named
+    in `failed` (file: why, one line) and the next is drawn. Each is saved under a temporary
+    name and renamed, so none is ever half a file. Returns the files written."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -52,19 +59,45 @@ def write_figures(run: Run, out_dir: Path, *, companion: Run | None = None) -> l
 
     from robot_description import DuctRobot
 
+    failed = {} if failed is None else failed
     robot = DuctRobot.load()
     runs = [run] + ([companion] if companion is not None else [])
-    poses = [desired_pose(r, robot.wheel_radius_m, robot.wheel_separation_m) for r in runs]
+    try:
+        poses = [desired_pose(r, robot.wheel_radius_m, robot.wheel_separation_m) for r in runs]
+    except Exception as error:  # figs 9 and 10 need them; the others are still drawn
+        poses = None
+        for name in ("fig9_pose_tracking.png", "fig10_errors.png"):
+            failed[name] = f"the desired pose: {one_line(error)}"
     title = f"{run.scenario.name}: {run.scenario.controller} at {run.scenario.rate_hz:g} Hz"
     written = []
+    for name, draw in FIGURES.items():
+        if name in failed:
+            continue
+        fig = None
+        tmp = out_dir / f".{name}.tmp"
+        try:
+            fig = draw(plt, run, runs, poses)
+            fig.suptitle(title)
+            fig.tight_layout()
+            fig.savefig(tmp, dpi=90, format="png")
+            os.replace(tmp, out_dir / name)
+            written.append(name)
+        except Exception as error:  # matplotlib raises many kinds: recorded, not lost
+            failed[name] = one_line(error)
+            tmp.unlink(missing_ok=True)
+        finally:
+            if fig is not None:
+                plt.close(fig)
+    return written
 
-    def save(fig, name):
-        fig.suptitle(title)
-        fig.tight_layout()
-        fig.savefig(out_dir / name, dpi=90)
-        plt.close(fig)
-        written.append(name)
 
+def one_line(error: BaseException) -> str:
+    """An exception as one line for a report: its type and the first line of its message."""
+    text = str(error).strip().splitlines()
+    return f"{type(error).__name__}: {text[0]}" if text else type(error).__name__
+
+
+def _fig7(plt, run: Run, runs: list[Run], poses):
     fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for j, (ax, label) in enumerate(zip(axes, ("θL [rad]", "θR [rad]"), strict=True)):
         ax.plot(run.t, run.signals["q1d"][:, j], color=COLOURS["desired"], lw=1.2, label="desired")
@@ -73,8 +106,10 @@ def write_figures(run: Run, out_dir: Path, *, companion: Run | None = None) -> l
         ax.set_ylabel(label)
         ax.legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("t [s]")
-    save(fig, "fig7_wheel_tracking.png")
+    return fig
 
+
+def _fig8(plt, run: Run, runs: list[Run], poses):
     fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for j, (ax, label) in enumerate(zip(axes, ("e θL [rad]", "e θR [rad]"), strict=True)):
         for r in runs:
@@ -82,8 +117,10 @@ def write_figures(run: Run, out_dir: Path, *, companion: Run | None = None) -> l
         ax.set_ylabel(label)
         ax.legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("t [s]")
-    save(fig, "fig8_wheel_errors.png")
+    return fig
 
+
+def _fig9(plt, run: Run, runs: list[Run], poses):
     fig, axes = plt.subplots(3, 2, figsize=(10, 8), sharex=True)
     for i, ax in enumerate(axes.T.flat):
         ax.plot(run.t, poses[0][:, i], color=COLOURS["desired"], lw=1.2, label="desired")
@@ -93,8 +130,10 @@ def write_figures(run: Run, out_dir: Path, *, companion: Run | None = None) -> l
     axes[0, 0].legend(loc="upper right", fontsize=8)
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
-    save(fig, "fig9_pose_tracking.png")
+    return fig
 
+
+def _fig10(plt, run: Run, runs: list[Run], poses):
     fig, axes = plt.subplots(3, 2, figsize=(10, 8), sharex=True)
     for i, ax in enumerate(axes.T.flat):
         for r, pose in zip(runs, poses, strict=True):
@@ -103,8 +142,10 @@ def write_figures(run: Run, out_dir: Path, *, companion: Run | None = None) -> l
     axes[0, 0].legend(loc="upper right", fontsize=8)
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
-    save(fig, "fig10_errors.png")
+    return fig
 
+
+def _torques(plt, run: Run, runs: list[Run], poses):
     fig, axes = plt.subplots(3, 2, figsize=(10, 8), sharex=True)
     names = ("τL [N·m]", "τR [N·m]", "τ1 [N·m]", "τ2 [N·m]", "τ3 [N·m]")
     for j, ax in enumerate(axes.T.flat[:5]):
@@ -118,5 +159,15 @@ def write_figures(run: Run, out_dir: Path, *, companion: Run | None = None) -> l
     axes[0, 0].legend(loc="upper right", fontsize=8)
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
-    save(fig, "torques.png")
-    return written
+    return fig
+
+
+FIGURES = {
+    "fig7_wheel_tracking.png": _fig7,
+    "fig8_wheel_errors.png": _fig8,
+    "fig9_pose_tracking.png": _fig9,
+    "fig10_errors.png": _fig10,
+    "torques.png": _torques,
+}
+"""Each figure's file and the function that draws it: (pyplot, run, [run, companion], the
+desired poses of `desired_pose`) → a Figure."""

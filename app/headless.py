@@ -8,6 +8,7 @@ the machine allows at a fixed control period (sim time, not wall time): `app.sim
 from __future__ import annotations
 
 import dataclasses
+import os
 import sys
 import time
 from pathlib import Path
@@ -60,6 +61,10 @@ def main(args) -> int:
         return 2
 
     out = Path(args.out) if args.out else Path("runs") / scenario.name
+    unwritable = _unwritable(out)
+    if unwritable:
+        print(f"ductbot headless: --out {out}: {unwritable}", file=sys.stderr)
+        return 2
     progress = not args.quiet
     remote = getattr(args, "robot", "sim") == "zenoh"
     engine = getattr(args, "engine", "compiled")
@@ -80,7 +85,11 @@ def main(args) -> int:
         if args.no_overlay
         else simulate(with_disturbance_toggled(scenario), progress=progress, engine=engine)
     )
-    result = write_outputs(run, out, companion=companion, duct=duct)
+    try:
+        result = write_outputs(run, out, companion=companion, duct=duct)
+    except OSError as error:
+        print(f"ductbot headless: cannot write {out}/metrics.json: {error}", file=sys.stderr)
+        return 1
     rms = np.array(result["rms_error_after_transient"])
     print(
         f"{scenario.name}: {scenario.controller}, d(t) {scenario.disturbance_kind}, "
@@ -98,8 +107,36 @@ def main(args) -> int:
     )
     if run.diverged:
         print(f"DIVERGED: {run.divergence_reason}")
-    print(f"wrote {out}/metrics.json, log.mcap and {len(result['figures'])} figures")
-    return 1 if run.diverged else 0
+    log = "" if "log.mcap" in result["outputs_failed"] else ", log.mcap"
+    print(f"wrote {out}/metrics.json{log} and {len(result['figures'])} figures")
+    incomplete = _say_outputs_failed(result, out)
+    return 1 if run.diverged or incomplete else 0
+
+
+def _unwritable(out: Path) -> str:
+    """Why the output directory cannot be written ("" if it can), asked before the run: an
+    existing file, or a parent where no directory can be made."""
+    if out.exists():
+        return "" if out.is_dir() and os.access(out, os.W_OK) else "not a writable directory"
+    parent = out.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        return f"cannot be made: {parent} is not a writable directory"
+    return ""
+
+
+def _say_outputs_failed(result: dict, out: Path) -> bool:
+    """One line on stderr naming the outputs that were not written and why (metrics.json's
+    `outputs_failed`); whether there were any (the run then exits 1: incomplete outputs)."""
+    failed = result.get("outputs_failed") or {}
+    if failed:
+        what = "; ".join(f"{name} ({why})" for name, why in failed.items())
+        print(
+            f"ductbot headless: not written in {out}: {what}; the other outputs are there",
+            file=sys.stderr,
+        )
+    return bool(failed)
 
 
 def _run_onboard(scenario: Scenario, args, out: Path) -> int:
@@ -188,7 +225,11 @@ def _run_remote(scenario: Scenario, args, out: Path, progress: bool) -> int:
         figures = robot.link_figures()
         run.extra["link"] = {"robot": figures.pop("robot"), "controller": figures}
         robot.close()
-    result = write_outputs(run, out)
+    try:
+        result = write_outputs(run, out)
+    except OSError as error:
+        print(f"ductbot headless: cannot write {out}/metrics.json: {error}", file=sys.stderr)
+        return 1
     link = result.get("link", {}).get("robot", {})
     print(
         f"{scenario.name} over Zenoh ({spec.profile}): {result['duration_s']:g} s; RMS error after "
@@ -199,7 +240,8 @@ def _run_remote(scenario: Scenario, args, out: Path, progress: bool) -> int:
     )
     if run.diverged:
         print(f"STOPPED: {run.divergence_reason}")
-    return 1 if run.diverged else 0
+    incomplete = _say_outputs_failed(result, out)
+    return 1 if run.diverged or incomplete else 0
 
 
 def plan_path_file(path_file: str, layout_file: str | None = None):
@@ -224,6 +266,8 @@ def load_duct(layout_file: str | None = None):
 
     try:
         layout = load_layout(layout_file) if layout_file else default_layout()
-    except (DuctLayoutError, OSError) as error:
-        raise PathFileError(f"layout {layout_file}: {error}") from None
+    except DuctLayoutError as error:  # "FILE: field: why"
+        raise PathFileError(f"layout {error}") from None
+    except OSError as error:
+        raise PathFileError(f"layout {layout_file}: cannot be read ({error.strerror})") from None
     return DuctScene.build(layout)

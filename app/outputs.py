@@ -1,9 +1,16 @@
 """What a headless run writes: metrics.json, log.mcap (`app.recording`) and the paper's
-figures (`app.figures`)."""
+figures (`app.figures`), and along a path the coverage pictures and the snapshots.
+
+The numbers come first: metrics.json and the log are written before any picture, and each
+picture on its own, so that a picture that fails (matplotlib refusing a diverged run's axes, a
+full disk) loses nothing else; it is named in metrics.json's `outputs_failed`. Every file is
+written under a temporary name and renamed: none is ever half written.
+"""
 
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -70,25 +77,46 @@ def _brush_metrics(run: Run) -> dict:
     }
 
 
+def _replace_from_temporary(path: Path, write) -> None:
+    """`write(tmp)` then rename tmp over `path` (the temporary removed if writing fails)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_json(path: Path, data: dict) -> None:
+    """`data` as indented JSON in `path`, whole or not at all."""
+    text = json.dumps(data, indent=2) + "\n"
+    _replace_from_temporary(path, lambda tmp: tmp.write_text(text))
+
+
 def write_log(run: Run, path: Path) -> int:
     from app.recording import McapRecorder
 
-    with McapRecorder(
-        path,
-        metadata={
+    count = 0
+
+    def write(tmp: Path) -> None:
+        nonlocal count
+        metadata = {
             "scenario": run.scenario.name,
             "controller": run.scenario.controller,
             "disturbance": run.scenario.disturbance_kind,
-        },
-    ) as rec:
-        for k in range(len(run.t)):
-            record = {"t": float(run.t[k]), "q": run.q[k], "dq": run.dq[k]}
-            for name in SIGNALS5:
-                record[name] = run.signals[name][k]
-            record["weight_norm"] = float(run.weight_norm[k])
-            record["saturated"] = run.saturated[k].tolist()
-            rec.write(record)
-        return rec.count
+        }
+        with McapRecorder(tmp, metadata=metadata) as rec:
+            for k in range(len(run.t)):
+                record = {"t": float(run.t[k]), "q": run.q[k], "dq": run.dq[k]}
+                for name in SIGNALS5:
+                    record[name] = run.signals[name][k]
+                record["weight_norm"] = float(run.weight_norm[k])
+                record["saturated"] = run.saturated[k].tolist()
+                rec.write(record)
+            count = rec.count
+
+    _replace_from_temporary(path, write)
+    return count
 
 
 COVERAGE_RATE_HZ = 100.0  # brush positions taken for coverage (≤ 3 mm apart at 0.3 m/s)
@@ -107,20 +135,34 @@ def coverage_of(run: Run, duct):
     return grid
 
 
-def write_coverage(grid, out_dir: Path) -> dict:
+def write_coverage(grid, out_dir: Path, *, failed: dict[str, str] | None = None) -> dict:
     """metrics.json's `coverage` and one PNG per surface (cleaned light, dusty dark; s along
-    the duct to the right)."""
+    the duct to the right), each on its own: one that fails is named in `failed` (if given;
+    else its error is raised) and left out of `images`."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from app.figures import one_line
     from robot_description.duct import Surface
 
     images = []
     for surface in Surface:
         name = f"coverage_{surface.name.lower()}.png"
-        plt.imsave(out_dir / name, grid.image(surface), cmap="gray", vmin=0, vmax=255)
+        try:
+            image = grid.image(surface)
+            _replace_from_temporary(
+                out_dir / name,
+                lambda tmp, image=image: plt.imsave(
+                    tmp, image, cmap="gray", vmin=0, vmax=255, format="png"
+                ),
+            )
+        except Exception as error:  # a picture: recorded, and the next one drawn
+            if failed is None:
+                raise
+            failed[name] = one_line(error)
+            continue
         images.append(name)
     return {"cell_m": grid.cell_m, "surfaces": grid.fractions(), "images": images,
             "brush_samples": grid.samples, "touching_samples": grid.touching_samples}  # fmt: skip
@@ -161,7 +203,8 @@ def snapshot_pictures(duct, grid, moments, out_dir: Path) -> list[dict]:
         entry = {"t_s": float(t_s), "station_m": float(duct.station_of(q[:3]))}
         for name, renderer in renderers.items():
             file = f"snapshot_{k}_{name}.jpg"
-            (out_dir / file).write_bytes(encode_jpeg(renderer.render(T, intrinsics), quality=85))
+            jpeg = encode_jpeg(renderer.render(T, intrinsics), quality=85)
+            _replace_from_temporary(out_dir / file, lambda tmp, jpeg=jpeg: tmp.write_bytes(jpeg))
             entry[name] = file
         shots.append(entry)
     return shots
@@ -176,16 +219,18 @@ def _touching(grid, positions: np.ndarray) -> np.ndarray:
 
 
 def write_outputs(run: Run, out_dir: Path, *, companion: Run | None = None, duct=None) -> dict:
-    """metrics.json, log.mcap and the figures (and, in a `duct`, the coverage); returns the
-    metrics."""
-    from app.figures import write_figures
+    """metrics.json and log.mcap, then the pictures — in a `duct` the coverage and the
+    snapshots, then the figures — each on its own; returns the metrics.
+
+    metrics.json is written first (the numbers of the run are never lost to a picture) and
+    again at the end with the files written. An output that fails is named, with why, in
+    metrics.json's `outputs_failed` ({file or "snapshots": "Error: …"}; empty when all were
+    written) and the others are still written. OSError if metrics.json itself cannot be
+    written (out_dir not writable: nothing else would be either)."""
+    from app.figures import one_line, write_figures
 
     out_dir.mkdir(parents=True, exist_ok=True)
     result = metrics(run)
-    if duct is not None:
-        grid = coverage_of(run, duct)
-        result["coverage"] = write_coverage(grid, out_dir)
-        result["snapshots"] = write_snapshots(run, duct, grid, out_dir)
     if companion is not None:
         result["companion"] = {
             k: metrics(companion)[k]
@@ -196,7 +241,26 @@ def write_outputs(run: Run, out_dir: Path, *, companion: Run | None = None, duct
                 "diverged",
             )
         }
-    write_log(run, out_dir / "log.mcap")
-    result["figures"] = write_figures(run, out_dir, companion=companion)
-    (out_dir / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")
+    failed: dict[str, str] = {}
+    result["outputs_failed"] = failed
+    result["figures"] = []
+    write_json(out_dir / "metrics.json", result)
+    try:
+        write_log(run, out_dir / "log.mcap")
+    except Exception as error:  # an output: recorded, and the pictures still drawn
+        failed["log.mcap"] = one_line(error)
+    if duct is not None:
+        grid = None
+        try:
+            grid = coverage_of(run, duct)
+            result["coverage"] = write_coverage(grid, out_dir, failed=failed)
+        except Exception as error:
+            failed["coverage"] = one_line(error)
+        if grid is not None:
+            try:
+                result["snapshots"] = write_snapshots(run, duct, grid, out_dir)
+            except Exception as error:
+                failed["snapshots"] = one_line(error)
+    result["figures"] = write_figures(run, out_dir, companion=companion, failed=failed)
+    write_json(out_dir / "metrics.json", result)
     return result

@@ -11,6 +11,7 @@ import os
 from pathlib import Path
 
 from controller.planning import PlanningError, Sketch
+from robot_description.schema import FileContentError, json_document, read_bytes
 
 
 class PathFileError(ValueError):
@@ -18,21 +19,27 @@ class PathFileError(ValueError):
 
 
 def load_path_file(path: str | os.PathLike[str]) -> Sketch:
+    """The sketch of a path file; PathFileError "path file FILE: …" naming the field, or why
+    the file is no path file (unreadable, larger than 16 MB, not UTF-8 JSON, a key twice)."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        raw = read_bytes(path)
     except OSError as error:
         raise PathFileError(f"path file {path}: cannot be read ({error.strerror})") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as error:
-        raise PathFileError(
-            f"path file {path}: not JSON (line {error.lineno}, column {error.colno}: {error.msg})"
-        ) from None
-    try:
-        return Sketch.from_dict(data)
-    except PlanningError as error:
+    except FileContentError as error:
         raise PathFileError(f"path file {path}: {error}") from None
+    return sketch_from_bytes(raw, source=str(path))
+
+
+def sketch_from_bytes(raw: bytes, *, source: str = "(bytes)") -> Sketch:
+    """The sketch a path file's bytes hold (`load_path_file` without the reading); every
+    refusal is a one-line PathFileError "path file SOURCE: field: why"."""
+    try:
+        return Sketch.from_dict(json_document(raw))
+    except FileContentError as error:
+        raise PathFileError(f"path file {source}: {error}") from None
+    except PlanningError as error:
+        raise PathFileError(f"path file {source}: {error}") from None
 
 
 def save_path_file(sketch: Sketch, path: str | os.PathLike[str]) -> Path:

@@ -48,16 +48,40 @@ def _settings(m: dict) -> list:
     return [(k, m[k]) for k in SETTINGS if k in m] + [("gains", json.dumps(m.get("gains", {})))]
 
 
+def _picture(run_dir: Path, name) -> Path | None:
+    """A picture metrics.json names: a file of the run directory itself (a bare name: a
+    metrics.json from elsewhere embeds nothing from outside its directory) with a picture's
+    suffix; None if it is not one, or is missing."""
+    if not isinstance(name, str) or Path(name).name != name:
+        return None
+    path = run_dir / name
+    return path if path.suffix.lower() in MIME and path.is_file() else None
+
+
 def build_report(run_dir: Path) -> str:
-    """The report's HTML (module docstring); ReportError if `run_dir` has no metrics.json."""
+    """The report's HTML (module docstring); ReportError if `run_dir` has no metrics.json, or
+    one that is not a run's metrics (not JSON, not an object, a value of the wrong type)."""
+    from app.figures import one_line
+    from robot_description.schema import FileContentError, json_document, read_bytes
+
     run_dir = Path(run_dir)
     metrics_file = run_dir / "metrics.json"
     if not metrics_file.is_file():
         raise ReportError(f"{run_dir}: no metrics.json (run `ductbot headless --path …` first)")
     try:
-        m = json.loads(metrics_file.read_text())
-    except ValueError as error:
-        raise ReportError(f"{metrics_file}: not JSON ({error})") from None
+        m = json_document(read_bytes(metrics_file))
+    except FileContentError as error:
+        raise ReportError(f"{metrics_file}: {error}") from None
+    if not isinstance(m, dict):
+        raise ReportError(f"{metrics_file}: must be an object (a run's metrics), got {m!r:.40}")
+    try:
+        return _report(run_dir, m, metrics_file)
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as error:
+        why = one_line(error)
+        raise ReportError(f"{metrics_file}: not a ductbot run's metrics ({why})") from None
+
+
+def _report(run_dir: Path, m: dict, metrics_file: Path) -> str:
     made = _dt.datetime.fromtimestamp(metrics_file.stat().st_mtime).isoformat(timespec="seconds")
     parts = [
         f"<h1>ductbot cleaning report — {html.escape(str(m.get('scenario', '?')))}</h1>",
@@ -79,8 +103,7 @@ def build_report(run_dir: Path) -> str:
             "right, dusty dark, clean light.</p>"
         )
         for file in coverage["images"]:
-            path = run_dir / file
-            if path.is_file():
+            if path := _picture(run_dir, file):
                 parts.append(f"<figure>{_image(path, file)}<figcaption>{html.escape(file)}"
                              "</figcaption></figure>")  # fmt: skip
     else:
@@ -90,8 +113,8 @@ def build_report(run_dir: Path) -> str:
         parts.append("<h2>Before and after (brush camera)</h2>")
         for shot in shots:
             pictures = "".join(
-                f"<figure>{_image(run_dir / shot[k], k, 320)}<figcaption>{k}</figcaption></figure>"
-                for k in ("before", "after") if (run_dir / shot[k]).is_file()
+                f"<figure>{_image(path, k, 320)}<figcaption>{k}</figcaption></figure>"
+                for k in ("before", "after") if (path := _picture(run_dir, shot[k]))
             )  # fmt: skip
             parts.append(f"<div class=pair><p>t = {shot['t_s']:.1f} s, station "
                          f"{shot['station_m']:.2f} m</p>{pictures}</div>")  # fmt: skip
@@ -99,9 +122,9 @@ def build_report(run_dir: Path) -> str:
     if photos:
         parts.append("<h2>Pictures from the robot's cameras (at the report)</h2>")
         parts.append("".join(
-            f"<figure>{_image(run_dir / p['file'], p['camera'], 320)}<figcaption>"
+            f"<figure>{_image(path, p['camera'], 320)}<figcaption>"
             f"{html.escape(p['camera'])}</figcaption></figure>"
-            for p in photos if (run_dir / p["file"]).is_file()
+            for p in photos if (path := _picture(run_dir, p["file"]))
         ))  # fmt: skip
     parts.append("<h2>Tracking</h2>")
     if m.get("errors_over_s") is not None:
@@ -117,9 +140,11 @@ def build_report(run_dir: Path) -> str:
         parts.append(f"<p>Brush tip: RMS {1e3 * m['brush_rms_error_m']:.2f} mm, max "
                      f"{1e3 * m['brush_max_error_m']:.2f} mm.</p>")  # fmt: skip
     for file in m.get("figures", []):
-        path = run_dir / file
-        if path.is_file() and path.suffix.lower() in MIME:
+        if path := _picture(run_dir, file):
             parts.append(f"<figure>{_image(path, file, 640)}</figure>")
+    if m.get("outputs_failed"):  # the run could not write these (`app.outputs.write_outputs`)
+        failed = "; ".join(f"{name} ({why})" for name, why in m["outputs_failed"].items())
+        parts.append(f"<p>Not written by the run: {html.escape(failed)}.</p>")
     style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto}"
              "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 8px}"
              "figure{display:inline-block;margin:6px}img{image-rendering:pixelated}"
@@ -138,6 +163,10 @@ def main(args) -> int:
         print(f"ductbot report: {error}", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else Path(args.run_dir) / "report.html"
-    out.write_text(text)
+    try:
+        out.write_text(text)
+    except OSError as error:
+        print(f"ductbot report: cannot write {out}: {error.strerror}", file=sys.stderr)
+        return 2
     print(f"wrote {out} ({len(text) / 1e6:.1f} MB, self-contained)")
     return 0

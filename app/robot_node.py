@@ -23,6 +23,10 @@ import signal
 import sys
 import threading
 
+DURATION_MAX_S = 1e7
+"""The longest --duration [s] (116 days; without it the robot side serves until stopped). A nan
+never ended the run, a negative one ended it at once."""
+
 
 def main(args) -> int:
     from app.scenario import ScenarioError, load_scenario
@@ -64,6 +68,12 @@ def main(args) -> int:
         return _refuse("--cameras goes with --sim (a stock robot serves no odometry to render "
                        "from; a real robot's cameras publish themselves, and the agent "
                        "relays them to the consoles)")  # fmt: skip
+    domain = getattr(args, "domain", 0)
+    if not 0 <= domain <= 232:
+        return _refuse(f"--domain must be an integer in [0, 232] (a ROS domain id), got {domain}")
+    duration = getattr(args, "duration", None)
+    if duration is not None and not (math.isfinite(duration) and 0.0 < duration <= DURATION_MAX_S):
+        return _refuse(f"--duration must be in (0, {DURATION_MAX_S:g}] s, got {duration}")
     camera_fps = getattr(args, "camera_fps", 10.0)
     if not (math.isfinite(camera_fps) and 0.0 < camera_fps <= 30.0):
         return _refuse(f"--camera-fps must be in (0, 30], got {camera_fps}")

@@ -9,7 +9,6 @@ scenario`). Every error is a `ScenarioError` whose message names the field
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -30,7 +29,18 @@ from controller.gains import Gains, preset
 from controller.law import DISCRETISATIONS
 from controller.reference import PaperReference, SinusoidReference
 from robot_description import DuctRobot
-from robot_description.schema import FileModel, numbers, out_of_range, refusal, refused_whole
+from robot_description.schema import (
+    COORDINATE_LIMIT,
+    FileContentError,
+    FileModel,
+    Name,
+    numbers,
+    out_of_range,
+    read_bytes,
+    refusal,
+    refused_whole,
+    toml_document,
+)
 
 
 class ScenarioError(ValueError):
@@ -93,7 +103,11 @@ class Scenario:
         rate_hz: float | None = None,
         plant_substeps: int | None = None,
     ) -> Scenario:
-        """The command line's --controller, --disturbance on|off, --rate, --substeps."""
+        """The command line's --controller, --disturbance on|off, --rate, --substeps; a rate
+        or a number of substeps outside the scenario file's ranges is a ScenarioError naming
+        the option ("--rate must be in [10, 100000] Hz, got nan (not finite)")."""
+        _check_option("--rate", "rate_hz", rate_hz)
+        _check_option("--substeps", "plant_substeps", plant_substeps)
         changes: dict[str, Any] = {}
         if controller is not None:
             changes["controller"] = controller
@@ -241,13 +255,21 @@ class CoulombViscousFrictionTable(FileModel):
     )
 
 
+INITIAL_RATE_LIMIT_RADPS = 1000.0
+"""The largest |dq1| [rad/s] a scenario may start with: 50 to 200 times the URDF's velocity
+limits (5–20 rad/s). At 1e4 rad/s the plant's first period already fails (a singular mass
+matrix): no start a run can be measured from."""
+
+
 class InitialTable(FileModel):
     """[initial]: the platform's base_pose (x, y, θ) [m, m, rad], q1 [rad] and dq1 [rad/s];
-    by default at rest at q1 = q1d(0) at the origin."""
+    by default at rest at q1 = q1d(0) at the origin. Positions and angles within
+    ±COORDINATE_LIMIT, rates within ±INITIAL_RATE_LIMIT_RADPS: a start 1e308 m away is no
+    start a run can measure errors from."""
 
-    base_pose: numbers(3) | None = None
-    q1: Vector5 | None = None
-    dq1: Vector5 | None = None
+    base_pose: numbers(3, limit=COORDINATE_LIMIT) | None = None
+    q1: numbers(5, limit=COORDINATE_LIMIT) | None = None
+    dq1: numbers(5, limit=INITIAL_RATE_LIMIT_RADPS) | None = None
 
 
 class UncertaintyChangeTable(FileModel):
@@ -282,7 +304,7 @@ class ScenarioFile(FileModel):
     noise seed, plant_substeps (RK4 steps per control period) and divergence_bound_rad [rad]
     (a tracking error beyond it ends the run as diverged)."""
 
-    name: str | None = None
+    name: Name | None = None
     duration_s: Annotated[float, Field(gt=0, le=3600)] = 20.0
     rate_hz: Annotated[float, Field(ge=10, le=100_000)] = 1000.0
     transient_s: Annotated[float, Field(ge=0, le=3600)] = 5.0
@@ -299,6 +321,18 @@ class ScenarioFile(FileModel):
     initial: InitialTable = InitialTable()
     uncertainty: UncertaintyTable = UncertaintyTable()
     noise: NoiseTable = NoiseTable()
+
+
+def _check_option(option: str, key: str, value: Any) -> None:
+    """A command-line value for a scenario file's `key` within the file's range for it (one
+    declaration of the range: `ScenarioFile`), else a ScenarioError naming the option."""
+    if value is None:
+        return
+    try:
+        ScenarioFile.model_validate({key: value})
+    except ValidationError as error:
+        why = refusal(error, ScenarioFile, {key: value})
+        raise ScenarioError(f"{option} {why.reason}") from None
 
 
 # ------------------------------------------------------------------------------ reading
@@ -443,7 +477,8 @@ def packaged_scenario_path(name: str) -> Path:
 
 
 def load_scenario(name_or_path: str) -> Scenario:
-    """A packaged scenario by name ("paper") or a TOML file."""
+    """A packaged scenario by name ("paper") or a TOML file; a ScenarioError names the field, or
+    says why the file is no scenario (unreadable, larger than 16 MB, not UTF-8 TOML)."""
     path = Path(name_or_path)
     if not name_or_path.endswith(".toml"):
         packaged = packaged_scenario_path(name_or_path)
@@ -451,11 +486,19 @@ def load_scenario(name_or_path: str) -> Scenario:
             raise ScenarioError(f"unknown scenario {name_or_path!r}: give 'paper' or a .toml file")
         path = packaged
     try:
-        text = path.read_text()
+        raw = read_bytes(path)
     except OSError as error:
         raise ScenarioError(f"cannot read scenario {path}: {error.strerror}") from None
+    except FileContentError as error:
+        raise ScenarioError(f"{path}: {error}") from None
+    return scenario_from_bytes(raw, name=path.stem, source=str(path))
+
+
+def scenario_from_bytes(raw: bytes, *, name: str, source: str = "") -> Scenario:
+    """The scenario a TOML file's bytes hold (`load_scenario` without the reading); every
+    refusal is a one-line ScenarioError "SOURCE: field: why" (or "SOURCE: not a TOML file: …"
+    if they are not UTF-8 TOML)."""
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as error:
-        raise ScenarioError(f"{path}: not valid TOML: {error}") from None
-    return parse_scenario(data, name=path.stem, source=str(path))
+        return parse_scenario(toml_document(raw), name=name, source=source)
+    except (FileContentError, ScenarioError) as error:
+        raise ScenarioError(f"{source or name}: {error}") from None

@@ -9,6 +9,7 @@ endpoints), lease 1 s. `--secure DIR` adds mutual TLS and access control (`bridg
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7448"  # 7447 is rmw_zenoh's router
@@ -39,6 +40,40 @@ class ZenohConfigError(ValueError):
     """A Zenoh configuration that cannot be used (names the option)."""
 
 
+_HOST_PORT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")  # <protocol>/<host>:<port>
+
+
+def check_endpoint_syntax(endpoints, option: str) -> None:
+    """Each endpoint `<protocol>/<address>` and, for the IP protocols, `<host>:<port>` with a
+    port in [0, 65535]; else a ZenohConfigError naming the option and the endpoint. Zenoh would
+    refuse them too, but only when the session opens, and in the words of its Rust source
+    ("invalid port value at …/lib.rs:62")."""
+    for endpoint in endpoints:
+        address = str(endpoint).split("?", 1)[0].split("#", 1)[0]
+        protocol, slash, where = address.partition("/")
+        if not (protocol and slash and where):
+            raise ZenohConfigError(
+                f"{option} {endpoint!r}: must be <protocol>/<address>, e.g. {DEFAULT_ENDPOINT}"
+            )
+        if protocol in _HOST_PORT_PROTOCOLS:
+            host, colon, port = where.rpartition(":")
+            if not (colon and host):
+                raise ZenohConfigError(
+                    f"{option} {endpoint!r}: must be {protocol}/<host>:<port>, e.g. "
+                    f"{protocol}/127.0.0.1:7448"
+                )
+            if not (port.isascii() and port.isdigit() and len(port) <= 5 and int(port) <= 65535):
+                raise ZenohConfigError(
+                    f"{option} {endpoint!r}: the port must be an integer in [0, 65535], "
+                    f"got {port!r}"
+                )
+
+
+def _zenoh_words(error: Exception) -> str:
+    """A Zenoh error's message without the Rust source location it ends with."""
+    return re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(error)).strip() or type(error).__name__
+
+
 def make_config(
     *,
     listen: list[str] | None = None,
@@ -53,6 +88,8 @@ def make_config(
 
     from bridge.security import SecurityError, apply_security, check_endpoints
 
+    check_endpoint_syntax(listen or [], "--listen")
+    check_endpoint_syntax(connect or [], "--connect")
     try:
         if config_file:
             text = Path(config_file).read_text(encoding="utf-8")
@@ -77,7 +114,7 @@ def make_config(
     except OSError as error:
         raise ZenohConfigError(f"--zenoh-config {config_file}: {error.strerror}") from None
     except Exception as error:  # zenoh raises ZError for bad JSON5 or keys
-        raise ZenohConfigError(f"Zenoh configuration refused: {error}") from None
+        raise ZenohConfigError(f"Zenoh configuration refused: {_zenoh_words(error)}") from None
     return config
 
 
@@ -87,4 +124,4 @@ def open_session(config):
     try:
         return zenoh.open(config)
     except Exception as error:
-        raise ZenohConfigError(f"cannot open a Zenoh session: {error}") from None
+        raise ZenohConfigError(f"cannot open a Zenoh session: {_zenoh_words(error)}") from None

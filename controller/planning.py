@@ -39,7 +39,7 @@ from scipy.interpolate import BSpline, CubicSpline, PPoly, make_interp_spline
 
 from controller.exceptions import ControllerError
 from controller.reference import ReferenceSample
-from robot_description.schema import FileModel, numbers, refusal, refused
+from robot_description.schema import COORDINATE_LIMIT, FileModel, Name, numbers, refusal, refused
 
 PATH_FILE_VERSION = 1
 MAX_WAYPOINTS = 500
@@ -274,18 +274,25 @@ def _at_the_list(point: str) -> WrapValidator:
     return WrapValidator(check)
 
 
-FloorPoints = Annotated[list[numbers(2)], Field(max_length=MAX_WAYPOINTS), _at_the_list("[x, y]")]
+FloorPoints = Annotated[
+    list[numbers(2, limit=COORDINATE_LIMIT)],
+    Field(max_length=MAX_WAYPOINTS),
+    _at_the_list("[x, y]"),
+]
 BrushPoints = Annotated[
-    list[numbers(3)], Field(max_length=MAX_WAYPOINTS), _at_the_list("[x, y, z]")
+    list[numbers(3, limit=COORDINATE_LIMIT)],
+    Field(max_length=MAX_WAYPOINTS),
+    _at_the_list("[x, y, z]"),
 ]
 
 
 class PathStart(FileModel):
     """Where a path starts: the platform's base-frame pose (x, y, θ) [m, m, rad] and the five
-    joint angles q1 (θL, θR, θ1, θ2, θ3) [rad] there."""
+    joint angles q1 (θL, θR, θ1, θ2, θ3) [rad] there, each within ±COORDINATE_LIMIT (the
+    planner then keeps the pose on the duct's floor and the arm within its limits)."""
 
-    pose: numbers(3)
-    q1: numbers(5) = Field([0.0] * 5)
+    pose: numbers(3, limit=COORDINATE_LIMIT)
+    q1: numbers(5, limit=COORDINATE_LIMIT) = Field([0.0] * 5)
 
 
 class PathFile(FileModel):
@@ -296,7 +303,7 @@ class PathFile(FileModel):
 
     format: Literal["ductbot-path"]
     version: Annotated[Literal[PATH_FILE_VERSION], BeforeValidator(_not_a_boolean)]
-    name: str = Field("path", min_length=1, max_length=100)
+    name: Name = "path"
     start: PathStart
     platform_waypoints: FloorPoints = Field([])
     brush_targets: BrushPoints = Field([])
@@ -504,6 +511,8 @@ def plan_path(sketch: Sketch, robot, duct=None, *, arm: ArmGeometry | None = Non
     x0, y0, theta0 = sketch.start_pose.tolist()
     q1_start = sketch.start_q1
     _check_start_arm(arm, q1_start)
+    if duct is not None:
+        _check_start_in_duct(robot, duct, sketch.start_pose)
 
     # --- platform path: spline through start + waypoints, leaving along the start heading
     points = np.vstack([[x0, y0], sketch.platform_waypoints])
@@ -520,6 +529,7 @@ def plan_path(sketch: Sketch, robot, duct=None, *, arm: ArmGeometry | None = Non
     if len(points) >= 2:
         chords = np.linalg.norm(np.diff(points, axis=0), axis=1)
         u_knots = np.concatenate([[0.0], np.cumsum(chords)])
+        _check_not_too_long(float(u_knots[-1]), settings.platform_speed_mps)
         spline = CubicSpline(u_knots, points, bc_type=((1, heading0 * 1.0), (2, np.zeros(2))))
         n_dense = int(max(400, u_knots[-1] / 0.002))
         u = np.linspace(0.0, u_knots[-1], n_dense)
@@ -745,15 +755,54 @@ def _check_start_arm(arm: ArmGeometry, q1_start: np.ndarray) -> None:
             )
 
 
-def _check_platform_in_duct(robot, duct, xy, heading, knot_index) -> None:
-    x_min, x_max, y_min, y_max = platform_footprint_m(robot)
+FOOTPRINT_CHECK_HEIGHT_M = 0.05  # the footprint's corners are tested this high above the floor
+
+
+def _footprint_corners(footprint_m: np.ndarray, xy, heading: float) -> np.ndarray:
+    """The world (x, y) (4, 2) [m] of the corners of the platform's footprint
+    (`platform_footprint_m`) with its base frame at `xy` (2,) heading `heading` [rad]."""
+    x_min, x_max, y_min, y_max = footprint_m
     corners = np.array([[x_min, y_min], [x_min, y_max], [x_max, y_min], [x_max, y_max]])
+    c, s = math.cos(heading), math.sin(heading)
+    return np.asarray(xy, dtype=float) + corners @ np.array([[c, s], [-s, c]])
+
+
+def _check_start_in_duct(robot, duct, start_pose: np.ndarray) -> None:
+    """The platform's footprint at the start pose on the duct's floor, as at every station of
+    its path (`_check_platform_in_duct`): the path's spline, the run and its figures all start
+    there (a start 1e308 m away overflowed them)."""
+    footprint_m = platform_footprint_m(robot)
+    for corner in _footprint_corners(footprint_m, start_pose[:2], float(start_pose[2])):
+        if not duct.contains([corner[0], corner[1], FOOTPRINT_CHECK_HEIGHT_M]):
+            (x_lo, y_lo, _), (x_hi, y_hi, _) = duct.inner_mesh.bounds
+            raise PlanningError(
+                "start.pose",
+                f"must put the platform's footprint on the duct's floor (which spans x "
+                f"[{x_lo:.3f}, {x_hi:.3f}] m, y [{y_lo:.3f}, {y_hi:.3f}] m in this layout), "
+                f"got {np.round(start_pose, 3).tolist()}: its corner at ({corner[0]:.3f}, "
+                f"{corner[1]:.3f}) is outside",
+            )
+
+
+def _check_not_too_long(chords_m: float, speed_mps: float) -> None:
+    """The path through the waypoints is at least as long as its chords, so it takes at least
+    chords_m / platform_speed_mps: beyond MAX_DURATION_S it is refused before it is sampled
+    every 2 mm (1e6 m of waypoints would be 5e8 samples)."""
+    if chords_m > speed_mps * MAX_DURATION_S:
+        raise PlanningError(
+            "platform_waypoints",
+            f"span {chords_m:.4g} m: at platform_speed_mps = {speed_mps:g} m/s that takes more "
+            f"than {MAX_DURATION_S:.0f} s, the longest allowed (at most "
+            f"{speed_mps * MAX_DURATION_S:.0f} m)",
+        )
+
+
+def _check_platform_in_duct(robot, duct, xy, heading, knot_index) -> None:
+    footprint_m = platform_footprint_m(robot)
     step = max(1, len(xy) // 600)
     for i in range(0, len(xy), step):
-        c, s = math.cos(heading[i]), math.sin(heading[i])
-        world = xy[i] + corners @ np.array([[c, s], [-s, c]])
-        for corner in world:
-            if not duct.contains([corner[0], corner[1], 0.05]):
+        for corner in _footprint_corners(footprint_m, xy[i], float(heading[i])):
+            if not duct.contains([corner[0], corner[1], FOOTPRINT_CHECK_HEIGHT_M]):
                 k = int(np.searchsorted(knot_index, i, side="left"))
                 name = f"platform_waypoints[{max(k - 1, 0)}]"
                 raise PlanningError(

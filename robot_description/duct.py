@@ -34,7 +34,16 @@ from pydantic import Field, ValidationError
 from scipy.spatial import cKDTree
 from trimesh.ray.ray_triangle import RayMeshIntersector
 
-from robot_description.schema import FileModel, numbers, out_of_range, refusal
+from robot_description.schema import (
+    COORDINATE_LIMIT,
+    FileContentError,
+    FileModel,
+    json_document,
+    numbers,
+    out_of_range,
+    read_bytes,
+    refusal,
+)
 
 MIN_WIDTH_M = 0.1
 """Narrowest inner width of a section [m] (the layout file's ranges are in :class:`LayoutFile`)."""
@@ -139,14 +148,15 @@ class ElbowSegment(FileModel):
 class LayoutFile(FileModel):
     """A duct layout file (README "File formats"): the rectangular inner section width_m ×
     height_m [m] (floor at z = 0), wall_thickness_m [m] for display, where the centre line
-    starts, start_xy_m (x, y) [m] heading start_heading_rad [rad] (counter-clockwise from +x),
-    and its segments in order."""
+    starts, start_xy_m (x, y) [m] heading start_heading_rad [rad] (counter-clockwise from +x;
+    both within ±COORDINATE_LIMIT: at a heading of 1e20 rad the elbows' π/2 turns are lost in
+    the rounding), and its segments in order."""
 
     width_m: Annotated[float, Field(ge=MIN_WIDTH_M, le=5)] = 0.5
     height_m: Annotated[float, Field(ge=0.1, le=5)] = 0.4
     wall_thickness_m: Annotated[float, Field(gt=0, le=0.5)] = 0.02
-    start_xy_m: numbers(2) = Field([-0.5, 0.0])
-    start_heading_rad: float = 0.0
+    start_xy_m: numbers(2, limit=COORDINATE_LIMIT) = Field([-0.5, 0.0])
+    start_heading_rad: Annotated[float, Field(ge=-COORDINATE_LIMIT, le=COORDINATE_LIMIT)] = 0.0
     segments: Annotated[
         list[Annotated[StraightSegment | ElbowSegment, Field(discriminator="type")]],
         Field(min_length=1, max_length=1000),
@@ -302,21 +312,35 @@ def load_layout(path: str | os.PathLike[str]) -> DuctLayout:
     Raises
     ------
     DuctLayoutError
-        If the file is not valid JSON or the layout is invalid; the message starts with the
-        path and names the field.
+        If the file is larger than 16 MB, not UTF-8 JSON, gives a key twice, or the layout is
+        invalid; one line that starts with the path and names the field.
     OSError
         If the file cannot be read.
     """
-    with open(path, encoding="utf-8") as stream:
-        text = stream.read()
     try:
-        data = json.loads(text)
-    except json.JSONDecodeError as error:
-        raise DuctLayoutError(f"{os.fspath(path)}: not valid JSON: {error}") from error
+        raw = read_bytes(path)
+    except FileContentError as error:
+        raise DuctLayoutError(f"{os.fspath(path)}: {error}") from None
+    return layout_from_bytes(raw, source=os.fspath(path))
+
+
+def layout_from_bytes(raw: bytes, *, source: str = "(bytes)") -> DuctLayout:
+    """The layout a layout file's bytes hold (:func:`load_layout` without the reading).
+
+    Raises
+    ------
+    DuctLayoutError
+        "SOURCE: field: why", one line: not UTF-8 JSON (:func:`schema.json_document`) or an
+        invalid layout (:meth:`DuctLayout.from_dict`).
+    """
+    try:
+        data = json_document(raw)
+    except FileContentError as error:
+        raise DuctLayoutError(f"{source}: {error}") from None
     try:
         return DuctLayout.from_dict(data)
     except DuctLayoutError as error:
-        raise DuctLayoutError(f"{os.fspath(path)}: {error}", field_path=error.field_path) from error
+        raise DuctLayoutError(f"{source}: {error}", field_path=error.field_path) from None
 
 
 def default_layout() -> DuctLayout:

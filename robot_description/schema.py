@@ -11,6 +11,11 @@ prints, units from the key's suffix: `_m` m, `_mps` m/s, …) and the value rece
     settings.platform_speed_mps: must be in (0, 1] m/s, got 3
     durration_s: unknown key 'durration_s' (allowed keys: name, duration_s, …)
 
+Before any of that, `read_bytes`, `json_document` and `toml_document` turn a file into the data
+a model validates, or refuse it in one line (`FileContentError`): larger than MAX_FILE_BYTES,
+not UTF-8 text, not JSON or TOML, a key given twice, nested or with integers beyond what the
+parsers take.
+
 Imports nothing of ductbot.
 """
 
@@ -19,10 +24,13 @@ from __future__ import annotations
 import functools
 import json
 import math
+import os
 import re
+import sys
+import tomllib
 from typing import Annotated, Any, NamedTuple
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, WrapValidator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, WrapValidator
 from pydantic_core import PydanticCustomError
 
 _UNITS = {  # key suffix → unit, longest suffixes first
@@ -40,6 +48,95 @@ _UNITS = {  # key suffix → unit, longest suffixes first
 }
 
 
+MAX_FILE_BYTES = 16 * 2**20
+"""The largest file ductbot reads [bytes]: a layout, a path or a scenario is a few kB; a larger
+file is no such file (or /dev/zero), refused before it is read whole."""
+COORDINATE_LIMIT = 1e6
+"""The largest |x|, |y| [m] or angle [rad] a file may give: 1000 km or 160 000 turns, where a
+float64 still resolves 1e-10. Beyond it a run loses the precision its errors are measured in (a
+path starting at a wheel angle of 1e12 rad ran with the brush 0.3 m off), and at 1e308 the
+planner's spline and the figures overflow."""
+
+
+class FileContentError(ValueError):
+    """A file's bytes that are no document of its format; the message says why in one line
+    (the caller names the file)."""
+
+
+def read_bytes(path: str | os.PathLike[str]) -> bytes:
+    """A file's bytes, at most MAX_FILE_BYTES (read no further: a device or a growing file
+    never fills memory). OSError if it cannot be read, FileContentError if it is larger."""
+    with open(path, "rb") as stream:
+        raw = stream.read(MAX_FILE_BYTES + 1)
+    if len(raw) > MAX_FILE_BYTES:
+        raise FileContentError(
+            f"larger than {MAX_FILE_BYTES // 2**20} MB, the most ductbot reads from a file"
+        )
+    return raw
+
+
+def _text(raw: bytes, kind: str) -> str:
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as error:
+        byte = raw[error.start]
+        raise FileContentError(
+            f"not a {kind} file: not UTF-8 text (byte 0x{byte:02x} at offset {error.start})"
+        ) from None
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """json's object_pairs_hook: an object whose key appears twice is refused (Python's json
+    would keep the last one silently; TOML refuses it too)."""
+    data: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in data:
+            raise FileContentError(f"the key {_quoted(key)} appears twice in one object")
+        data[key] = value
+    return data
+
+
+def json_document(raw: bytes) -> Any:
+    """The JSON value of a file's bytes (UTF-8, RFC 8259, each key once per object); NaN,
+    Infinity and numbers beyond float64 (1e309) are let through as float nan and inf, for the
+    model to refuse at their field. FileContentError otherwise."""
+    text = _text(raw, "JSON")
+    try:
+        return json.loads(text, object_pairs_hook=_unique_keys)
+    except json.JSONDecodeError as error:
+        raise FileContentError(
+            f"not a JSON file: line {error.lineno}, column {error.colno}: {error.msg}"
+        ) from None
+    except RecursionError:
+        raise FileContentError("not a JSON file ductbot reads: nested too deeply") from None
+    except FileContentError:
+        raise
+    except ValueError as error:
+        raise FileContentError(f"not a JSON file ductbot reads: {_parser_refusal(error)}") from None
+
+
+def toml_document(raw: bytes) -> dict[str, Any]:
+    """The TOML table of a file's bytes (UTF-8, TOML 1.0); nan and inf are let through for the
+    model to refuse at their field. FileContentError otherwise."""
+    text = _text(raw, "TOML")
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise FileContentError(f"not a TOML file: {error}") from None
+    except RecursionError:
+        raise FileContentError("not a TOML file ductbot reads: nested too deeply") from None
+    except ValueError as error:
+        raise FileContentError(f"not a TOML file ductbot reads: {_parser_refusal(error)}") from None
+
+
+def _parser_refusal(error: ValueError) -> str:
+    """A parser's ValueError in a file's words: Python converts no integer of more than
+    `sys.get_int_max_str_digits()` digits (4300)."""
+    if "integer string conversion" in str(error):
+        return f"an integer of more than {sys.get_int_max_str_digits()} digits"
+    return str(error).splitlines()[0] if str(error) else type(error).__name__
+
+
 class FileModel(BaseModel):
     """A table (TOML) or object (JSON) of a ductbot file: unknown keys, a string or a boolean
     for a number, and non-finite numbers are refused."""
@@ -47,9 +144,26 @@ class FileModel(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
 
 
-def numbers(count: int) -> Any:
-    """The type of exactly `count` numbers, e.g. (x, y) [m] or q1 (5,) [rad]."""
-    return Annotated[list[float], Field(min_length=count, max_length=count)]
+def numbers(count: int, *, limit: float | None = None) -> Any:
+    """The type of exactly `count` numbers, e.g. (x, y) [m] or q1 (5,) [rad]; each within
+    ±`limit` if given (`COORDINATE_LIMIT` for positions and angles)."""
+    number = float if limit is None else Annotated[float, Field(ge=-limit, le=limit)]
+    return Annotated[list[number], Field(min_length=count, max_length=count)]
+
+
+def _a_name(value: str) -> str:
+    if not value.isprintable() or "/" in value or "\\" in value or value in (".", ".."):
+        raise refused(
+            "must be a name of printable characters, without '/' or '\\' and not '.' or '..' "
+            f"(runs/<name> is a directory), got {_shown(value)}"
+        )
+    return value
+
+
+Name = Annotated[str, Field(min_length=1, max_length=100), AfterValidator(_a_name)]
+"""A run's name (`name` of a scenario or a path file): runs/<name> is its default output
+directory, and it is printed: a name with a '/' would write elsewhere, one with a newline or a
+lone surrogate would break the line it is printed on."""
 
 
 def refused(reason: str) -> PydanticCustomError:
@@ -100,7 +214,7 @@ def refusal(
         return Refusal(path, "missing")
     if kind == "extra_forbidden":
         allowed = ", ".join(parent.get("properties", {}))
-        return Refusal(path, f"unknown key {_leaf(path)!r} (allowed keys: {allowed})")
+        return Refusal(path, f"unknown key {_quoted(details['loc'][-1])} (allowed keys: {allowed})")
     if kind == "refused":
         return Refusal(path, details["msg"])
     if kind in ("model_type", "model_attributes_type", "dict_type"):
@@ -152,7 +266,7 @@ def _locate(loc: tuple, data: Any, schema: dict) -> tuple[str, dict, dict]:
         elif (isinstance(value, dict) and key in value) or key in node.get("properties", {}):
             parent, node = node, node.get("properties", {}).get(key, {})
             value = value.get(key) if isinstance(value, dict) else None
-            path = f"{path}.{key}" if path else key
+            path = f"{path}.{_key(key)}" if path else _key(key)
         elif key in (mapping := node.get("discriminator", {}).get("mapping", {})):
             node = {"$ref": mapping[key]}
         else:  # a member tagged with its model's name
@@ -182,8 +296,9 @@ def _number_reason(node: dict, value: Any, unit: str) -> str:
     if what == "an integer" or isinstance(value, bool) or not isinstance(value, int | float):
         return f"must be {f'{what} {allowed}'.strip()}, got {_shown(value)}"
     if not allowed:
-        return f"must be a finite number, got {value!r}"
-    return f"must be {allowed}, got {value!r}" + ("" if math.isfinite(value) else " (not finite)")
+        return f"must be a finite number, got {_shown(value)}"
+    finite = not isinstance(value, float) or math.isfinite(value)  # an int of 400 digits too
+    return f"must be {allowed}, got {_shown(value)}" + ("" if finite else " (not finite)")
 
 
 def _range(node: dict, unit: str) -> str:
@@ -221,10 +336,27 @@ def _number(value: float) -> str:
 
 
 def _shown(value: Any) -> str:
-    text = repr(value)
+    try:
+        text = repr(value)
+    except (RecursionError, ValueError):  # lists in lists 900 deep; an int of 5000 digits
+        return f"a {type(value).__name__} too large to show"
     if len(text) <= 60:
         return text
     return f"{text[:50]}… ({len(value)} items)" if isinstance(value, list | dict) else text[:60]
+
+
+def _key(key: str) -> str:
+    """A key as a part of a field's path: as it is if it is a name (`duration_s`), else quoted
+    (a key the file made up may hold a dot, a newline or a lone surrogate: the message stays
+    one printable line)."""
+    return key if re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", key) else _quoted(key)
+
+
+def _quoted(key: Any) -> str:
+    """A key as Python quotes it (escapes for a newline, a lone surrogate), at most 40
+    characters: "'a very long…'"."""
+    quoted = repr(key)
+    return quoted if len(quoted) <= 40 else f"{quoted[:38]}…{quoted[-1]}"
 
 
 def _leaf(path: str) -> str:

@@ -539,7 +539,7 @@ def test_json_round_trip(tmp_path) -> None:
     )
     broken = tmp_path / "broken.json"
     broken.write_text("{not json", encoding="utf-8")
-    with pytest.raises(DuctLayoutError, match="not valid JSON"):
+    with pytest.raises(DuctLayoutError, match="not a JSON file: line 1, column 2"):
         load_layout(broken)
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(_with(("segments", 1, "radius_m"), 0.1)), encoding="utf-8")

@@ -218,3 +218,53 @@ def test_divergence_is_reported_not_raised(short_scenario):
     result = metrics(run)
     assert result["diverged"] is True and "tracking error" in result["divergence_reason"]
     assert len(run.t) < 1000
+
+
+def test_a_figure_that_fails_loses_no_other_output(short_scenario, tmp_path, monkeypatch):
+    """A picture that cannot be drawn (as matplotlib's "arange: cannot compute length" for a
+    run whose axes span 1e308) is named in metrics.json's outputs_failed; metrics.json, the
+    log and the other figures are all written, and no half-written file is left."""
+    import app.figures
+
+    def fails(plt, run, runs, poses):
+        raise ValueError("arange: cannot compute length\n(a second line)")
+
+    monkeypatch.setitem(app.figures.FIGURES, "fig9_pose_tracking.png", fails)
+    result = write_outputs(simulate(short_scenario), tmp_path)
+    written = json.loads((tmp_path / "metrics.json").read_text())
+    assert written == json.loads(json.dumps(result))
+    assert written["outputs_failed"] == {
+        "fig9_pose_tracking.png": "ValueError: arange: cannot compute length"
+    }
+    assert written["figures"] == [
+        "fig7_wheel_tracking.png", "fig8_wheel_errors.png", "fig10_errors.png", "torques.png"
+    ]  # fmt: skip
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        ["metrics.json", "log.mcap", *written["figures"]]
+    )
+
+
+def test_headless_says_which_output_failed_and_exits_1(short_scenario, tmp_path, monkeypatch,
+                                                       capsys):  # fmt: skip
+    """One line on stderr naming the output and why; exit 1, as for a run whose outputs are
+    incomplete (README: 0 completed, 1 a run failed, 2 bad input)."""
+    import app.figures
+    from app.cli import build_parser
+    from app.headless import main
+
+    def fails(plt, run, runs, poses):
+        raise OverflowError("cannot convert float infinity to integer")
+
+    monkeypatch.setitem(app.figures.FIGURES, "torques.png", fails)
+    toml = tmp_path / "short.toml"
+    toml.write_text(SHORT)
+    out = tmp_path / "out"
+    args = build_parser().parse_args(["headless", "--scenario", str(toml), "--out", str(out),
+                                      "--quiet", "--no-overlay", "--engine", "python"])  # fmt: skip
+    assert main(args) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        f"ductbot headless: not written in {out}: torques.png (OverflowError: cannot convert "
+        "float infinity to integer); the other outputs are there"
+    ]
+    assert (out / "metrics.json").is_file() and (out / "fig10_errors.png").is_file()

@@ -492,6 +492,28 @@ def test_refuses_a_platform_waypoint_whose_footprint_leaves_the_duct(robot, duct
     assert "footprint leaves the duct" in error.reason
 
 
+@pytest.mark.parametrize("start_pose", [(0.0, -0.2, 0.0), (0.0, -1e5, 0.0), (-0.45, 0.0, 0.0)])
+def test_refuses_a_start_pose_whose_footprint_is_off_the_duct_floor(robot, duct, start_pose):
+    """The start is checked as every station of the path is — also with no platform waypoint
+    (brush targets only), where no path is sampled: before issue 19 such a start ran, and one
+    1e308 m away went on until the figures failed."""
+    brush_only = Sketch(start_pose=start_pose, start_q1=STOWED_Q1,
+                        brush_targets=[[0.15, 0.2, 0.2]])  # fmt: skip
+    error = expect_planning_error(brush_only, robot, duct)
+    assert error.field == "start.pose", error
+    assert "must put the platform's footprint on the duct's floor (which spans x" in error.reason
+    assert "is outside" in error.reason
+
+
+def test_refuses_waypoints_too_far_apart_to_drive_in_the_longest_path(robot):
+    """Chords beyond platform_speed_mps × MAX_DURATION_S are refused before the path is sampled
+    every 2 mm (1e6 m of waypoints would be 5e8 samples)."""
+    far = sketch_at_origin(platform_waypoints=[(50.0, 0.0), (1e6, 0.0)])
+    error = expect_planning_error(far, robot, None)
+    assert error.field == "platform_waypoints"
+    assert "takes more than 900 s" in error.reason and "at most 90 m" in error.reason
+
+
 def test_refuses_waypoints_closer_than_1_cm(robot, duct):
     error = expect_planning_error(
         sketch_at_origin(platform_waypoints=[(0.5, 0.0), (0.505, 0.0), (1.5, 0.0)]), robot, duct
@@ -655,7 +677,7 @@ def test_bad_path_files_are_refused_naming_the_file_and_the_field(case, tmp_path
 def test_a_file_that_is_not_json_is_refused_with_the_position(tmp_path):
     path = tmp_path / "broken.json"
     path.write_text('{"format": "ductbot-path",\n "version": 1,,}')
-    with pytest.raises(PathFileError, match=r"not JSON \(line 2, column 15") as caught:
+    with pytest.raises(PathFileError, match="not a JSON file: line 2, column 15") as caught:
         load_path_file(path)
     assert str(path) in str(caught.value)
     with pytest.raises(PathFileError, match="cannot be read"):

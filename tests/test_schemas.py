@@ -116,7 +116,7 @@ def demo_path_with(change) -> dict:
         ),
         (
             lambda d: d["brush_targets"][2].__setitem__(1, "0.2"),
-            "brush_targets[2][1]: must be a number, got '0.2'",
+            "brush_targets[2][1]: must be a number in [-1e+06, 1e+06], got '0.2'",
         ),
         (lambda d: d["start"].pop("pose"), "start.pose: missing"),
         (lambda d: d.update(name=""), "name: must be a string of 1 to 100 characters, got ''"),

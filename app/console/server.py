@@ -85,6 +85,11 @@ def serve(
     "ready in … s" line (default: now). A host that is not loopback needs allow_remote
     (`is_loopback`): viser has no authentication and no TLS."""
     started_s = time.monotonic() if command_started_s is None else command_started_s
+    if not (isinstance(port, int) and 0 <= port <= 65535):
+        print(
+            f"ductbot serve: --port must be an integer in [0, 65535], got {port}", file=sys.stderr
+        )
+        return 2
     if not is_loopback(host):
         if not allow_remote:
             print(
@@ -111,7 +116,7 @@ def serve(
 
             scenario = dataclasses.replace(scenario, gains=load_gains_file(gains_path))
     except (DuctLayoutError, ScenarioError, OSError) as error:
-        print(f"ductbot serve: {error}")
+        print(f"ductbot serve: {error}", file=sys.stderr)
         return 2
     import signal
 
