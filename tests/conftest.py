@@ -10,10 +10,18 @@ import pytest
 
 
 def pytest_sessionstart(session) -> None:
+    import dataclasses
+
+    from app.batch import ScenarioBatch
     from app.scenario import load_scenario
     from app.simulate import compile_headless_ahead
 
-    compile_headless_ahead(load_scenario("paper"), "tests")
+    paper = load_scenario("paper")
+    compile_headless_ahead(paper, "tests")
+    # and `ductbot tune`'s batch kernel: the console's Tune folder runs it at SCHED_IDLE beside
+    # a loop and a browser, where a first compile (≈ 1 min of CPU) would take the test's time
+    tiny = dataclasses.replace(paper, duration_s=0.01, transient_s=0.0)
+    ScenarioBatch([tiny]).run(tiny.gains)
 
 
 @pytest.fixture(scope="session")

@@ -131,6 +131,26 @@ def test_moving_a_lambda_slider_changes_the_loops_gains_and_other_browsers_see_i
         second.close()
 
 
+def test_a_gain_outside_its_slider_never_reaches_the_loop(console):
+    """A value for a gain's slider that is not a finite number inside the slider's range — nan,
+    inf, beyond either end: what viser's `float()` makes of what any client sends (its number
+    box beside the slider clamps what a page types) — is refused naming the slider and its
+    range; the loop keeps its gains and the slider is put back to them."""
+    app, _ = console
+    _fresh(app)
+    alpha = app.sliders.alpha
+    in_use = app.runner.snapshot().gains
+    try:
+        for sent in (float("nan"), float("inf"), 41.0, 0.5):
+            alpha.value = sent  # viser calls the panel's callback here, as for a client's
+            assert f"α (1/s) must be a number in [1, 40], got {sent!r}" in app.gains.message.content
+            assert app.runner.snapshot().gains == in_use and alpha.value == in_use.alpha
+        alpha.value = 20.0  # inside: applied through the stability check as ever
+        app.runner.wait_for(lambda s: s.gains.alpha == 20.0, timeout=10)
+    finally:
+        app.gains.apply(app.scenario.gains)
+
+
 PLOT_STATE = """() => Object.values(window.__viserTestpoints?.uplots ?? {}).map(u => {
     const c = u.chart, x = c.data[0];
     return {n: x.length, first: x[0], last: x[x.length - 1], min: c.scales.x.min,

@@ -1,5 +1,5 @@
-"""Bad input, everywhere (issue 19): the three file parsers fuzzed with hypothesis, and the
-command line fed bad files and bad numbers.
+"""Bad input, everywhere (issue 19): the three file parsers and the wire decoders fuzzed with
+hypothesis, and the command line fed bad files and bad numbers.
 
 The property, for a scenario TOML (`app.scenario.scenario_from_bytes`), a path JSON
 (`app.paths.sketch_from_bytes`) and a layout JSON (`robot_description.duct.layout_from_bytes`):
@@ -26,6 +26,7 @@ import re
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, currently_in_test_context, event, given, settings
 from hypothesis import strategies as st
@@ -515,3 +516,158 @@ def test_headless_refuses_bad_files_and_numbers_with_exit_2_naming_them(tmp_path
         assert "Traceback" not in result.stderr, (case, result.stderr)
         assert len(result.stderr.strip().splitlines()) == 1, (case, result.stderr)
         assert not out.exists(), case
+
+
+# ------------------------------------------------------------------------------ the wire
+def _wire_payloads():
+    """A valid payload of every message the robot side and the console read off Zenoh."""
+    from bridge.wire import (
+        encode_command,
+        encode_compressed_image,
+        encode_control,
+        encode_joint_state,
+        encode_odometry,
+        rmw_attachment,
+    )
+    from robot_description import Q1_JOINT_NAMES
+
+    return {
+        "joint_state": encode_joint_state(
+            12_345, list(Q1_JOINT_NAMES), [0.1] * 5, [0.0] * 5, [1.0] * 5
+        ),
+        "odometry": encode_odometry(12_345, [1.0, 2.0, 0.3], [0.1, 0.0]),
+        "command": encode_command([1.0, -2.0, 3.0, 0.5, 0.0], 7, 12_345, 20_000_000),
+        "control": encode_control("estop", 3, 12_345),
+        "image": encode_compressed_image(12_345, "front_camera", b"\xff\xd8\xff\xe0" + b"x" * 40),
+        "attachment": rmw_attachment(5, 12_345, bytes(range(16))),
+        "loop_command": json.dumps(
+            {"sender": "console", "seq": 1, "status_seq": 0, "op": "jog", "args": [0.1, 0, 0, 0, 0]}
+        ).encode(),
+    }
+
+
+WIRE = _wire_payloads()
+
+
+def _decode(kind: str, raw: bytes):
+    from app.onboard import decode_command as decode_loop_command
+    from bridge.wire import (
+        decode_command,
+        decode_compressed_image,
+        decode_control,
+        decode_effort,
+        decode_joint_state,
+        decode_odometry,
+        parse_rmw_attachment,
+    )
+    from robot_description import Q1_JOINT_NAMES
+
+    return {
+        "joint_state": lambda: decode_joint_state(raw, Q1_JOINT_NAMES),
+        "odometry": lambda: decode_odometry(raw),
+        "command": lambda: decode_command(raw, np.full(5, 50.0)),
+        "effort": lambda: decode_effort(raw),
+        "control": lambda: decode_control(raw),
+        "image": lambda: decode_compressed_image(raw),
+        "attachment": lambda: parse_rmw_attachment(raw),
+        "loop_command": lambda: decode_loop_command(raw),
+    }[kind]()
+
+
+def test_the_wire_originals_decode():
+    for kind, raw in WIRE.items():
+        assert _decode(kind, raw) is not None, kind
+    assert _decode("effort", WIRE["command"]) is not None
+
+
+@st.composite
+def wire_case(draw):
+    kind = draw(st.sampled_from([*WIRE, "effort"]))
+    original = WIRE["command" if kind == "effort" else kind]
+    raw = draw(st.one_of(st.binary(max_size=200), flipped_bytes(original),
+                         st.just(original[: draw(st.integers(0, len(original)))])))  # fmt: skip
+    return kind, raw
+
+
+@FUZZ
+@given(wire_case())
+def test_every_wire_decoder_refuses_garbage_in_its_own_words(case):
+    """Any bytes on a key the robot side or the console reads: a sample, or the decoder's own
+    error (WireError, the loop's CommandError) in one line naming the message type or field —
+    never another exception, never a non-finite number let through."""
+    from app.onboard import CommandError
+    from bridge.wire import WireError
+
+    kind, raw = case
+    try:
+        sample = _decode(kind, raw)
+    except (WireError, CommandError) as error:
+        message = str(error)
+        assert message and "\n" not in message, message
+        outcome("refused")
+        return
+    outcome("decoded")
+    for name in ("position", "velocity", "effort", "tau_Nm", "pose", "twist"):
+        value = getattr(sample, name, None)
+        if value is not None:
+            assert np.all(np.isfinite(np.asarray(value, dtype=float))), (kind, name, value)
+
+
+# ------------------------------------------------------------------------------ the command line
+def _outside(low: float, high: float, *, integer: bool = False):
+    """Text of a number outside [low, high] (or no number at all) as an operator types it."""
+    numbers = st.one_of(
+        st.floats(max_value=low, exclude_max=True, allow_nan=False),
+        st.floats(min_value=high, exclude_min=True, allow_nan=False),
+    )
+    if integer:
+        numbers = st.one_of(st.integers(max_value=int(low) - 1),
+                            st.integers(min_value=int(high) + 1))  # fmt: skip
+    words = st.sampled_from(["nan", "inf", "-inf", "1e309", "", "abc", "0x10", "1,5"])
+    return st.one_of(numbers.map(str), words)
+
+
+CLI_NUMBERS = {  # (sub-command, option): its range as the command declares it
+    ("headless", "--rate"): (10.0, 100_000.0, False),
+    ("headless", "--substeps"): (1, 64, True),
+    ("tune", "--trials"): (1, 100_000, True),
+    ("tune", "--variants"): (1, 1000, True),
+    ("tune", "--workers"): (1, 64, True),
+    ("tune", "--threads"): (1, 1024, True),
+    ("tune", "--duration"): (0.5, 3600.0, False),
+    ("tune", "--seed"): (0, 2**31 - 1, True),
+}
+
+
+@st.composite
+def bad_cli_number(draw):
+    (command, option), (low, high, integer) = draw(st.sampled_from(sorted(CLI_NUMBERS.items())))
+    return command, option, draw(_outside(low, high, integer=integer))
+
+
+@settings(FUZZ, max_examples=max(50, EXAMPLES // 5))
+@given(bad_cli_number())
+def test_the_command_line_refuses_any_bad_number_by_its_option(tmp_path_factory, case):
+    """`ductbot headless` and `ductbot tune` with a number outside its option's range (or not
+    a number): exit 2 before anything runs, the option named, no traceback (in-process:
+    `app.cli.main`)."""
+    import contextlib
+    import io
+
+    from app.cli import main
+
+    command, option, text = case
+    out = tmp_path_factory.mktemp("cli") / "out"
+    argv = [command, "--scenario", "paper", option + "=" + text, "--out", str(out)]
+    if command == "headless":
+        argv.append("--quiet")
+    stderr = io.StringIO()
+    with contextlib.redirect_stderr(stderr), contextlib.redirect_stdout(io.StringIO()):
+        try:
+            code = main(argv)
+        except SystemExit as exit_:  # argparse: not a number at all
+            code = exit_.code
+    said = stderr.getvalue()
+    assert code == 2, (case, said)
+    assert option in said and "Traceback" not in said, (case, said)
+    assert not out.exists(), case

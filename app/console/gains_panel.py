@@ -7,6 +7,7 @@ before it reaches the loop; a refused one puts the sliders back to the gains in 
 
 from __future__ import annotations
 
+import math
 import threading
 from dataclasses import dataclass
 
@@ -57,6 +58,25 @@ class GainSliders:
         return [self.alpha, self.mu, self.delta, self.K1, *self.Lambda, *self.P, *self.K_d]
 
 
+def out_of_range(sliders: GainSliders, in_use: Gains) -> str:
+    """Why a slider's new value is refused ("" if none is): not a finite number within the
+    slider's own range (viser's number box beside a slider takes what is typed — "nan", "1e309"
+    — and any client may send any value). Only sliders that differ from the gains in use are
+    asked (a preset may lie outside a slider's range: the paper's K1 = 0.25). The message
+    names the slider and its range."""
+    g = in_use
+    used = [g.alpha, g.mu, g.delta, g.K1, *g.Lambda, *g.P, *g.K_d]  # `GainSliders.all`'s order
+    for slider, in_use_value in zip(sliders.all(), used, strict=True):
+        value = slider.value
+        if value == in_use_value:
+            continue
+        ok = isinstance(value, int | float) and math.isfinite(value)
+        if not (ok and slider.min <= value <= slider.max):
+            return (f"{slider.label} must be a number in [{slider.min:g}, {slider.max:g}], "
+                    f"got {value!r}")  # fmt: skip
+    return ""
+
+
 def add_gain_sliders(gui, g: Gains) -> GainSliders:
     """One slider per gain (per-joint ones in a closed folder each), at `g`."""
     alpha = gui.add_slider("α (1/s)", min=1.0, max=40.0, step=0.01, initial_value=g.alpha)
@@ -105,6 +125,10 @@ class GainsPanel:
 
     def _slider_moved(self) -> None:
         if self._writing:
+            return
+        wrong = out_of_range(self.sliders, self.runner.snapshot().gains)
+        if wrong:  # typed into a slider's box, or sent by a client of one's own
+            self._refuse(f"**Refused:** {wrong}")
             return
         try:
             gains = self.runner.snapshot().gains.replace(**self.sliders.read())
