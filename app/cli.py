@@ -123,6 +123,9 @@ def _add_headless(sub) -> None:
         "paper's figures. Exit 0 completed, 1 diverged, 2 bad input.",
     )
     p.add_argument("--scenario", default="paper", help="'paper' or a scenario .toml file")
+    p.add_argument("--reset-estop", action="store_true",
+                   help="--robot zenoh: reset the robot side's E-STOP before running (without it "
+                   "a run on an e-stopped robot exits 1)")  # fmt: skip
     p.add_argument("--gains", default=None, metavar="FILE.toml",
                    help="the scenario with these gains (a [controller.gains] table: `ductbot "
                    "tune`'s gains.toml)")  # fmt: skip
@@ -301,8 +304,31 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=10.0,
         metavar="SECONDS",
-        help="a lost link: hold the arm this long (controlled stop), then zero torque once at "
-        "rest, in [0, 3600] (default 10)",
+        help="a lost link: hold the arm this long (controlled stop) before --on-release "
+        "applies, in [0, 3600] (default 10)",
+    )
+    robot.add_argument(
+        "--on-release",
+        choices=("hold", "park"),
+        default="hold",
+        help="after --hold-timeout: hold (default: the controlled stop goes on until an operator "
+        "acts) or park (move the arm to --park-pose at ≤ 0.05 m/s brush speed, then zero "
+        "torque). The way out (Ctrl-C, SIGTERM, --duration) always parks, then zeroes",
+    )
+    robot.add_argument(
+        "--park-pose",
+        default=None,
+        metavar="T1,T2,T3",
+        help="the arm's rest (arm_joint1..3, rad) where zero torque leaves it: default "
+        "nan,1.75,-2.5 (the yaw where it is; folded onto the pitch joints' stops, gravity "
+        "pressing it there)",
+    )
+    robot.add_argument(
+        "--journal",
+        default=None,
+        metavar="FILE.jsonl",
+        help="the robot side's journal (JSON lines: modes, drivers, refusals, E-STOPs, gaps, "
+        "floods, the way out); default runs/robot/<role>-<time>-<pid>.jsonl",
     )
     robot.add_argument(
         "--realtime",

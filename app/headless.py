@@ -163,8 +163,16 @@ def _run_onboard(scenario: Scenario, args, out: Path) -> int:
         print(f"ductbot headless: {error}", file=sys.stderr)
         return 2
     try:
+        robot_mode = (runner.snapshot().link or {}).get("robot", {}).get("mode")
+        if robot_mode == "estopped" and not getattr(args, "reset_estop", False):
+            print(
+                "ductbot headless: the robot side is e-stopped — nothing started. An E-STOP is "
+                "reset only deliberately: Reset in the console in control, or --reset-estop",
+                file=sys.stderr,
+            )
+            return 1
         runner.rearm()  # running is the operator's go-ahead (after an earlier console's loss)
-        runner.reset()
+        runner.reset()  # with --reset-estop on an e-stopped robot: the deliberate reset
         runner.set_controller(scenario.controller)
         runner.set_gains(scenario.gains)
         if hasattr(scenario.reference, "sketch"):  # --path: the plan goes over, sampled

@@ -292,7 +292,7 @@ class LoopCore:
                 self.estop_latency_s = time.perf_counter() - sent_at
         elif name == "reset":
             if self.estopped and self.remote is not None:  # Reset clears the robot side's too
-                self.remote.rearm()
+                getattr(self.remote, "reset_estop", self.remote.rearm)()
             self._reset_plant()
         elif name == "gains":
             self.gains = args[0]

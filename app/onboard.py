@@ -14,12 +14,17 @@ rows since the last status, the loop's timing). A command is `{"sender", "seq", 
 "op", "args"}`: `seq` rises by one per command (a repeated or older one is dropped),
 `status_seq` is the newest status the console had received — a command answering a status older
 than 1 s is stale and dropped (nothing the operator decided on a view that old is applied) — and
-`sender` names the console's session (random per runner): one sender drives at a time; another
-one's commands are refused while it is heard from (no one else's message can take over, or
-advance its sequence), and taken from the moment it has been quiet for 100 ms (a console
-restarted after a loss). Every refusal is counted in the status and says why (`last_refused`);
-the status names the console that drives (`driver`), and another console's runner says it is
-refused.
+`sender` names the console's session (random per runner), each with its own sequence space
+(a seq more than 2^20 ahead is refused, not adopted). Who drives: the first console heard while
+nobody drives; another console's commands are refused while the driver is heard from — except
+**Stop and E-STOP, never refused from any console**; a driver silent for CONSOLE_TIMEOUT_S (or
+whose token went away) is declared lost *before anything else is done* (the loop stops, the
+guard's controlled stop holds, `console_lost` says why), and only then may another console drive,
+by its own explicit re-arm (which, like every command but a heartbeat, E-STOP and Stop, must
+answer a status < 1 s old: once a status was sent, `status_seq` 0 is refused). Every refusal is
+counted in the status and says why (`last_refused`, `refused_sender`): that console's runner
+shows it. An E-STOP is latched: a re-arm does not clear it; Reset from the console in control
+does (`reset` op), or `headless --reset-estop`.
 Ops: start, pause, stop, estop, reset, rearm, reset_weights, heartbeat, teleop, jog_stop, release
 (no args; release ends the loop here while it is not running: the console's switch to console
 placement);
@@ -31,10 +36,17 @@ the scenario's network settings). E-STOP also goes on the guard's control key
 (`bridge.wire.encode_control`), zero torque the moment it is read; Stop is the loop's own
 controlled stop (`LoopCore._stop`: the law decelerates the reference to rest and holds it).
 
-The console is lost when no command (a heartbeat every 50 ms) has come for 100 ms, or its
-liveliness token went away: the loop stops the robot where it is and holds it, refuses the
-console's commands until the operator re-arms (then Start resumes), and after the guard's hold
-time-out (`--hold-timeout`, 10 s) hands the robot to the guard (its hold, then zero torque at rest).
+The console is lost when no command (a heartbeat every 20 ms) has come for 250 ms, or its
+liveliness token went away. The margin is twelve heartbeats — MoveIt Servo stops after 0.1 s of
+commands at ≥ 100 Hz (ten), Franka after 20 missed 1 ms packets — because a loaded console
+machine or a jittery link delays a heartbeat by tens of ms (a 100 ms rule with 50 ms heartbeats
+declared live consoles lost on this 2-core machine), while 250 ms is still within the 200–300 ms
+an operator notices. Nothing moves meanwhile that the operator asked for: the loop runs on the
+robot. Lost: the loop stops at once and hands the robot to the guard's controlled stop
+(`bridge.link_guard`: a PD hold with the nominal gravity, stable with the torque five periods
+late — the law itself, near its sampled-data stability edge behind the agent, was not: its
+own stop let the brush move 494 mm after a console was killed), refuses the console's
+commands until the operator re-arms (then Start resumes, blended in from where the robot is).
 
 Departure from the issue's wording: a path goes over in one message (≈ 40 bytes per sample: a
 60 s path is ≈ 1.5 MB of JSON, well inside Zenoh's fragmentation), not as streamed segments: the
@@ -72,12 +84,15 @@ from controller.prediction import (
 from controller.reference import SampledReference
 
 STATUS_PERIOD_S = 0.02  # status at 50 Hz
-HEARTBEAT_S = 0.05  # the console's heartbeat
-CONSOLE_TIMEOUT_S = 0.1  # no command for this long: the console is lost
+HEARTBEAT_S = 0.02  # the console's heartbeat (50 Hz)
+CONSOLE_TIMEOUT_S = 0.25  # no command for this long: the console is lost (12 heartbeats)
 STALE_STATUS_S = 1.0  # a command answering an older status is stale
 STATUS_TIMEOUT_S = 0.3  # the console: no status for this long, the robot side is lost
 PATH_SAMPLE_S = 0.01  # a path goes over sampled at 100 Hz
 MAX_COMMAND_BYTES = 4_000_000
+COMMAND_RING = 16  # loop commands kept waiting at most (the newest): bounded work per period
+SENDERS_KEPT = 64  # senders whose sequence is remembered (the oldest forgotten)
+ALWAYS = ("estop", "stop")  # never refused, from any console
 NO_ARGS = (
     "start", "pause", "stop", "estop", "reset", "rearm", "reset_weights", "heartbeat", "teleop",
 )  # fmt: skip
@@ -188,21 +203,22 @@ class OnboardPlant:
         return self._node.link_figures()
 
     def send_control(self, op: str) -> None:
-        now_s = self._node.now_s()
         if op == "estop":
-            self._node.guard.estop(now_s)
+            self._node.estop("E-STOP from the loop")
         elif op == "stop":
-            self._node.guard.operator_stop(now_s)
+            self._node.guard.operator_stop(self._node.now_s())
 
     def rearm(self) -> None:
         self._node.guard.rearm(self._node.now_s())
+
+    def reset_estop(self) -> None:
+        self._node.reset_estop("Reset by the console in control")
 
 
 class OnboardLoop:
     """The robot side of onboard control (module docstring), polled by a `RobotNode`."""
 
     def __init__(self, scenario: Scenario, node, session, wire, *, engine: str = "auto"):
-        import zenoh
 
         from app.assembly import GainsChecker
 
@@ -211,11 +227,16 @@ class OnboardLoop:
         self.core: LoopCore | None = None
         self._engine = engine
         self.checker = GainsChecker(scenario)
+        from bridge.zenoh_robot import Inbound
+
         command_key, status_key = loop_keys(wire)
-        self._sub = session.declare_subscriber(command_key, zenoh.handlers.FifoChannel(1024))
+        self.inbound = Inbound(session, command_key, capacity=COMMAND_RING,
+                               max_bytes=MAX_COMMAND_BYTES, expected_per_s=200.0)  # fmt: skip
         self._pub = session.declare_publisher(status_key)
         self.counters = collections.Counter()
         self.last_refused = ""
+        self.refused_sender = ""
+        self._seqs: collections.OrderedDict[str, int] = collections.OrderedDict()
         self._sender = None  # the console that drives, and its last sequence number
         self._sender_gone = False  # its liveliness token went away: another may take over
         self._last_seq = 0
@@ -239,43 +260,54 @@ class OnboardLoop:
     # ------------------------------------------------------------------ commands
     def poll(self, state: RobotState) -> None:
         """Take every loop command that has arrived (a first one creates the loop)."""
-        while (sample := self._sub.try_recv()) is not None:
+        for raw in self.inbound.take():
             self.plant.state = state
+            command = None
             try:
-                command = decode_command(sample.payload.to_bytes())
+                command = decode_command(raw)
+                self.inbound.count_sender(command["sender"])
                 self._apply(command)
             except CommandError as error:
-                self.counters["refused"] += 1
-                self.last_refused = str(error)[:300]
+                self._refused(str(error), command)
             except Exception as error:  # a bug here must never stop the robot side
-                self.counters["refused"] += 1
-                self.last_refused = f"{type(error).__name__}: {error}"[:300]
+                self._refused(f"{type(error).__name__}: {error}", command)
+
+    def _refused(self, why: str, command: dict | None) -> None:
+        self.counters["refused"] += 1
+        self.last_refused = why[:300]
+        self.refused_sender = command["sender"] if command else ""
+        self.node.journal.write("refused", key="loop_command", why=why[:200],
+                                sender=self.refused_sender or "?")  # fmt: skip
 
     def _apply(self, command: dict) -> None:
-        quiet_s = time.monotonic() - self._last_command_s
-        if command["sender"] != self._sender:
-            gone = self._sender_gone or quiet_s > CONSOLE_TIMEOUT_S
-            if self._sender is not None and not gone:
-                raise CommandError(
-                    f"sender {command['sender']!r}: another console drives ({self._sender!r})"
-                )
-            self._sender, self._last_seq, self._sender_gone = command["sender"], 0, False
-        if command["seq"] <= self._last_seq:
-            raise CommandError(f"seq {command['seq']} not after {self._last_seq}: dropped")
-        sent_at = self._status_times.get(command["status_seq"])
-        if command["status_seq"] and (
-            sent_at is None or time.monotonic() - sent_at > STALE_STATUS_S
-        ):
-            raise CommandError(
-                f"{command['op']}: answers status {command['status_seq']}, older than "
-                f"{STALE_STATUS_S:g} s: stale, dropped"
-            )
-        self._last_seq = command["seq"]
+        sender, seq, op = command["sender"], command["seq"], command["op"]
+        last = self._seqs.get(sender, 0)
+        if seq <= last:
+            raise CommandError(f"{op}: seq {seq} not after {last}: dropped")
+        if seq > last + 2**20:
+            raise CommandError(f"{op}: seq {seq} more than 2^20 ahead of {last}: refused")
+        self._seqs[sender] = seq
+        self._seqs.move_to_end(sender)
+        while len(self._seqs) > SENDERS_KEPT:
+            self._seqs.popitem(last=False)
+        if op in ALWAYS:  # from any console, whatever it answers
+            self.counters["commands"] += 1
+            if self.core is not None:
+                self.core.command(op)
+            elif op == "estop":
+                self.node.estop(f"E-STOP from {sender}")
+            return
+        self._check_fresh(command)
+        self._flag_a_silent_driver()
+        if sender != self._sender:
+            self._take_over(command)
+            if sender != self._sender:
+                return  # a waiting console's heartbeat: heard, not driving
         self._last_command_s = time.monotonic()
         self.counters["commands"] += 1
-        if self.console_lost and command["op"] not in ("rearm", "heartbeat"):
-            raise CommandError(f"{command['op']}: the console was lost — re-arm first")
-        op, args = command["op"], command["args"]
+        if self.console_lost and op not in ("rearm", "heartbeat"):
+            raise CommandError(f"{op}: the console was lost — re-arm first")
+        args = command["args"]
         if op == "release":
             self._release()
             return
@@ -284,7 +316,11 @@ class OnboardLoop:
         if op == "heartbeat":
             return
         if op == "rearm":
-            self.console_lost = ""
+            self._rearm(sender)
+            return
+        if op == "reset" and self.node.guard.mode == "estopped":
+            self.node.reset_estop(f"Reset by the console in control ({sender})")
+            self.core.estopped = False
         if op in NO_ARGS or op == "jog_stop":
             self.core.command(op)
         elif op == "controller":
@@ -295,6 +331,71 @@ class OnboardLoop:
             self.core.command("jog", args[0], args[1], np.array(args[2:]))
         elif op == "path":
             self._path(args)
+
+    def _check_fresh(self, command: dict) -> None:
+        """Every command but a heartbeat answers a status < 1 s old (a new console's heartbeats
+        come before it has one); once a status was sent, status_seq 0 is no exemption."""
+        op, status_seq = command["op"], command["status_seq"]
+        if op == "heartbeat" or (status_seq == 0 and self._status_seq == 0 and op != "rearm"):
+            return
+        sent_at = self._status_times.get(status_seq)
+        if sent_at is None or time.monotonic() - sent_at > STALE_STATUS_S:
+            raise CommandError(
+                f"{op}: answers status {status_seq}, not one of the last {STALE_STATUS_S:g} s: "
+                "stale, dropped"
+            )
+
+    def _flag_a_silent_driver(self) -> None:
+        """The driver's silence is flagged before anything else happens (the loop stopped)."""
+        quiet_s = time.monotonic() - self._last_command_s
+        if self._sender is None or self.console_lost:
+            return
+        if self._sender_gone or quiet_s > CONSOLE_TIMEOUT_S:
+            why = ("its liveliness token went away" if self._sender_gone
+                   else f"no command from the console for {quiet_s * 1e3:.0f} ms")  # fmt: skip
+            if self.core is not None:
+                self._lose(why, self.node.now_s())
+            else:
+                self._sender = None
+
+    def _take_over(self, command: dict) -> None:
+        """A command from a console that does not drive: it drives if nobody does; after a
+        driver was lost, only by its own re-arm; refused while the driver is heard from."""
+        sender, op = command["sender"], command["op"]
+        if self._sender is None:
+            self._sender, self._sender_gone = sender, False
+            self.node.journal.write("driver", sender=sender, why="nobody drove")
+        elif self.console_lost and op == "rearm":
+            old, self._sender, self._sender_gone = self._sender, sender, False
+            self.node.journal.write("driver", sender=sender, why=f"re-armed after {old} was lost")
+        elif self.console_lost and op == "heartbeat":
+            return
+        elif self.console_lost:
+            raise CommandError(
+                f"sender {sender!r}: {op} refused — the console that drove ({self._sender}) "
+                "was lost; Re-arm to drive"
+            )
+        else:
+            raise CommandError(f"sender {sender!r}: another console drives ({self._sender!r})")
+
+    def _rearm(self, sender: str) -> None:
+        self.console_lost = ""
+        if self.node.guard.mode == "estopped":
+            raise CommandError("rearm: the robot is e-stopped — Reset clears an E-STOP")
+        self.core.command("rearm")
+        self.node.journal.write("rearm", sender=sender, via="loop command")
+
+    def halt(self, why: str) -> None:
+        """The robot side takes the robot from the loop (an E-STOP, a gap in the robot's
+        states, saturation, the way out): the loop stops where it is (Start resumes, blended
+        in from where the robot is, after a re-arm); the guard holds or zeroes."""
+        core = self.core
+        if core is None:
+            return
+        if core.running and not core.estopped:
+            core.command("stop")
+            core.command("halt")
+            core.error = f"{why} — Re-arm, then Start"
 
     def _release(self) -> None:
         """The console hands the robot back (the console's Link switch to console placement):
@@ -355,19 +456,10 @@ class OnboardLoop:
         core = self.core
         if core is None:
             return None
-        quiet_s = time.monotonic() - self._last_command_s
         guard = self.node.guard
-        if not self.console_lost and quiet_s > CONSOLE_TIMEOUT_S:
-            self._lose(f"no command from the console for {quiet_s * 1e3:.0f} ms", now_s)
-        elif not self.console_lost and guard.mode == "lost":
-            self._lose(guard.reason, now_s)
-        if (
-            self.console_lost and core.running and now_s - self._lost_at_s >= guard.hold_timeout_s
-        ):  # held long enough by the loop: the guard holds, then lets the brakes take over
-            core.command("halt")
-            guard.lose(f"console lost: {self.console_lost}", now_s - guard.hold_timeout_s)
-        if core.running and guard.mode in ("estopped", "released", "lost"):
-            core.command("halt")
+        self._flag_a_silent_driver()
+        if core.running and guard.mode in ("estopped", "released", "lost", "parking", "stopped"):
+            self.halt(guard.reason)
         self._time_period()
         core.tick()
         if core.running:
@@ -384,8 +476,10 @@ class OnboardLoop:
         over (its hold, then zero torque once at rest: `bridge.link_guard`)."""
         self.console_lost, self._lost_at_s = why, now_s
         self.counters["console_lost"] += 1
-        self.core.command("stop")
+        self.node.guard.lose(f"console lost: {why}", now_s)
+        self.halt(f"console lost: {why}")
         self.core.error = f"console lost: {why} — the robot holds where it stopped; Re-arm"
+        self.node.journal.write("console_lost", sender=self._sender, why=why)
 
     def console_gone(self, why: str, token: str) -> None:
         """A liveliness token went away (`RobotNode`): the driving console's
@@ -393,8 +487,7 @@ class OnboardLoop:
         if token != f"controller-{self._sender}":
             return
         self._sender_gone = True
-        if self.core is not None and not self.console_lost:
-            self._lose(why, self.node.now_s())
+        self._flag_a_silent_driver()
 
     def _time_period(self) -> None:
         now = time.monotonic()
@@ -433,6 +526,7 @@ class OnboardLoop:
                 "delay_periods": self.plant.delay_periods,
                 "delays_last_200": {str(k): n for k, n in self.plant.delay_counts().items()},
                 "last_refused": self.last_refused,
+                "refused_sender": self.refused_sender,
                 "console_lost": self.console_lost,
                 "driver": self._sender,
             },
@@ -442,7 +536,7 @@ class OnboardLoop:
     def close(self) -> None:
         if self.core is not None:
             self.core.close()
-        self._sub.undeclare()
+        self.inbound.undeclare()
 
 
 def decode_command(data) -> dict:
@@ -642,7 +736,11 @@ class OnboardRunner(ReceivedStatus, RunnerApi):
             self._snapshot, self._timing = snapshot, status["timing"]
             self._status_seq, self.onboard = status["status_seq"], status.get("onboard", {})
             driver = self.onboard.get("driver")
-            if driver and driver != self._sender:  # say so: this console's commands are refused
+            if self.onboard.get("refused_sender") == self._sender:  # say why, on its page too
+                self._snapshot = dataclasses.replace(
+                    snapshot, error=f"refused by the robot side: {self.onboard['last_refused']}"
+                )
+            elif driver and driver != self._sender:  # say so: this console's commands are refused
                 self._snapshot = dataclasses.replace(
                     snapshot, error=f"another console drives the robot ({driver}): this one's "
                     "commands are refused until it leaves"
@@ -659,7 +757,7 @@ class OnboardRunner(ReceivedStatus, RunnerApi):
 
         if name == "estop":  # also to the guard: zero torque the moment it is read
             self._control_seq += 1
-            self._control.put(encode_control(name, self._control_seq, 0))
+            self._control.put(encode_control(name, self._control_seq, 0, self._sender))
         if name in ("record_image", "record_event"):  # no recording with the loop on the robot
             return
         if name == "path":

@@ -13,7 +13,13 @@
   joint states. A console never reaches the robot's topics: its session is not the one that
   connects to the robot, no key it may publish on is a ROS topic, and scouting is off.
 
-Runs until Ctrl-C / SIGTERM (or --duration).
+Runs until Ctrl-C / SIGTERM (or --duration), then takes the one way out
+(`bridge.zenoh_robot.RobotNode.shutdown`): the controlled stop, parking, zero torque, exit.
+
+What no software can do (the banner says it): `kill -9` or a power loss of the robot side
+leaves the drives with whatever they were last sent — a stock `JointGroupEffortController`
+applies it forever (ros2_controllers#95). The robot must have a hardware E-STOP circuit and a
+command watchdog of its own (in its hardware interface, or a controller with a time-out).
 """
 
 from __future__ import annotations
@@ -23,6 +29,10 @@ import signal
 import sys
 import threading
 
+CONSOLE_MESSAGE_BYTES = 5_000_000
+"""The largest message a robot side's console session accepts at the transport (Zenoh's
+`transport/link/rx/max_message_size`; its default is 1 GiB): the largest honest one is a path,
+≤ 4 MB (`app.onboard.MAX_COMMAND_BYTES`); each key refuses beyond its own limit before decoding."""
 DURATION_MAX_S = 1e7
 """The longest --duration [s] (116 days; without it the robot side serves until stopped). A nan
 never ended the run, a negative one ended it at once."""
@@ -74,6 +84,9 @@ def main(args) -> int:
     duration = getattr(args, "duration", None)
     if duration is not None and not (math.isfinite(duration) and 0.0 < duration <= DURATION_MAX_S):
         return _refuse(f"--duration must be in (0, {DURATION_MAX_S:g}] s, got {duration}")
+    park_pose = _park_pose(getattr(args, "park_pose", None))
+    if isinstance(park_pose, str):
+        return _refuse(park_pose)
     camera_fps = getattr(args, "camera_fps", 10.0)
     if not (math.isfinite(camera_fps) and 0.0 < camera_fps <= 30.0):
         return _refuse(f"--camera-fps must be in (0, 30], got {camera_fps}")
@@ -97,18 +110,39 @@ def main(args) -> int:
                                     if robot_side_secure else None)),
                 make_config(listen=listen, connect=[], config_file=args.zenoh_config,
                             secure=SecureSpec(secure_dir, "agent", "robot") if secure_dir
-                            else None),
+                            else None, max_message_bytes=CONSOLE_MESSAGE_BYTES),
             )  # fmt: skip
         else:
             connect = args.connect or []
             secure = SecureSpec(secure_dir, "robot", "robot") if secure_dir else None
-            configs = (make_config(listen=listen, connect=connect, config_file=args.zenoh_config,
-                                   secure=secure),)  # fmt: skip
+            configs = (
+                make_config(listen=listen, connect=connect, config_file=args.zenoh_config,
+                            secure=secure, max_message_bytes=CONSOLE_MESSAGE_BYTES),
+            )  # fmt: skip
     except (ScenarioError, WireError, ZenohConfigError, SecurityError) as error:
         return _refuse(str(error))
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    node_options = {"answer_wait": answer_wait, "hold_timeout_s": hold_timeout}  # checked above
+    def on_signal(number, _frame):  # the first one ends the run; the way out is not cut short
+        if not stop.is_set():
+            stop.reason = signal.Signals(number).name
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    from bridge.robot_journal import RobotJournal, default_journal_path
+
+    node_options = {  # checked above
+        "answer_wait": answer_wait, "hold_timeout_s": hold_timeout,
+        "on_release": getattr(args, "on_release", "hold"), "park_pose_rad": park_pose,
+    }  # fmt: skip
+    if not stock:  # the guarded robot sides (a stock robot is ROS 2's own, with no journal)
+        role = "agent" if hardware else "sim"
+        try:
+            path = getattr(args, "journal", None) or default_journal_path(role)
+            node_options["journal"] = RobotJournal(path)
+        except OSError as error:
+            return _refuse(f"--journal: {error}")
+        node_options["inside"] = _duct_check()
     if hardware is not None:
         return _serve_agent(args, scenario, ros_wire, ductbot_wire, configs, stop, node_options)
     wire = ros_wire if stock else ductbot_wire
@@ -162,6 +196,52 @@ def _priority(real_time: bool) -> str:
     from app.runner import raise_priority
 
     return f"priority {raise_priority()}"
+
+
+def _park_pose(text):
+    """--park-pose "θ1,θ2,θ3" [rad] within the URDF's limits; the default; or a refusal."""
+    import numpy as np
+
+    from controller.safe_stop import PARK_POSE_RAD
+    from robot_description import DuctRobot
+
+    if text is None:
+        return PARK_POSE_RAD
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    limits = DuctRobot.load().limits
+    low, high = limits.lower_rad[2:], limits.upper_rad[2:]
+    if len(values) != 3 or not all(np.isfinite(values[1:])) or np.isinf(values[0]):
+        return f"--park-pose must be three angles θ1,θ2,θ3 [rad], got {text!r}"
+    checked = np.nan_to_num(np.array(values), nan=0.0)  # θ1 nan: the yaw stays where it is
+    if np.any(checked < low) or np.any(checked > high):
+        return (f"--park-pose must be within the arm's limits {low.tolist()}..{high.tolist()} "
+                f"rad, got {values}")  # fmt: skip
+    return tuple(values)
+
+
+def _duct_check():
+    """Where the brush may go while parking: inside the packaged duct, with the brush's radius
+    to spare above the floor and below the ceiling (`DuctScene.contains`)."""
+    from robot_description.duct import DuctScene, default_layout
+    from robot_description.parameters import GEOMETRY
+
+    scene = DuctScene.build(default_layout())
+    r = GEOMETRY.brush_radius_m
+
+    def inside(point) -> bool:
+        x, y, z = (float(v) for v in point)
+        return scene.contains((x, y, z - r)) and scene.contains((x, y, z + r))
+
+    return inside
+
+
+WHAT_THE_ROBOT_MUST_DO = (
+    "kill -9 or a power loss here leaves the drives with their last command: the robot needs a "
+    "hardware E-STOP circuit and a command watchdog of its own"
+)
 
 
 def _refuse(message: str) -> int:
@@ -223,7 +303,8 @@ def _serve_sim(args, scenario, wire, config, stop, node_options: dict) -> int:
                 if camera_process
                 else ""
             )
-            + (f"; plant on Python, {background.status()}" if background else ""),
+            + (f"; plant on Python, {background.status()}" if background else "")
+            + ("" if args.stock else f"; journal {node.journal.path}"),
             flush=True,
         )
         _run(node, stop, args.duration, background)
@@ -245,7 +326,7 @@ def _serve_agent(args, scenario, ros_wire, ductbot_wire, configs, stop, node_opt
     except ZenohConfigError as error:
         return _refuse(str(error))
     with robot_session, console_session:
-        hardware = ZenohRobot(robot_session, ros_wire, nominal, role="agent")
+        hardware = ZenohRobot(robot_session, ros_wire, nominal, role="agent", auto_rearm=True)
         print(
             f"ductbot robot: agent waiting for the robot's {ros_wire.joint_states()} on "
             f"{', '.join(args.connect)}",
@@ -276,7 +357,8 @@ def _serve_agent(args, scenario, ros_wire, ductbot_wire, configs, stop, node_opt
         print(
             f"ductbot robot: agent — robot {ros_wire.profile} {ros_wire.commands()} ← the "
             f"guard ← consoles on {ductbot_wire.commands()} (control: onboard or console); "
-            f"the robot's cameras relayed at ≤ {args.camera_fps:g} fps each; {priority}",
+            f"the robot's cameras relayed at ≤ {args.camera_fps:g} fps each; {priority}; "
+            f"journal {node.journal.path}; {WHAT_THE_ROBOT_MUST_DO}",
             flush=True,
         )
         _run(node, stop, args.duration, relay, hardware)
@@ -284,10 +366,11 @@ def _serve_agent(args, scenario, ros_wire, ductbot_wire, configs, stop, node_opt
 
 
 def _run(node, stop, duration_s, *also_close) -> None:
-    """Serve until stopped (Ctrl-C, SIGTERM, --duration), then close the node and the rest."""
+    """Serve until stopped (Ctrl-C, SIGTERM, --duration), then close the node and the rest.
+    The guarded node ends through its way out (`RobotNode.run`)."""
     try:
         node.run(stop, duration_s=duration_s)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # the stock robot: nothing to take a way out for
         pass
     finally:
         node.close()

@@ -43,7 +43,7 @@ import numpy as np
 
 PROFILES = ("ductbot", "ros2dds", "rmw_zenoh")
 ROS_PROFILES = ("ros2dds", "rmw_zenoh")  # a ROS 2 robot's own topics
-CONTROL_OPS = ("estop", "stop", "rearm")
+CONTROL_OPS = ("estop", "stop", "rearm", "reset_estop", "park")
 JOINT_STATE = "sensor_msgs/msg/JointState"
 ODOMETRY = "nav_msgs/msg/Odometry"
 FLOAT64_MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"
@@ -342,7 +342,11 @@ def decode_command(data, limits_Nm) -> CommandSample:
             f"{FLOAT64_MULTI_ARRAY}: layout.dim[0].label must be 'ductbot/1 seq=… "
             f"state_stamp_ns=… valid_ns=…', got {msg.layout.dim[0].label[:80]!r}"
         )
+    if any(len(g) > 19 for g in match.groups()):
+        raise WireError(f"{FLOAT64_MULTI_ARRAY}: a link field beyond 2^63: {match.group(0)[:80]!r}")
     seq, stamp, valid = (int(g) for g in match.groups())
+    if max(seq, stamp, valid) >= 2**63:
+        raise WireError(f"{FLOAT64_MULTI_ARRAY}: a link field beyond 2^63: {match.group(0)[:80]!r}")
     return CommandSample(tau, seq, stamp, valid)
 
 
@@ -355,13 +359,23 @@ class ControlSample:
     op: str  # one of CONTROL_OPS
     seq: int  # increases by one per control message of a sender
     state_stamp_ns: int  # the newest joint state the sender had seen (0: none)
+    sender: str = ""  # who sent it (its own sequence space); "" for a sender that names none
 
 
-def encode_control(op: str, seq: int, state_stamp_ns: int) -> bytes:
-    """`{"op": …, "seq": …, "state_stamp_ns": …}` as UTF-8 JSON."""
+SENDER = re.compile(r"[A-Za-z0-9_-]{0,64}")
+
+
+def encode_control(op: str, seq: int, state_stamp_ns: int, sender: str = "") -> bytes:
+    """`{"op": …, "seq": …, "state_stamp_ns": …, "sender": …}` as UTF-8 JSON (`sender`
+    omitted when empty: the format before senders had their own sequence space)."""
     if op not in CONTROL_OPS:
         raise WireError(f"op must be one of {list(CONTROL_OPS)}, got {op!r}")
-    return json.dumps({"op": op, "seq": int(seq), "state_stamp_ns": int(state_stamp_ns)}).encode()
+    if not SENDER.fullmatch(sender):
+        raise WireError(f"sender must be 0–64 letters, digits, _ or -, got {sender!r}")
+    message = {"op": op, "seq": int(seq), "state_stamp_ns": int(state_stamp_ns)}
+    if sender:
+        message["sender"] = sender
+    return json.dumps(message).encode()
 
 
 def decode_control(data) -> ControlSample:
@@ -373,15 +387,19 @@ def decode_control(data) -> ControlSample:
         message = json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, ValueError) as error:
         raise WireError(f"control: not JSON ({error})") from None
-    if not isinstance(message, dict) or set(message) != {"op", "seq", "state_stamp_ns"}:
-        raise WireError("control: must be an object with keys op, seq, state_stamp_ns")
+    keys = {"op", "seq", "state_stamp_ns"}
+    if not isinstance(message, dict) or not keys <= set(message) <= keys | {"sender"}:
+        raise WireError("control: must be an object with keys op, seq, state_stamp_ns[, sender]")
     op, seq, stamp = message["op"], message["seq"], message["state_stamp_ns"]
+    sender = message.get("sender", "")
     if op not in CONTROL_OPS:
         raise WireError(f"control.op: must be one of {list(CONTROL_OPS)}, got {op!r}")
     for name, value in (("seq", seq), ("state_stamp_ns", stamp)):
         if type(value) is not int or not 0 <= value < 2**63:
             raise WireError(f"control.{name}: must be an integer in [0, 2^63), got {value!r}")
-    return ControlSample(op, seq, stamp)
+    if not (isinstance(sender, str) and SENDER.fullmatch(sender)):
+        raise WireError(f"control.sender: must be 0–64 letters, digits, _ or -, got {sender!r}")
+    return ControlSample(op, seq, stamp, sender)
 
 
 def decode_effort(data) -> np.ndarray:

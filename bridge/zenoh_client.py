@@ -62,7 +62,10 @@ class ZenohRobot:
         state_timeout_s: float = STATE_TIMEOUT_S,
         valid_ns: int = COMMAND_VALID_NS,
         role: str = "controller",
+        auto_rearm: bool = False,
     ):
+        import os
+
         import zenoh
 
         self.session, self.wire, self.model = session, wire, model
@@ -83,6 +86,12 @@ class ZenohRobot:
         # out (this side's share of a late answer: polling, decoding, the control law, encoding)
         self.slowest_answer_ms = 0.0
         self.armed = True
+        # the agent's hardware side: states back after a gap re-arm this link by themselves —
+        # the node in front (`bridge.zenoh_robot.RobotNode`) holds the robot with the
+        # controlled stop from the state read then, and its own re-arm is the operator's
+        self.auto_rearm = bool(auto_rearm)
+        self.on_wait = None  # called while read_state waits (the node reads its control key)
+        self._sender = os.urandom(8).hex()  # this side's sequence space for control messages
         self.link_state = "waiting"  # waiting | up | lost | disarmed
         self.lost_reason = ""
         self.lost_at = math.nan
@@ -103,10 +112,11 @@ class ZenohRobot:
         )
         self._control_seq = 0
         self._subs = [
+            # the newest states win: a ring keeps the newest 64 (a flood replaces, never queues)
             session.declare_subscriber(
-                wire.joint_states(subscribe=True), zenoh.handlers.FifoChannel(4096)
+                wire.joint_states(subscribe=True), zenoh.handlers.RingChannel(64)
             ),
-            session.declare_subscriber(wire.odom(subscribe=True), zenoh.handlers.FifoChannel(4096)),
+            session.declare_subscriber(wire.odom(subscribe=True), zenoh.handlers.RingChannel(64)),
             session.declare_subscriber(wire.telemetry(), self._on_link),
             session.liveliness().declare_subscriber(
                 wire.liveliness("robot"), self._on_alive, history=True
@@ -182,10 +192,14 @@ class ZenohRobot:
             if time.monotonic() > deadline:
                 self._lose(f"no joint state for {self.state_timeout_s * 1e3:.0f} ms")
                 raise LinkLostError(self.lost_reason)
+            if self.on_wait is not None:
+                self.on_wait()
             time.sleep(POLL_S)
         joint = self._joint
         self._returned_stamp = joint.stamp_ns
         self.reported_effort_Nm = joint.effort  # what the drives applied at this sample
+        if not self.armed and self.auto_rearm:
+            self.armed = True
         if not self.armed:
             self.link_state = "disarmed"
             raise LinkLostError(f"states are back after: {self.lost_reason}; re-arm to command")
@@ -288,12 +302,31 @@ class ZenohRobot:
         answer_ms = (time.monotonic() - self._joint_arrived) * 1e3
         self.slowest_answer_ms = max(self.slowest_answer_ms, answer_ms)
 
+    def send_zero(self) -> None:
+        """Zero effort, whatever the link's state: it needs no fresh state (an E-STOP, the
+        way out's last step). Answers the newest state received (0: none)."""
+        self._seq += 1
+        attachment = None
+        if self.wire.profile == "rmw_zenoh":
+            attachment = rmw_attachment(self._seq, time.time_ns(), self._gid)
+        stamp = self._joint.stamp_ns if self._joint is not None else 0
+        self._pub.put(encode_command(np.zeros(5), self._seq, stamp, self.valid_ns),
+                      attachment=attachment)  # fmt: skip
+        self.applied_torque_Nm = np.zeros(5)
+
     def send_control(self, op: str) -> None:
-        """The operator's "estop", "stop" or "rearm" to the robot side (`bridge.link_guard`);
-        sent whatever the link's state (an e-stop most of all)."""
+        """The operator's "estop", "stop", "rearm", "reset_estop" or "park" to the robot side
+        (`bridge.link_guard`); sent whatever the link's state (an e-stop most of all)."""
         self._control_seq += 1
         stamp = self._joint.stamp_ns if self._joint is not None else 0
-        self._control.put(encode_control(op, self._control_seq, stamp))
+        self._control.put(encode_control(op, self._control_seq, stamp, self._sender))
+
+    def reset_estop(self) -> None:
+        """The operator's Reset of an E-STOP (the robot side's latch; a re-arm leaves it)."""
+        self.armed = True
+        if self.link_state in ("disarmed", "lost"):
+            self.link_state = "waiting"
+        self.send_control("reset_estop")
 
     def rearm(self) -> None:
         """The operator's go-ahead after a lost link or a stop: the robot side re-arms, and

@@ -2,6 +2,7 @@
 
 Each period (fixed rate, default 1 kHz; or paced by a robot whose `read_state` waits for its
 next state — the agent's hardware side):
+    read the control key (every period, whatever else happens: a gap, a disarmed link, a loss)
     state = robot.read_state()                 → publish JointState (+ Odometry)
     wait up to `answer_wait` of the period for the command answering this state
     apply what the guard (`bridge.link_guard.LinkGuard`) says: the newest valid command, or the
@@ -10,18 +11,32 @@ next state — the agent's hardware side):
 
 Safety at the boundary:
 - a command is valid only if its sequence number is newer than the last one applied (never an
-  out-of-order or repeated command) and it answers a state published at most `valid_ns` and at
-  most `command_timeout_s` (50 ms) ago on this node's clock — so a stale command is never applied;
+  out-of-order or repeated command; one more than 2^20 ahead is refused and counted, not adopted)
+  and it answers a state published at most `valid_ns` and at most `command_timeout_s` (50 ms)
+  ago on this node's clock — so a stale command is never applied;
 - no valid command → the controlled stop (wheels brake, the arm holds against gravity); none for
   `link_timeout_s` (100 ms), or the controller's liveliness token gone → the link is lost: the
-  stop goes on, commands are refused until a re-arm, and after `hold_timeout_s` (10 s) at rest,
-  zero torque (`LinkGuard`);
+  stop goes on, commands are refused until a re-arm (`LinkGuard`);
 - the operator's E-STOP (`<ns>/ductbot/control`, `bridge.wire.encode_control`) applies zero
-  torque the moment it is read, Stop the controlled stop; both hold until a re-arm;
+  torque the moment it is read — also while the robot's states have paused or the link to it is
+  down (zero effort needs no fresh state) — and sends it again every period until the robot's
+  states report zero effort (at most `ESTOP_REPEAT_S`); latched until a deliberate reset;
+  Stop (category 2) the controlled stop; each control message is numbered per sender;
+- the robot's own states pausing (paced: a stalled controller manager, a bridge hiccup) is a
+  gap: the guard goes to lost, and when states resume the stop starts from the state read then
+  (never a frozen last torque); the consoles read "robot link back after N ms"; a re-arm drives;
+- bounded work per period: every key is read through a ring channel that keeps the newest
+  messages (a flood replaces, never queues), each payload's size is checked before it is
+  decoded, and traffic is counted per key and per sender (`inbound` in the figures);
+- the law's torque at an effort limit for `SATURATION_LIMIT_S` (50 ms) hands the robot to the
+  controlled stop (a loop that cannot hold its rate or its delay destabilises into the limits
+  first); overruns — states later than 1.5 periods — are counted and journalled;
+- one way out (`shutdown`): SIGINT, SIGTERM, `--duration` or an exception → the controlled stop,
+  parking, zero torque, then exit, within `WAY_OUT_S`, each step journalled and printed;
 - malformed payloads (wrong size, wrong type, NaN, beyond the effort limits, garbage) are
   dropped and counted, never raised;
 - a liveliness token `<ns>/ductbot/alive/robot`; the link's figures are published as JSON on
-  `<ns>/ductbot/link` at 10 Hz.
+  `<ns>/ductbot/link` at 10 Hz; what happened goes to the journal (`bridge.robot_journal`).
 
 Which side was late: the link figures carry `worst_command_age_ms`, the oldest answer that arrived
 (stale ones included), and `last_stale`, when the last stale command came and how late; the
@@ -49,6 +64,7 @@ from __future__ import annotations
 import collections
 import json
 import os
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -58,7 +74,10 @@ import numpy as np
 from bridge.clock import FixedRateClock
 from bridge.interface import LinkLostError, TorqueCommandError
 from bridge.link_guard import HOLD_TIMEOUT_S, LINK_TIMEOUT_S, LinkGuard
+from bridge.robot_journal import RobotJournal
 from bridge.wire import (
+    MAX_CONTROL_BYTES,
+    MAX_PAYLOAD_BYTES,
     Wire,
     WireError,
     decode_command,
@@ -68,9 +87,17 @@ from bridge.wire import (
     rmw_attachment,
 )
 from bridge.zenoh_session import POLL_S, reduce_timer_slack
-from controller.safe_stop import ControlledStop
+from controller.safe_stop import PARK_POSE_RAD, ControlledStop
 
 COMMAND_TIMEOUT_S = 0.05
+SEQ_AHEAD_MAX = 2**20  # a sequence number further ahead than this is refused, not adopted
+ESTOP_REPEAT_S = 1.0  # E-STOP's zero is sent every period until the states report it, or this
+SATURATION_LIMIT_S = 0.05  # the law's torque at a limit this long: the controlled stop instead
+WAY_OUT_S = 30.0  # the way out's whole bound: the stop, parking (≈ 10 s), zero torque
+WAY_OUT_STOP_S = 1.5  # of which the controlled stop at most (it ends once the arm is at rest)
+CONTROL_SENDERS_KEPT = 64  # control senders whose sequence is remembered (the oldest forgotten)
+RING_TORQUE, RING_CONTROL = 8, 64  # ring capacities [messages]: per period, at most these
+OVERRUN_PERIODS = 1.5  # a state later than this many periods after the last is an overrun
 
 
 @dataclass
@@ -82,14 +109,25 @@ class LinkCounters:
     commands_applied: int = 0
     stale: int = 0
     out_of_order: int = 0
+    seq_far_ahead: int = 0  # a sequence number more than SEQ_AHEAD_MAX ahead: refused
     malformed: int = 0
+    oversized: int = 0  # a payload over its key's limit, refused before decoding
     refused: int = 0  # well-formed but the plant refused it (e.g. a limit)
     refused_stopped: int = 0  # valid, but the guard was stopped, lost or e-stopped
     zero_torque_periods: int = 0
     hold_periods: int = 0  # the controlled stop applied
     controls_received: int = 0
     controls_malformed: int = 0
+    controls_refused: int = 0  # out of order, far ahead, or a re-arm for an old state
+    estops: int = 0
     robot_states_lost: int = 0  # a paced robot's read_state found no state (its own link)
+    robot_gaps: int = 0  # the robot's states paused (paced), and came back
+    last_gap_ms: float = 0.0
+    overruns: int = 0  # a state more than 1.5 periods after the last (paced) / missed periods
+    worst_period_ms: float = 0.0
+    saturation_stops: int = 0  # the law saturated for 50 ms: handed to the controlled stop
+    clock_backwards: int = 0  # the robot's stamps went back
+    clock_jumps: int = 0  # the robot's stamps ran ahead of this node's clock
     worst_command_age_ms: float = 0.0  # the oldest answer that arrived (stale ones included)
     last_stale: str = ""  # when the last stale command came, and how late
     last_error: str = ""
@@ -103,12 +141,77 @@ class LinkCounters:
         return out
 
 
+class Inbound:
+    """One key the robot side reads: a ring channel that keeps the newest `capacity` samples
+    (a flood replaces what waits, it never queues), a payload over `max_bytes` refused before
+    it is copied or decoded, and the traffic counted: received, oversized, per second (over the
+    last whole second), and per sender (the decoder's, `count_sender`; the 32 busiest kept).
+    `expected_per_s`: what an honest peer sends at most — beyond it the key is flooded."""
+
+    def __init__(self, session, key: str, *, capacity: int, max_bytes: int, expected_per_s):
+        import zenoh
+
+        self.key, self.capacity, self.max_bytes = key, int(capacity), int(max_bytes)
+        self.expected_per_s = float(expected_per_s)
+        self._sub = session.declare_subscriber(key, zenoh.handlers.RingChannel(self.capacity))
+        self.received = 0
+        self.oversized = 0
+        self.per_s = 0.0
+        self.peak_per_s = 0.0
+        self.senders: collections.Counter = collections.Counter()
+        self._window_start = time.monotonic()
+        self._window_count = 0
+
+    def take(self) -> list[bytes]:
+        """The payloads waiting (at most `capacity`), oversized ones counted and dropped."""
+        out = []
+        for _ in range(self.capacity):
+            sample = self._sub.try_recv()
+            if sample is None:
+                break
+            self.received += 1
+            self._window_count += 1
+            if len(sample.payload) > self.max_bytes:
+                self.oversized += 1
+                continue
+            out.append(sample.payload.to_bytes())
+        now = time.monotonic()
+        if now - self._window_start >= 1.0:
+            self.per_s = self._window_count / (now - self._window_start)
+            self.peak_per_s = max(self.peak_per_s, self.per_s)
+            self._window_start, self._window_count = now, 0
+        return out
+
+    @property
+    def flooded(self) -> bool:
+        return self.per_s > self.expected_per_s
+
+    def count_sender(self, sender: str) -> None:
+        self.senders[sender or "?"] += 1
+        if len(self.senders) > 64:  # keep the busiest
+            self.senders = collections.Counter(dict(self.senders.most_common(32)))
+
+    def figures(self) -> dict:
+        return {
+            "received": self.received,
+            "oversized": self.oversized,
+            "per_s": round(self.per_s, 1),
+            "peak_per_s": round(self.peak_per_s, 1),
+            "flooded": self.flooded,
+            "senders": dict(self.senders.most_common(8)),
+        }
+
+    def undeclare(self) -> None:
+        self._sub.undeclare()
+
+
 class RobotNode:
     """Serve `robot` (with `read_state`, `send_torque`, `step`, `applied_torque_Nm`) on `wire`.
     `nominal`: the model the controlled stop holds with and whose effort limits commands are
     checked against (a DuctRobot of the URDF, not the plant's: it knows no payload). `paced`:
     the robot's `read_state` waits for its next state (a robot reached over its own link), so
-    the node keeps no clock of its own.
+    the node keeps no clock of its own. `on_release`, `park_pose_rad`, `inside`: the guard's
+    (`bridge.link_guard`); `journal`: a `RobotJournal` (None: in memory only).
 
     Paced, with the loop here (the agent, onboard), the answer is **pipelined**: when state n
     arrives, the torque the loop computed from state n − 1 goes out first (through the guard,
@@ -120,7 +223,13 @@ class RobotNode:
     late — a delay the predictor cannot know in advance), while sending the previous answer at
     once leaves most of a period for one one-way hop, so every torque acts two periods after
     the state it answers (the delay measured from the reported effort), as the prediction
-    assumes."""
+    assumes.
+
+    The onboard loop's time (paced) is this node's monotonic clock disciplined by the robot's
+    stamps: it advances by the stamps' step while that step is positive and no longer than the
+    node's own clock's step + 50 ms, else by the node's own step (the stamp counted as gone
+    backwards or jumped) — so a wall-clock step on the robot never jumps the reference, while
+    the stamps' precision is kept (arrival jitter would otherwise enter the reference)."""
 
     def __init__(
         self,
@@ -139,6 +248,10 @@ class RobotNode:
         hold_until_commanded: bool = True,
         lockstep: bool = False,
         paced: bool = False,
+        on_release: str = "hold",
+        park_pose_rad=PARK_POSE_RAD,
+        inside=None,
+        journal: RobotJournal | None = None,
     ):
         import zenoh
 
@@ -146,8 +259,11 @@ class RobotNode:
         self.nominal = nominal
         self.paced = paced
         self.guard = LinkGuard(
-            ControlledStop(nominal), link_timeout_s=link_timeout_s, hold_timeout_s=hold_timeout_s
-        )
+            ControlledStop(nominal), link_timeout_s=link_timeout_s,
+            hold_timeout_s=hold_timeout_s, on_release=on_release, park_pose_rad=park_pose_rad,
+            inside=inside,
+        )  # fmt: skip
+        self.journal = journal if journal is not None else RobotJournal(None)
         self.names = tuple(joint_names)
         self.dt_s = 1.0 / rate_hz
         self.command_timeout_ns = int(command_timeout_s * 1e9)
@@ -164,7 +280,7 @@ class RobotNode:
         self.counters = LinkCounters()
         self._lock = threading.Lock()
         self._command = None  # (tau, received_ns, state_stamp_ns, valid_until_ns)
-        self._last_seq = 0
+        self._last_seq: int | None = 0  # None after a re-arm: the next valid command sets it
         self._last_stamp_ns = 0
         # JointState stamps are the robot's own time of the state (a simulated robot: its sim
         # time, from the node's start); commands are judged by when that state was published.
@@ -175,19 +291,20 @@ class RobotNode:
         self._pub_state = session.declare_publisher(wire.joint_states(), **reliable)
         self._pub_odom = session.declare_publisher(wire.odom(), **reliable)
         self._pub_link = session.declare_publisher(wire.telemetry())
-        # Commands arrive in a FIFO channel that Zenoh fills without Python's GIL; the loop polls
-        # it (no callback thread, no hand-over between threads on the way in).
-        self._sub = session.declare_subscriber(
-            wire.commands(subscribe=True), zenoh.handlers.FifoChannel(4096)
-        )
+        # Every key through a ring channel (Zenoh fills it without Python's GIL; the loop polls
+        # it): a period's work is bounded whatever the traffic.
+        rate = 1.0 / self.dt_s
+        self.inbound = {
+            "torque": Inbound(session, wire.commands(subscribe=True), capacity=RING_TORQUE,
+                              max_bytes=MAX_PAYLOAD_BYTES, expected_per_s=2.5 * rate),
+            "control": Inbound(session, wire.control(), capacity=RING_CONTROL,
+                               max_bytes=MAX_CONTROL_BYTES, expected_per_s=100.0),
+        }  # fmt: skip
         # The loop on the robot (`app.onboard.OnboardLoop`, set by the caller): polled every
         # period; while a console drives it, its torque is this node's command.
         self.onboard = None
         self.sent_torques: collections.deque = collections.deque(maxlen=16)  # newest last
-        self._control_sub = session.declare_subscriber(
-            wire.control(), zenoh.handlers.FifoChannel(256)
-        )
-        self._last_control_seq = 0
+        self._control_seqs: collections.OrderedDict[str, int] = collections.OrderedDict()
         self._gone: list[str] = []  # controllers whose token went away (the callback's news)
         self._started_ns = time.monotonic_ns()
         self._token = session.liveliness().declare_token(wire.liveliness("robot"))
@@ -196,6 +313,20 @@ class RobotNode:
             wire.liveliness("*"), self._on_peer, history=True
         )
         self._seq = 0
+        self._estop_until_s = -1.0  # E-STOP's zero is repeated until then, or until it shows
+        self._last_zero_s = -1.0
+        self._gap_since_s: float | None = None  # the robot's states paused (paced)
+        self._saturated_s = 0.0
+        self._last_state_mono: float | None = None
+        self._loop_t_s = 0.0  # the onboard loop's time (paced: disciplined, class docstring)
+        self._last_robot_t_s: float | None = None
+        self._next_link_s = 0.0
+        self._pipelined = None
+        self.exiting = ""  # the way out's reason, once it began
+        if paced and hasattr(robot, "on_wait"):  # waiting for a state: the control key still
+            robot.on_wait = self._while_waiting
+        self.journal.write("start", paced=paced, rate_hz=rate, on_release=on_release,
+                           hold_timeout_s=hold_timeout_s)  # fmt: skip
 
     # ------------------------------------------------------------------------ commands
     def _idle(self, timeout_s: float) -> None:
@@ -227,11 +358,19 @@ class RobotNode:
         return (time.monotonic_ns() - self._started_ns) * 1e-9
 
     def figures(self) -> dict:
-        """What `<ns>/ductbot/link` carries: the counters, the peers heard, the guard's mode."""
+        """What `<ns>/ductbot/link` carries: the counters, the peers heard, the guard's mode,
+        the traffic per key, the journal's path."""
         with self._lock:
             figures = self.counters.to_dict()
             figures["peers_alive"] = sorted(self.peers_alive)
         figures["mode"], figures["mode_reason"] = self.guard.mode, self.guard.reason
+        figures["on_release"] = self.guard.on_release
+        figures["inbound"] = {name: key.figures() for name, key in self.inbound.items()}
+        if self.onboard is not None:
+            figures["inbound"]["loop_command"] = self.onboard.inbound.figures()
+        figures["journal"] = str(self.journal.path) if self.journal.path else ""
+        figures["robot_gap"] = self._gap_since_s is not None
+        figures["exiting"] = self.exiting
         return figures
 
     def link_figures(self) -> dict:
@@ -249,42 +388,115 @@ class RobotNode:
             "robot": figures,
         }
 
+    def _poll_controls(self) -> None:
+        """The control key: read every period, whatever the state of the robot's link."""
+        for raw in self.inbound["control"].take():
+            self._on_control(raw)
+
     def _poll_commands(self) -> None:
         """Take every control message and command that has arrived (control first: an e-stop
         is applied here, the moment it is read)."""
-        while (sample := self._control_sub.try_recv()) is not None:
-            self._on_control(sample)
-        while (sample := self._sub.try_recv()) is not None:
-            self._on_command(sample)
+        self._poll_controls()
+        for raw in self.inbound["torque"].take():
+            self._on_command(raw)
 
-    def _on_control(self, sample) -> None:
+    def _refuse_control(self, why: str, sender: str) -> None:
+        self.counters.controls_refused += 1
+        self.journal.write("refused", key="control", sender=sender, why=why)
+
+    def _on_control(self, raw: bytes) -> None:
         c = self.counters
         try:
-            control = decode_control(sample.payload.to_bytes())
+            control = decode_control(raw)
         except WireError as error:
             c.controls_malformed += 1
             c.last_error = str(error)[:200]
+            self.inbound["control"].count_sender("?malformed")
             return
         c.controls_received += 1
+        sender = control.sender
+        self.inbound["control"].count_sender(sender)
         now_s = self.now_s()
         if control.op == "estop":  # never refused: an e-stop late is still an e-stop
-            self.guard.estop(now_s)
-            self.robot.send_torque(np.zeros(5))
-        elif control.op == "stop":
+            self.estop(f"E-STOP from {sender or 'a console'}")
+            self._note_seq(sender, control.seq)
+            return
+        if control.op == "stop":  # never refused either (category 2)
             self.guard.operator_stop(now_s)
-        elif control.seq > self._last_control_seq:  # re-arm: in order, for a recent state
-            published_ns = self._published.get(control.state_stamp_ns)
-            if published_ns is not None and time.monotonic_ns() - published_ns < 1e9:
-                self.guard.rearm(now_s)
-                self._last_seq = 0  # the re-armed controller may start its sequence anew
+            self._note_seq(sender, control.seq)
+            return
+        last = self._control_seqs.get(sender, 0)
+        if control.seq <= last:
+            return self._refuse_control(f"{control.op} seq {control.seq} not after {last}", sender)
+        if control.seq > last + SEQ_AHEAD_MAX:
+            return self._refuse_control(
+                f"{control.op} seq {control.seq} more than 2^20 ahead of {last}", sender
+            )
+        self._note_seq(sender, control.seq)
+        published_ns = self._published.get(control.state_stamp_ns)
+        if published_ns is None or time.monotonic_ns() - published_ns >= 1e9:
+            c.stale += 1
+            return self._refuse_control(f"{control.op} answers no state < 1 s old", sender)
+        if control.op == "rearm":
+            if self.guard.rearm(now_s):
+                self._last_seq = None  # the re-armed controller may start its sequence anew
+                self.journal.write("rearm", sender=sender, via="control")
             else:
-                c.stale += 1
-        self._last_control_seq = max(self._last_control_seq, control.seq)
+                self._refuse_control("rearm: e-stopped — Reset clears an E-STOP", sender)
+        elif control.op == "reset_estop":
+            self.reset_estop(f"control key, sender {sender or '?'}")
+        elif control.op == "park":
+            self.guard.park(f"an operator's release ({sender or '?'}): parking", now_s)
 
-    def _on_command(self, sample) -> None:
+    def _note_seq(self, sender: str, seq: int) -> None:
+        last = self._control_seqs.get(sender, 0)
+        if last < seq <= last + SEQ_AHEAD_MAX:
+            self._control_seqs[sender] = seq
+            self._control_seqs.move_to_end(sender)
+            while len(self._control_seqs) > CONTROL_SENDERS_KEPT:
+                self._control_seqs.popitem(last=False)
+
+    def estop(self, why: str) -> None:
+        """Category 0: zero torque now, whatever the link's state, repeated each period until
+        the robot's states report zero effort (or ESTOP_REPEAT_S); latched in the guard."""
+        self.counters.estops += 1
+        self.guard.estop(self.now_s())
+        self._estop_until_s = self.now_s() + ESTOP_REPEAT_S
+        self._send_zero()
+        if self.onboard is not None and self.onboard.active:
+            self.onboard.halt(why)
+        self.journal.write("estop", why=why)
+
+    def reset_estop(self, who: str) -> bool:
+        """The deliberate reset (a console in control pressing Reset, `--reset-estop`)."""
+        if self.guard.reset_estop(self.now_s()):
+            self._last_seq = None
+            self.journal.write("estop_reset", by=who)
+            return True
+        return False
+
+    def fresh_stamp(self, stamp_ns: int) -> bool:
+        """Whether `stamp_ns` is a state this node published less than a second ago (what every
+        re-arm route must answer)."""
+        published_ns = self._published.get(stamp_ns)
+        return published_ns is not None and time.monotonic_ns() - published_ns < 1e9
+
+    def _send_zero(self) -> None:
+        """Zero effort to the robot even when its link is not up (`send_zero`, the agent's
+        hardware side); a robot without it (the simulated plant) takes it as a torque."""
+        send_zero = getattr(self.robot, "send_zero", None)
+        try:
+            if send_zero is not None:
+                send_zero()
+            else:
+                self.robot.send_torque(np.zeros(5))
+        except Exception as error:
+            self.counters.last_error = f"zero effort: {error}"[:200]
+
+    def _on_command(self, raw: bytes) -> None:
         now = time.monotonic_ns()
         try:
-            command = decode_command(sample.payload.to_bytes(), self.limits_Nm)
+            command = decode_command(raw, self.limits_Nm)
         except WireError as error:
             with self._lock:
                 self.counters.malformed += 1
@@ -293,8 +505,12 @@ class RobotNode:
         with self._lock:
             c = self.counters
             c.commands_received += 1
-            if command.seq <= self._last_seq:
+            last = self._last_seq
+            if last is not None and command.seq <= last:
                 c.out_of_order += 1
+                return
+            if last is not None and command.seq > last + SEQ_AHEAD_MAX:
+                c.seq_far_ahead += 1
                 return
             published_ns = self._published.get(command.state_stamp_ns)
             if published_ns is None:
@@ -360,53 +576,235 @@ class RobotNode:
             )
         self._pub_state.put(payload, attachment=attachment)
 
-    def run(self, stop: threading.Event, duration_s: float | None = None) -> None:
+    def _loop_state(self, state):
+        """The state with the onboard loop's time (paced: the disciplined clock of the class
+        docstring; a simulated robot in this process: its own time)."""
+        import dataclasses
+
+        if not self.paced:
+            return state
+        mono = time.monotonic()
+        if self._last_robot_t_s is None:
+            step = 0.0
+        else:
+            d_stamp = state.t_s - self._last_robot_t_s
+            d_mono = mono - self._last_state_mono
+            step = d_stamp
+            if d_stamp < 0.0:
+                self.counters.clock_backwards += 1
+                self.journal.write("clock", what="backwards", by_s=round(d_stamp, 6))
+                step = min(d_mono, self.dt_s)
+            elif d_stamp > d_mono + 0.05:
+                self.counters.clock_jumps += 1
+                self.journal.write("clock", what="jumped ahead", by_s=round(d_stamp - d_mono, 6))
+                step = min(d_mono, self.dt_s)
+        self._loop_t_s += step
+        self._last_robot_t_s = state.t_s
+        return dataclasses.replace(state, t_s=self._loop_t_s)
+
+    def _timing(self) -> None:
+        """Overruns (paced): a state more than 1.5 periods after the last one."""
+        now = time.monotonic()
+        last, self._last_state_mono = self._last_state_mono, now
+        if last is None:
+            return
+        period_ms = (now - last) * 1e3
+        c = self.counters
+        c.worst_period_ms = max(c.worst_period_ms, period_ms)
+        if self.paced and period_ms > OVERRUN_PERIODS * self.dt_s * 1e3:  # else: the clock's
+            c.overruns += 1
+            self.journal.write("overrun", period_ms=round(period_ms, 3))
+
+    def _robot_gap(self, error: Exception) -> None:
+        """A paced robot's read_state found no state: its link is down (a gap)."""
+        c = self.counters
+        c.robot_states_lost += 1
+        c.last_error = f"robot: {error}"[:200]
+        if self._gap_since_s is None:
+            self._gap_since_s = self.now_s()
+            why = f"robot link: {error}"
+            self.guard.robot_gap(why, self._gap_since_s)
+            if self.onboard is not None and self.onboard.active:
+                self.onboard.halt(why)
+            self._command, self._pipelined = None, None
+            self.journal.write("robot_gap", why=str(error)[:200])
+
+    def _robot_back(self) -> None:
+        gap_ms = (self.now_s() - self._gap_since_s) * 1e3
+        self._gap_since_s = None
+        c = self.counters
+        c.robot_gaps += 1
+        c.last_gap_ms = gap_ms
+        self._last_robot_t_s = None  # the clock's discipline starts afresh
+        if self.guard.mode == "lost":
+            self.guard.reason = (
+                f"robot link back after {gap_ms:.0f} ms: the controlled stop holds from the "
+                "state read now; Re-arm to drive"
+            )
+        self.journal.write("robot_back", gap_ms=round(gap_ms, 1), mode=self.guard.mode)
+
+    def run(self, stop: threading.Event, duration_s: float | None = None) -> str:
+        """Serve until `stop` is set or `duration_s` has passed, then the way out
+        (`shutdown`); an exception takes the same way. Returns why it ended."""
         reduce_timer_slack()  # this thread polls the command channel
-        clock = FixedRateClock(self.dt_s)
+        self._clock = FixedRateClock(self.dt_s)
         started = time.monotonic()
-        self._next_link_s = 0.0
-        self._pipelined = None  # paced, onboard: the torque computed last period, sent next
-        while not stop.is_set():
-            if duration_s is not None and time.monotonic() - started >= duration_s:
-                break
-            try:
-                stamp, state = self._publish_state()
-            except LinkLostError as error:  # a paced robot's own link: nothing to command with
-                self.counters.robot_states_lost += 1
-                self.counters.last_error = f"robot: {error}"[:200]
-                time.sleep(0.01)
-                continue
-            onboard = self.onboard
-            if onboard is not None:
-                onboard.poll(state)
-            if onboard is not None and onboard.active and self.paced:
-                self._poll_commands()  # pipelined (docstring): last period's torque goes first
-                tau = self._guarded_torque(state, self._pipelined)
-                self._send(tau)
-                self._pipelined = onboard.period(state, self.now_s())
-                self._after_period()
-                continue
-            if onboard is not None and onboard.active:  # the loop is here: no answer to wait for
-                self._poll_commands()
-                tau = self._guarded_torque(state, onboard.period(state, self.now_s()))
-            else:
-                wait_s = self.command_timeout_ns * 1e-9 if self.lockstep else self.answer_wait_s
-                wait_until = time.monotonic_ns() + int(wait_s * 1e9)
-                while True:  # wait briefly for the command answering this state
-                    self._poll_commands()
-                    if self._command is not None and self._command[2] == stamp:
-                        break
-                    if time.monotonic_ns() >= wait_until:
-                        break
-                    time.sleep(POLL_S)
-                tau = self._guarded_torque(state, self._torque_now(time.monotonic_ns()))
-            self._send(tau)
-            if self.engaged:
-                self.robot.step(self.dt_s)
+        why = "stopped"
+        try:
+            while not stop.is_set():
+                if duration_s is not None and time.monotonic() - started >= duration_s:
+                    why = f"--duration {duration_s:g} s"
+                    break
+                self._period()
+        except BaseException as error:  # KeyboardInterrupt, a bug: the same way out
+            why = f"{type(error).__name__}: {error}"[:200]
+            self.journal.write("error", what=why)
+            print(f"ductbot robot: {why}", file=sys.stderr, flush=True)
+        if stop.is_set():
+            why = getattr(stop, "reason", None) or why
+        self.shutdown(why)
+        return why
+
+    def _period(self) -> None:
+        """One period (module docstring)."""
+        self._poll_controls()  # whatever follows: an E-STOP lands this period
+        self._repeat_estop()
+        try:
+            stamp, state = self._publish_state()
+        except LinkLostError as error:  # a paced robot's own link: nothing to command with
+            self._robot_gap(error)
             self._after_period()
-            if not (self.lockstep or self.paced):
-                clock.wait(idle=self._idle)  # keep taking commands: each timed on arrival
-        self.robot.send_torque(np.zeros(5))
+            time.sleep(POLL_S)
+            return
+        if self._gap_since_s is not None:
+            self._robot_back()
+        self._timing()
+        loop_state = self._loop_state(state)
+        onboard = self.onboard
+        if onboard is not None and not self.exiting:
+            onboard.poll(loop_state)
+        if onboard is not None and onboard.active and self.paced:
+            self._poll_commands()  # pipelined (docstring): last period's torque goes first
+            tau = self._guarded_torque(state, self._pipelined)
+            self._send(tau)
+            self._pipelined = onboard.period(loop_state, self.now_s())
+            self._after_period()
+            return
+        if onboard is not None and onboard.active:  # the loop is here: no answer to wait for
+            self._poll_commands()
+            tau = self._guarded_torque(state, onboard.period(loop_state, self.now_s()))
+        else:
+            wait_s = self.command_timeout_ns * 1e-9 if self.lockstep else self.answer_wait_s
+            wait_until = time.monotonic_ns() + int(wait_s * 1e9)
+            while True:  # wait briefly for the command answering this state
+                self._poll_commands()
+                if self._command is not None and self._command[2] == stamp:
+                    break
+                if time.monotonic_ns() >= wait_until:
+                    break
+                time.sleep(POLL_S)
+            tau = self._guarded_torque(state, self._torque_now(time.monotonic_ns()))
+        self._send(tau)
+        if self.engaged:
+            self.robot.step(self.dt_s)
+        self._after_period()
+        if not (self.lockstep or self.paced):
+            missed = self._clock.missed
+            self._clock.wait(idle=self._idle)  # keep taking commands: each timed on arrival
+            if self._clock.missed > missed:
+                self.counters.overruns += self._clock.missed - missed
+                self.journal.write("overrun", count=self._clock.missed - missed)
+
+    def _while_waiting(self) -> None:
+        """While a paced robot's read_state waits for its next state: the control key is read,
+        E-STOP's zero sent (a robot frozen meanwhile reads it first when it resumes)."""
+        self._poll_controls()
+        self._repeat_estop()
+
+    def _repeat_estop(self) -> None:
+        """While e-stopped: zero effort again each period until the robot's states report it
+        (a robot that reports no effort: for ESTOP_REPEAT_S)."""
+        now_s = self.now_s()
+        if self.guard.mode != "estopped" or self._estop_until_s < now_s:
+            return
+        if now_s - self._last_zero_s < 0.5 * self.dt_s:  # at most once a period
+            return
+        self._last_zero_s = now_s
+        effort = getattr(self.robot, "reported_effort_Nm", None)
+        if effort is not None and not np.any(effort) and self._gap_since_s is None:
+            self._estop_until_s = -1.0  # it shows: done
+            return
+        self._send_zero()
+
+    def shutdown(self, why: str) -> None:
+        """The one way out: the controlled stop (at most WAY_OUT_STOP_S, until the arm is at
+        rest), then parking (`LinkGuard.park`), then zero torque — within WAY_OUT_S in all,
+        each step printed and journalled. An E-STOP meanwhile still lands (zero at once)."""
+        self.exiting = why
+        started = time.monotonic()
+        deadline = started + WAY_OUT_S
+
+        def say(step: str) -> None:
+            print(f"ductbot robot: way out ({why}): {step}", file=sys.stderr, flush=True)
+            self.journal.write("way_out", why=why, step=step,
+                               after_s=round(time.monotonic() - started, 3))  # fmt: skip
+
+        if self.onboard is not None and self.onboard.active:
+            self.onboard.halt(f"the robot side is ending: {why}")
+        if not self.engaged:
+            say("the simulated robot never moved (brakes on since it started)")
+        elif self.guard.mode not in ("estopped", "released"):
+            say("1/3 the controlled stop (category 1)")
+            self.guard.lose(f"way out: {why}", self.now_s())
+            self._run_until(lambda s: s is not None and self.guard.stop.settled(s.dq1),
+                            min(deadline, started + WAY_OUT_STOP_S))  # fmt: skip
+            say("2/3 parking at ≤ 0.05 m/s brush speed")
+            self.guard.park(f"way out: {why}: parking", self.now_s())
+            self._run_until(lambda s: self.guard.parked, deadline)
+            if not self.guard.parked:
+                say(f"parking did not end within the bound ({self.guard.mode}: "
+                    f"{self.guard.reason})")  # fmt: skip
+        say("3/3 zero torque")
+        self.guard.release(f"way out: {why}: zero torque", self.now_s())
+        self._zero_until_reported(min(deadline + 1.0, time.monotonic() + 1.0))
+        say(f"done in {time.monotonic() - started:.2f} s")
+        self.journal.write("exit", why=why)
+
+    def _run_until(self, done, deadline: float) -> None:
+        """Periods (the same `_period`) until done(state) or the deadline."""
+        while time.monotonic() < deadline:
+            try:
+                self._period()
+            except Exception as error:
+                self.counters.last_error = f"way out: {error}"[:200]
+                break
+            state = self._last_state()
+            if done(state):
+                return
+
+    def _last_state(self):
+        """The newest state the robot reported (None if none)."""
+        try:
+            return self.robot.true_state()
+        except Exception:
+            return None
+
+    def _zero_until_reported(self, deadline: float) -> None:
+        """Zero effort, repeated until the robot reports it (or the deadline)."""
+        while True:
+            self._send_zero()
+            if self.engaged and not self.paced:
+                self.robot.step(self.dt_s)
+            effort = getattr(self.robot, "reported_effort_Nm", None)
+            if not self.paced or time.monotonic() >= deadline:
+                return
+            try:
+                self.robot.read_state()
+            except Exception:
+                time.sleep(POLL_S)
+            effort = getattr(self.robot, "reported_effort_Nm", None)
+            if effort is not None and not np.any(effort):
+                return
 
     def _send(self, tau) -> None:
         self.sent_torques.append(tau)
@@ -415,9 +813,16 @@ class RobotNode:
         except TorqueCommandError as error:  # checked already; never keep a bad one
             self.counters.refused += 1
             self.counters.last_error = str(error)[:200]
-            self.robot.send_torque(np.zeros(5))
+            self._send_zero()
 
     def _after_period(self) -> None:
+        for mode, reason in self.guard.events:
+            self.journal.write("mode", mode=mode, why=reason)
+        self.guard.events.clear()
+        for name, key in self.inbound.items():
+            if key.flooded:
+                self.journal.write("flood", key=name, per_s=round(key.per_s),
+                                   senders=dict(key.senders.most_common(4)))  # fmt: skip
         now = time.monotonic()
         if now >= self._next_link_s:
             self._pub_link.put(json.dumps(self.figures()))
@@ -442,6 +847,10 @@ class RobotNode:
             self.counters.refused_stopped += 1
             self._command = None
             command = None
+        if command is not None:
+            self._watch_saturation(command, now_s)
+            if not self.guard.accepts_commands:
+                command = None
         tau = self.guard.torque(now_s, state, command)
         c = self.counters
         if self.guard.mode == "commanded":
@@ -453,10 +862,27 @@ class RobotNode:
             c.zero_torque_periods += 1
         return tau
 
+    def _watch_saturation(self, tau, now_s: float) -> None:
+        """The commanded torque at an effort limit for SATURATION_LIMIT_S: the loop (or the
+        controller) is driving the arm into its limits — the controlled stop instead."""
+        if np.any(np.abs(tau) >= 0.999 * self.limits_Nm):
+            self._saturated_s += self.dt_s
+        else:
+            self._saturated_s = 0.0
+        if self._saturated_s > SATURATION_LIMIT_S:
+            self._saturated_s = 0.0
+            self.counters.saturation_stops += 1
+            limit_ms = SATURATION_LIMIT_S * 1e3
+            why = f"the torque sat at an effort limit for {limit_ms:.0f} ms: held; Re-arm"
+            self.guard.lose(why, now_s)
+            if self.onboard is not None and self.onboard.active:
+                self.onboard.halt(why)
+
     def close(self) -> None:
         if self.onboard is not None:
             self.onboard.close()
-        self._control_sub.undeclare()
         self._peers.undeclare()
         self._token.undeclare()
-        self._sub.undeclare()
+        for key in self.inbound.values():
+            key.undeclare()
+        self.journal.close()

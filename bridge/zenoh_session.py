@@ -81,9 +81,11 @@ def make_config(
     config_file: str | None = None,
     lease_ms: int = DEFAULT_LEASE_MS,
     secure=None,
+    max_message_bytes: int | None = None,
 ):
     """secure: a `bridge.security.SecureSpec` (`--secure DIR`): mutual TLS and access control
-    on top, every endpoint tls/…"""
+    on top, every endpoint tls/…; max_message_bytes: the largest message the session's links
+    accept (`transport/link/rx/max_message_size`: a flood of huge ones dies at the transport)."""
     import zenoh
 
     from bridge.security import SecurityError, apply_security, check_endpoints
@@ -101,6 +103,8 @@ def make_config(
             config.insert_json5("scouting/gossip/enabled", "false")
             config.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
             config.insert_json5("transport/link/tx/keep_alive", "4")
+        if max_message_bytes is not None:
+            config.insert_json5("transport/link/rx/max_message_size", str(int(max_message_bytes)))
         if listen is not None:
             config.insert_json5("listen/endpoints", json.dumps(list(listen)))
         if connect is not None:

@@ -127,3 +127,101 @@ class ControlledStop:
         them slowly about it)."""
         rates = np.abs(np.asarray(dq1, dtype=float))
         return bool(np.all(rates[2:] < AT_REST_RADPS) and np.all(rates[:2] < PARK_BELOW_RADPS))
+
+
+# ------------------------------------------------------------------------------------ parking
+PARK_POSE_RAD = (math.nan, 1.75, -2.5)
+"""θ1, θ2, θ3 [rad] where zero torque leaves the arm where it is (without an external torque):
+folded onto the pitch joints' stops (the URDF's limits, 1.75 and −2.5 rad), where gravity
+presses arm_joint2 into its stop with 6.0 N·m and arm_joint3 into its own with 2.0 N·m (the
+nominal Ḡ there), the brush 0.24 m above the floor and 0.15 m ahead of the axle. The yaw feels
+no gravity: NaN, it stays where it is. A robot with another rest (a cradle, brakes) gives its
+own (`--park-pose`)."""
+PARK_BRUSH_SPEED_MPS = 0.045  # the plan's peak brush speed: the goal is ≤ 0.05 m/s
+PARK_SAMPLES = 64  # brush positions checked along the parking motion
+PARK_BLEND = 0.15  # the share of the motion spent speeding up (and again slowing down)
+
+
+class ParkRefused(ControllerError):
+    """A parking motion that would take the brush outside the duct (the message says where)."""
+
+
+@dataclass(frozen=True)
+class ParkPlan:
+    """The arm from `start_rad` (3,) to `goal_rad` (3,) [rad] in joint space, s(τ) from 0 to 1
+    at τ = (t − started_s) / duration_s: ds/dτ rises as (1 − cos) over the first PARK_BLEND of
+    the motion, cruises at its peak 1 / (1 − PARK_BLEND), and falls the same way — the brush
+    starts and ends at rest (no jump in speed) and spends most of the motion at its peak."""
+
+    start_rad: np.ndarray
+    goal_rad: np.ndarray
+    started_s: float
+    duration_s: float
+
+    def target(self, t_s: float) -> np.ndarray:
+        """θ_hold (3,) [rad] at t_s (the goal after the end)."""
+        tau = min(1.0, max(0.0, (t_s - self.started_s) / self.duration_s))
+        return self.start_rad + _progress(tau) * (self.goal_rad - self.start_rad)
+
+    def done(self, t_s: float) -> bool:
+        return t_s - self.started_s >= self.duration_s
+
+
+def _progress(tau: float) -> float:
+    """s(τ) of `ParkPlan` (0 → 1)."""
+    a, peak = PARK_BLEND, 1.0 / (1.0 - PARK_BLEND)
+
+    def rising(x: float) -> float:  # ∫ peak (1 − cos(π x / a)) / 2 dx from 0 to x ≤ a
+        return peak * (x / 2.0 - a / (2.0 * math.pi) * math.sin(math.pi * x / a))
+
+    if tau < a:
+        return rising(tau)
+    if tau > 1.0 - a:
+        return 1.0 - rising(1.0 - tau)
+    return rising(a) + peak * (tau - a)
+
+
+def plan_park(
+    nominal,
+    base_pose,
+    theta_rad,
+    t_s: float,
+    *,
+    goal_rad=PARK_POSE_RAD,
+    brush_speed_mps: float = PARK_BRUSH_SPEED_MPS,
+    inside=None,
+) -> ParkPlan:
+    """The parking motion from the arm angles θ (3,) [rad] of a platform at `base_pose` (x, y,
+    θ) to `goal_rad`: its duration makes the brush's peak speed `brush_speed_mps` — the largest
+    ‖dp/ds‖ of the brush along the joint-space line, sampled at PARK_SAMPLES points, times the
+    profile's peak 1 / (1 − PARK_BLEND), over the speed (at least 0.5 s). `inside(p_world (3,)) -> bool` (a
+    `DuctScene.contains`, None: no duct known) is asked of the brush at every sample:
+    ParkRefused names the first sample outside — unless the brush is outside already where it
+    starts (the duct known is not where the robot is: nothing to check against)."""
+    start = np.asarray(theta_rad, dtype=float)
+    goal = np.asarray(goal_rad, dtype=float)
+    if goal.shape == (3,):
+        goal = np.where(np.isnan(goal), start, goal)  # NaN: that joint stays where it is
+    pose = np.asarray(base_pose, dtype=float)
+    if start.shape != (3,) or goal.shape != (3,) or not np.all(np.isfinite([*start, *goal])):
+        raise ControllerError(
+            f"park: θ and the park pose must be 3 finite angles, got {start}, {goal}"
+        )
+    if not (math.isfinite(brush_speed_mps) and 0.001 <= brush_speed_mps <= 1.0):
+        raise ControllerError(
+            f"park: brush_speed_mps must be in [0.001, 1] m/s, got {brush_speed_mps}"
+        )
+    s = np.linspace(0.0, 1.0, PARK_SAMPLES + 1)
+    points = np.array(
+        [nominal.brush_position(np.array([*pose, *(start + si * (goal - start))])) for si in s]
+    )
+    if inside is not None and inside(points[0]):
+        for si, point in zip(s, points, strict=True):
+            if not inside(point):
+                raise ParkRefused(
+                    f"park: the brush would leave the duct at {np.round(point, 3).tolist()} m "
+                    f"({100 * si:.0f} % of the way to the park pose {goal.tolist()} rad)"
+                )
+    dp_ds = np.linalg.norm(np.diff(points, axis=0), axis=1).max() * PARK_SAMPLES
+    duration = max(0.5, dp_ds / (1.0 - PARK_BLEND) / brush_speed_mps)
+    return ParkPlan(start, goal, float(t_s), float(duration))

@@ -189,8 +189,8 @@ def test_a_frozen_controller_makes_the_robot_hold_within_50_ms_then_lose_the_lin
     """The controller goes quiet: the robot leaves the command for the controlled stop (a
     torque of its own, not zero: the arm holds) within the command's 50 ms validity, declares
     the link lost at 100 ms, refuses commands until re-armed, and after --hold-timeout at rest
-    applies zero torque."""
-    robot = robot_process("--hold-timeout", "1.0")
+    parks the arm (--on-release park) and applies zero torque."""
+    robot = robot_process("--hold-timeout", "1.0", "--on-release", "park")
     session, controller = _controller(robot.endpoint)
     efforts, watcher = _watch(session)
     link, link_sub = _link_figures(session)
@@ -221,7 +221,8 @@ def test_a_frozen_controller_makes_the_robot_hold_within_50_ms_then_lose_the_lin
         controller.read_state()
         controller.send_torque(tau)
         _wait(lambda: link.get("refused_stopped", 0) >= 1, 2, f"refused: {link}")
-        _wait(lambda: link.get("mode") == "released", 5, f"released after 1 s: {link}")
+        _wait(lambda: link.get("mode") == "parking", 5, f"parking after 1 s: {link}")
+        _wait(lambda: link.get("mode") == "released", 30, f"parked, released: {link}")
         time.sleep(0.2)
         assert not np.any(efforts[-1][2])  # zero torque: a real robot's brakes take over
     finally:
@@ -231,7 +232,7 @@ def test_a_frozen_controller_makes_the_robot_hold_within_50_ms_then_lose_the_lin
         session.close()
 
 
-def test_e_stop_zeroes_the_torque_at_once_and_holds_until_re_armed(robot_process):
+def test_e_stop_zeroes_the_torque_at_once_and_holds_until_reset(robot_process):
     robot = robot_process()
     session, controller = _controller(robot.endpoint)
     efforts, watcher = _watch(session)
@@ -250,8 +251,12 @@ def test_e_stop_zeroes_the_torque_at_once_and_holds_until_re_armed(robot_process
         assert all(not np.any(e) for t, e in after if t >= zeroed[0])
         _wait(lambda: link.get("mode") == "estopped", 2, f"e-stopped: {link}")
         assert link["refused_stopped"] > 100  # the commands that kept coming
-        controller.rearm()
-        _wait(lambda: link.get("mode") == "commanded", 2, f"re-armed: {link}")
+        controller.rearm()  # a re-arm does not clear an E-STOP (IEC 60204-1: a reset does)
+        _wait(lambda: link.get("controls_refused", 0) >= 1, 2, f"re-arm refused: {link}")
+        time.sleep(0.2)
+        assert link["mode"] == "estopped" and not np.any(efforts[-1][2]), link
+        controller.reset_estop()  # the deliberate reset: then commands drive again
+        _wait(lambda: link.get("mode") == "commanded", 2, f"reset: {link}")
         stop.set()
         thread.join(timeout=2)
     finally:
@@ -297,14 +302,15 @@ def test_1000_malformed_commands_are_dropped_counted_and_the_robot_keeps_running
             pub.put(payloads[k % len(payloads)])
             if k % 50 == 49:
                 time.sleep(0.005)  # do not flood the 2-core machine's queues
-        deadline = time.monotonic() + 5
-        while link.get("malformed", 0) < 1000 and time.monotonic() < deadline:
-            time.sleep(0.05)
+        time.sleep(1.0)
         published = link.get("states_published", 0)
         time.sleep(0.3)
         sub.undeclare()
     assert robot.proc.poll() is None  # still running
-    assert link["malformed"] == 1000, link
+    # the key is read through a ring of the newest 8 (bounded work per period: a burst
+    # replaces what waits): every payload taken was refused and counted
+    taken = link["inbound"]["torque"]["received"]
+    assert 0 < taken <= 1000 and link["malformed"] == taken, link
     assert link["commands_applied"] == 0
     assert link["states_published"] > published  # and still publishing
 
