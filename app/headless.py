@@ -149,7 +149,7 @@ def _run_onboard(scenario: Scenario, args, out: Path) -> int:
     import json
 
     from app.loop_history import HISTORY_RATE_HZ
-    from app.onboard import OnboardRunner
+    from app.onboard import REFUSED, OnboardRunner
     from bridge.wire import WireError
     from bridge.zenoh_client import LinkSpec
     from bridge.zenoh_session import ZenohConfigError
@@ -171,7 +171,8 @@ def _run_onboard(scenario: Scenario, args, out: Path) -> int:
                 file=sys.stderr,
             )
             return 1
-        runner.rearm()  # running is the operator's go-ahead (after an earlier console's loss)
+        if robot_mode != "estopped":
+            runner.rearm()  # running is the operator's go-ahead (after an earlier console's loss)
         runner.reset()  # with --reset-estop on an e-stopped robot: the deliberate reset
         runner.set_controller(scenario.controller)
         runner.set_gains(scenario.gains)
@@ -179,7 +180,11 @@ def _run_onboard(scenario: Scenario, args, out: Path) -> int:
             runner.run_path(scenario.reference)
         runner.start()
         snapshot = runner.wait_for(
-            lambda s: s.sim_t_s >= scenario.duration_s or s.error or s.estopped,
+            lambda s: (
+                s.sim_t_s >= scenario.duration_s
+                or s.estopped
+                or (s.error and not s.error.startswith(REFUSED))
+            ),
             timeout=scenario.duration_s * 3 + 30.0,
         )
         runner.stop()
@@ -188,6 +193,7 @@ def _run_onboard(scenario: Scenario, args, out: Path) -> int:
         link = runner.snapshot().link
     finally:
         runner.close()
+    error = "" if snapshot.error.startswith(REFUSED) else snapshot.error  # a refusal is shown
     if not len(history["t"]):
         print(f"ductbot headless: the robot side ran nothing: {snapshot.error}", file=sys.stderr)
         return 1
@@ -200,7 +206,7 @@ def _run_onboard(scenario: Scenario, args, out: Path) -> int:
         "max_abs_error": np.abs(history["e"]).max(axis=0).tolist(),
         "tau_rms_Nm": rms_per_joint(history["tau"]),
         "history_rate_hz": HISTORY_RATE_HZ,
-        "error": snapshot.error,
+        "error": error,
         "link": {"robot": link["robot"], "onboard": onboard},
     }
     out.mkdir(parents=True, exist_ok=True)
@@ -210,9 +216,9 @@ def _run_onboard(scenario: Scenario, args, out: Path) -> int:
         f"after {scenario.transient_s:g} s [rad]: " + ", ".join(f"{v:.2e}" for v in rms)
     )
     print(f"wrote {out}/metrics.json")
-    if snapshot.error:
-        print(f"STOPPED: {snapshot.error}")
-    return 1 if snapshot.error or snapshot.estopped else 0
+    if error:
+        print(f"STOPPED: {error}")
+    return 1 if error or snapshot.estopped else 0
 
 
 def _run_remote(scenario: Scenario, args, out: Path, progress: bool) -> int:

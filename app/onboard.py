@@ -88,6 +88,8 @@ HEARTBEAT_S = 0.02  # the console's heartbeat (50 Hz)
 CONSOLE_TIMEOUT_S = 0.25  # no command for this long: the console is lost (12 heartbeats)
 STALE_STATUS_S = 1.0  # a command answering an older status is stale
 STATUS_TIMEOUT_S = 0.3  # the console: no status for this long, the robot side is lost
+REFUSAL_SHOWN_S = 3.0  # a console's own refused command is shown this long in its status
+REFUSED = "refused by the robot side:"
 PATH_SAMPLE_S = 0.01  # a path goes over sampled at 100 Hz
 MAX_COMMAND_BYTES = 4_000_000
 COMMAND_RING = 16  # loop commands kept waiting at most (the newest): bounded work per period
@@ -694,6 +696,7 @@ class OnboardRunner(ReceivedStatus, RunnerApi):
         self._control_seq = 0
         self._closed = threading.Event()
         self._status_at, self._lost = time.monotonic(), False
+        self._refused, self._refused_shown_at = 0, -1e9  # this console's refusals, shown 3 s
         self._sub = self.session.declare_subscriber(status_key, self._on_status)
         self._token = self.session.liveliness().declare_token(
             self.wire.liveliness(f"controller-{self._sender}")
@@ -736,9 +739,12 @@ class OnboardRunner(ReceivedStatus, RunnerApi):
             self._snapshot, self._timing = snapshot, status["timing"]
             self._status_seq, self.onboard = status["status_seq"], status.get("onboard", {})
             driver = self.onboard.get("driver")
-            if self.onboard.get("refused_sender") == self._sender:  # say why, on its page too
+            refused = self.onboard.get("refused", 0)
+            if self.onboard.get("refused_sender") == self._sender and refused > self._refused:
+                self._refused, self._refused_shown_at = refused, time.monotonic()
+            if time.monotonic() - self._refused_shown_at < REFUSAL_SHOWN_S:  # on its page too
                 self._snapshot = dataclasses.replace(
-                    snapshot, error=f"refused by the robot side: {self.onboard['last_refused']}"
+                    snapshot, error=f"{REFUSED} {self.onboard['last_refused']}"
                 )
             elif driver and driver != self._sender:  # say so: this console's commands are refused
                 self._snapshot = dataclasses.replace(

@@ -122,6 +122,7 @@ def main(args) -> int:
     except (ScenarioError, WireError, ZenohConfigError, SecurityError) as error:
         return _refuse(str(error))
     stop = threading.Event()
+
     def on_signal(number, _frame):  # the first one ends the run; the way out is not cut short
         if not stop.is_set():
             stop.reason = signal.Signals(number).name

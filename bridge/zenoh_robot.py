@@ -87,6 +87,12 @@ from bridge.wire import (
     rmw_attachment,
 )
 from bridge.zenoh_session import POLL_S, reduce_timer_slack
+from controller.prediction import (
+    MAX_DELAY_PERIODS,
+    delay_from_effort,
+    predict_state,
+    velocity_residual,
+)
 from controller.safe_stop import PARK_POSE_RAD, ControlledStop
 
 COMMAND_TIMEOUT_S = 0.05
@@ -323,6 +329,13 @@ class RobotNode:
         self._next_link_s = 0.0
         self._pipelined = None
         self.exiting = ""  # the way out's reason, once it began
+        # the hold's prediction (paced): the delay measured from the reported effort, the mode
+        # of the last 200 (2 until measured: the pipelined answer's), the last velocity residual
+        self.delay_periods = 2 if paced else 0
+        self._delays: collections.deque = collections.deque(maxlen=200)
+        self._delay_counts: collections.Counter = collections.Counter()
+        self._previous_state = None
+        self._residual_dq1 = np.zeros(5)
         if paced and hasattr(robot, "on_wait"):  # waiting for a state: the control key still
             robot.on_wait = self._while_waiting
         self.journal.write("start", paced=paced, rate_hz=rate, on_release=on_release,
@@ -371,6 +384,7 @@ class RobotNode:
         figures["journal"] = str(self.journal.path) if self.journal.path else ""
         figures["robot_gap"] = self._gap_since_s is not None
         figures["exiting"] = self.exiting
+        figures["delay_periods"] = self.delay_periods
         return figures
 
     def link_figures(self) -> dict:
@@ -615,6 +629,54 @@ class RobotNode:
             c.overruns += 1
             self.journal.write("overrun", period_ms=round(period_ms, 3))
 
+    def _measure_delay(self, state) -> None:
+        """Paced: how many periods after the state it answers a torque acts (from the effort the
+        robot reports, `controller.prediction.delay_from_effort`), and the last period's
+        velocity residual — what the hold's prediction needs (`_hold_state`)."""
+        effort = getattr(self.robot, "reported_effort_Nm", None)
+        previous, self._previous_state = self._previous_state, state
+        if not self.paced or effort is None:
+            return
+        k = delay_from_effort(effort, list(self.sent_torques))
+        if k is not None:
+            if len(self._delays) == self._delays.maxlen:
+                self._delay_counts[self._delays[0]] -= 1
+            self._delays.append(k)
+            self._delay_counts[k] += 1
+            self.delay_periods = max(self._delay_counts, key=self._delay_counts.__getitem__)
+        if previous is None:
+            return
+        periods = round((state.t_s - previous.t_s) / self.dt_s)
+        if not 1 <= periods <= MAX_DELAY_PERIODS:
+            self._residual_dq1 = np.zeros(5)
+            return
+        residual = velocity_residual(
+            self.nominal, previous.base_pose, previous.q1, previous.dq1, state.dq1, effort,
+            self.dt_s, periods,
+        )  # fmt: skip
+        self._residual_dq1 = residual if np.all(np.isfinite(residual)) else np.zeros(5)
+
+    def _hold_state(self, state):
+        """The state the guard's torque will meet: paced, the measured state carried over the
+        measured delay under the torques still in flight (`controller.prediction`, the onboard
+        loop's Smith predictor). Without it the hold, whose gains are set for no delay, rang
+        into the limits at 500 Hz with the states 2–3 periods late (29–61 mm of brush motion in
+        2 s, simulated); with it the hold moves the brush 2.3–2.4 mm at 500–2000 Hz with 1–5
+        periods of delay (paper-coulomb, the paper's d(t), the arm moving when the stop began)."""
+        k = self.delay_periods
+        in_flight = list(self.sent_torques)[-k:] if k else []
+        if not self.paced or k == 0 or len(in_flight) < k:
+            return state
+        from bridge.interface import RobotState
+
+        pose, q1, dq1 = predict_state(
+            self.nominal, state.base_pose, state.q1, state.dq1, in_flight, self.dt_s,
+            self._residual_dq1,
+        )  # fmt: skip
+        if not (np.all(np.isfinite(q1)) and np.all(np.isfinite(dq1))):
+            return state
+        return RobotState(state.t_s, pose, q1, dq1)
+
     def _robot_gap(self, error: Exception) -> None:
         """A paced robot's read_state found no state: its link is down (a gap)."""
         c = self.counters
@@ -679,6 +741,7 @@ class RobotNode:
         if self._gap_since_s is not None:
             self._robot_back()
         self._timing()
+        self._measure_delay(state)
         loop_state = self._loop_state(state)
         onboard = self.onboard
         if onboard is not None and not self.exiting:
@@ -851,6 +914,8 @@ class RobotNode:
             self._watch_saturation(command, now_s)
             if not self.guard.accepts_commands:
                 command = None
+        if command is None or not self.guard.accepts_commands:
+            state = self._hold_state(state)  # the hold (or parking) acts on the predicted state
         tau = self.guard.torque(now_s, state, command)
         c = self.counters
         if self.guard.mode == "commanded":

@@ -12,22 +12,24 @@ arm: with Coulomb + viscous friction, from θ2 = 0.3, θ3 = 0.6 rad it drops the
 each joint clipped to its URDF effort limit, so braking and holding stay within what the drives
 give. Ḡ is the nominal model's (the URDF), so what it does not know — a payload, the friction —
 is held by the PD term: K_p and K_d are set per joint from the nominal M̄'s diagonal at the hold
-pose for a natural frequency ω (40 rad/s) and a damping ratio ζ (1): K_p = I ω², K_d = 2 ζ I ω.
+pose for a natural frequency ω (80 rad/s) and a damping ratio ζ (1): K_p = I ω², K_d = 2 ζ I ω.
 A 1.5 kg payload the model does not know then costs < 5 mm at the brush (tests/test_safe_stop).
 b (1 N·m·s/rad) and k (20 N·m/rad) brake and park the wheels: φ_park follows a wheel while it
 turns faster than 3 rad/s and stays where it is below, so the spring parks the wheel once it is
 slow — a damper alone lets a constant force (the paper's F̄ has one at rest, m0 g cos 0) creep
 the platform along at F/b for ever.
 
-Why these gains and no stiffer: the hold runs wherever the robot side is, often one link away
-from the drives (the agent and a stock robot's effort controller talk through the robot's own
-Zenoh: 1–4 ms round trip here). Against the paper-coulomb plant from its initial pose, with the
-torque applied d periods late at 1 kHz, the hold is stable to d = 5 at these gains; at
-ω = 60 rad/s and b = 5 N·m·s/rad it saturated at d = 3 (the wheels' reduced inertia is only
-0.023 kg·m²). Open: at θ2 = 0.3, θ3 = 0.6 under the paper's d(t) (4 N·m on arm_joint3) it rings
-at d = 5; gains from the effective inertia 1/(M̄⁻¹)_jj are stable there but let d(t) move the
-brush 19 mm. A hold that is both stiff and delay-tolerant (integral action, or the law
-evaluated at the state predicted for when its torque lands) is the next step.
+Why these gains: the hold runs wherever the robot side is, often one link away from the drives
+(the agent and a stock robot's effort controller talk through the robot's own Zenoh: its torque
+acts 1–3 periods after the state it answers). Evaluated at the measured state, ω = 40 rad/s was
+the stiffest it tolerated — and still rang into the limits at 500 Hz with the torque 2–3 periods
+late (29–61 mm of brush motion in 2 s against paper-coulomb with the paper's d(t), the arm
+moving 0.3–0.5 rad/s when the stop began; 8.9 mm at 1–2 kHz, d(t)'s 4 N·m on arm_joint3 swaying
+it). The robot side therefore evaluates it at the state *predicted* for when its torque lands
+(`bridge.zenoh_robot.RobotNode._hold_state`, `controller.prediction`); then the delay costs
+nothing at 500–2000 Hz with 1–5 periods of delay, and ω = 80 rad/s holds the same case within
+2.3–2.4 mm (integral action on top, ω_i = 20 /s: 1.5 mm — left out: one more state to carry).
+Where no delay is measured (the simulated robot in its own process) the state is used as is.
 
 Why PD about where the stop began and not a pure damper: a damper lets gravity's error (the
 payload) pull the arm down at a steady rate; the spring stops it.
@@ -42,7 +44,7 @@ import numpy as np
 
 from controller.exceptions import ControllerError
 
-HOLD_BANDWIDTH_RADPS = 40.0
+HOLD_BANDWIDTH_RADPS = 80.0
 HOLD_DAMPING_RATIO = 1.0
 WHEEL_BRAKE_NMS = 1.0
 WHEEL_PARK_NMPRAD = 20.0
@@ -194,8 +196,9 @@ def plan_park(
     """The parking motion from the arm angles θ (3,) [rad] of a platform at `base_pose` (x, y,
     θ) to `goal_rad`: its duration makes the brush's peak speed `brush_speed_mps` — the largest
     ‖dp/ds‖ of the brush along the joint-space line, sampled at PARK_SAMPLES points, times the
-    profile's peak 1 / (1 − PARK_BLEND), over the speed (at least 0.5 s). `inside(p_world (3,)) -> bool` (a
-    `DuctScene.contains`, None: no duct known) is asked of the brush at every sample:
+    profile's peak 1 / (1 − PARK_BLEND), over the speed (at least 0.5 s). `inside(p_world
+    (3,)) -> bool` (a `DuctScene.contains`, None: no duct known) is asked of the brush at every
+    sample:
     ParkRefused names the first sample outside — unless the brush is outside already where it
     starts (the duct known is not where the robot is: nothing to check against)."""
     start = np.asarray(theta_rad, dtype=float)

@@ -90,8 +90,12 @@ def test_a_non_finite_pose_is_refused():
 
 
 def test_the_hold_stays_stable_with_the_torque_5_periods_late():
-    """The robot side may be a link away from the drives (the agent): τ applied 5 ms late."""
+    """The robot side may be a link away from the drives (the agent): τ applied 5 ms late, the
+    hold evaluated at the state predicted for then (`controller.prediction`, as the robot side
+    does)."""
     import collections
+
+    from controller.prediction import predict_state
 
     nominal = DuctRobot.load()
     plant = SimulatedPlant(friction=CoulombViscousFriction(), engine="pinocchio")
@@ -100,7 +104,9 @@ def test_the_hold_stays_stable_with_the_torque_5_periods_late():
     hold = stop.start(plant.read_state(), 0.0)
     late = collections.deque([np.zeros(5)] * 5)
     for _ in range(3000):
-        tau, hold = stop.torque(hold, plant.read_state())
+        state = plant.read_state()
+        pose, q1, dq1 = predict_state(nominal, state.base_pose, state.q1, state.dq1, late, 1e-3)
+        tau, hold = stop.torque(hold, RobotState(state.t_s, pose, q1, dq1))
         late.append(tau)
         plant.send_torque(late.popleft())
         plant.step(1e-3)

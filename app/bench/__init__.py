@@ -11,6 +11,8 @@ Goals are printed, never asserted.
   (`python -m app.bench.link` runs it alone);
 - `start`: time to controls and to state on the wire, cold and warm; the engine swap;
 - `placement`: where the loop runs (onboard, console, the agent), E-STOP latency, an outage;
+- `faults`: faults with real processes (robot frozen, agent signalled, console killed, floods),
+  judged from the stock robot's joint states (`python -m app.bench.faults` runs it alone);
 - `camera`: a camera frame's time, the coverage grid's cost;
 - `tune`: closed-loop steps a second of a batch of variants in one compiled call against one
   headless run (full: `ductbot tune`'s trials a minute with one and two workers, its size goal,

@@ -43,6 +43,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
+import itertools
 import json
 import math
 import os
@@ -91,14 +92,14 @@ class Proc:
     containing it (RowError naming the process, with its stderr, if it does not come)."""
 
     def __init__(self, name: str, argv: list[str], *, ready: str | None = None,
-                 timeout_s: float = 180.0):  # fmt: skip
+                 timeout_s: float = 180.0, cwd: Path = REPO):  # fmt: skip
         self.name = name
         self.lines: list[tuple[float, str, str]] = []
         self.exited_s: float | None = None
         self._ready = threading.Event()
         self._ready_text = ready
         self.proc = subprocess.Popen(
-            argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1
+            argv, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1
         )
         self._readers = [
             threading.Thread(target=self._read, args=(stream, tag), daemon=True)
@@ -360,6 +361,20 @@ def effort_left_Nm(rows) -> np.ndarray:
     return np.array(rows[-1][2], dtype=float) if rows else np.full(5, np.nan)
 
 
+def longest_unchanged_effort_s(rows, since_s: float, seconds: float) -> float:
+    """The longest stretch [s] over which the drives applied the very same effort — nothing new
+    from the agent, a stock controller repeating the last (0.0 if none, NaN without states)."""
+    window = [r for r in rows if since_s <= r[0] <= since_s + seconds]
+    if not window:
+        return float("nan")
+    longest, start = 0.0, window[0][0]
+    for (_, _, e0), (t1, _, e1) in itertools.pairwise(window):
+        if not np.array_equal(e0, e1):
+            start = t1
+        longest = max(longest, t1 - start)
+    return float(longest)
+
+
 def states_between(rows, start_s: float, end_s: float) -> int:
     return sum(1 for t, _, _ in rows if start_s < t <= end_s)
 
@@ -470,13 +485,13 @@ class Setup:
         self.agent_endpoint = f"tcp/127.0.0.1:{self.agent_port}"
         self.robot = Proc("the stock robot", [*ductbot_command(), "robot", "--sim", "--stock",
                           "--listen", self.robot_endpoint, "--scenario", self.scenario,
-                          *self.realtime], ready="serving",
-                          timeout_s=self.start_timeout_s)  # fmt: skip
+                          *self.realtime], ready="serving", timeout_s=self.start_timeout_s,
+                          cwd=self.dir)  # fmt: skip
         hold = ("--hold-timeout", str(self.hold_timeout_s)) if self.hold_timeout_s else ()
         self.agent = Proc("the agent", [*ductbot_command(), "robot", "--hardware", "ros2",
                           "--connect", self.robot_endpoint, "--listen", self.agent_endpoint,
                           "--scenario", self.scenario, *hold, *self.realtime], ready="guard",
-                          timeout_s=self.start_timeout_s)  # fmt: skip
+                          timeout_s=self.start_timeout_s, cwd=self.dir)  # fmt: skip
         self.watcher = Watcher(self.robot_endpoint, self.agent_endpoint)
         self.watcher.wait_rows(50)
         if self.want_console:
@@ -487,7 +502,7 @@ class Setup:
         return self.watcher.rows
 
     def start_console(self, *, via_proxy: bool = False, scenario: str | None = None,
-                      name: str = "the console") -> Proc:  # fmt: skip
+                      name: str = "the console", extra: tuple[str, ...] = ()) -> Proc:  # fmt: skip
         """A console's `headless --robot zenoh` run (onboard), not waited for."""
         endpoint = self.agent_endpoint
         if via_proxy:
@@ -498,7 +513,8 @@ class Setup:
         out = Path(tempfile.mkdtemp(prefix="run-", dir=self.dir))
         console = Proc(name, [*ductbot_command(), "headless", "--robot", "zenoh", "--connect",
                        endpoint, "--scenario", scenario or self.scenario, "--out", str(out),
-                       "--quiet", "--no-overlay"])  # fmt: skip
+                       "--quiet", "--no-overlay", *extra], cwd=self.dir)  # fmt: skip
+        self.console_started_s = time.monotonic()
         self._others.append(console)
         return console
 
@@ -513,8 +529,9 @@ class Setup:
                     and self.watcher.link.get("mode") == "commanded"):  # fmt: skip
                 return status.get("onboard", {}).get("driver") or ""
             if self.console is not None and not self.console.alive:
+                self.console.wait_exit(2.0)  # its last words
                 raise RowError(f"the console exited {self.console.proc.returncode} before "
-                               f"driving: {self.console.tail(1200)}")  # fmt: skip
+                               f"driving{self._stall()}: {self.console.tail(600)}")  # fmt: skip
             if not self.agent.alive:
                 raise RowError(f"the agent exited {self.agent.proc.returncode}: "
                                f"{self.agent.tail(1200)}")  # fmt: skip
@@ -524,13 +541,28 @@ class Setup:
                                f"{self.watcher.link.get('mode')}")  # fmt: skip
             time.sleep(0.05)
 
+    def _stall(self) -> str:
+        """How long the drives kept one effort since the console started (the agent silent),
+        as words for an error ('' under 50 ms)."""
+        start = getattr(self, "console_started_s", None)
+        if start is None:
+            return ""
+        rows = list(self.rows)
+        stall = longest_unchanged_effort_s(rows, start, time.monotonic() - start)
+        if not stall > 0.05:
+            return ""
+        return f" (meanwhile the drives kept one effort for {1e3 * stall:.0f} ms: the agent silent)"
+
     def rearm_run(self, timeout_s: float = 180.0) -> tuple[bool, str]:
         """A fresh console's 3 s run (re-arm, reset, start: `headless`), after the first
         console is gone: (exit 0, its last words)."""
         if self.console is not None:
             self.console.kill()
         time.sleep(0.3)  # the first console quiet > 100 ms: a new one may drive
-        fresh = self.start_console(scenario=self.short_scenario, name="the re-arm console")
+        # after an E-STOP the robot side is reset only deliberately (where the CLI has the flag)
+        extra = ("--reset-estop",) if _headless_has("--reset-estop") else ()
+        fresh = self.start_console(scenario=self.short_scenario, name="the re-arm console",
+                                   extra=extra)  # fmt: skip
         code = fresh.wait_exit(timeout_s)
         if code is None:
             fresh.kill()
@@ -546,6 +578,13 @@ class Setup:
         if self.proxy is not None:
             self.proxy.close()
         shutil.rmtree(self.dir, ignore_errors=True)
+
+
+@functools.lru_cache(maxsize=8)
+def _headless_has(option: str) -> bool:
+    done = subprocess.run([*ductbot_command(), "headless", "--help"], capture_output=True,
+                          text=True, cwd=REPO, timeout=120)  # fmt: skip
+    return option in done.stdout
 
 
 # ----------------------------------------------------------------------------- injectors
@@ -779,6 +818,14 @@ def run_row(name: str, *, rate_hz: float = 1000.0, drive_s: float = 3.0,
 def _run_fault(setup: Setup, row: Row, result: dict, *, drive_s: float, rearm: bool) -> None:
     watcher, notes = setup.watcher, result["notes"]
     first_driver = setup.wait_driving(drive_s)
+    start_s = getattr(setup, "console_started_s", None)
+    if start_s is not None:  # the agent silent while the console took control: stale effort
+        stall_ms = 1e3 * longest_unchanged_effort_s(list(setup.rows), start_s,
+                                                    time.monotonic() - start_s)  # fmt: skip
+        result["start_stall_ms"] = stall_ms
+        if stall_ms > 50:
+            notes.append(f"while the console took control the drives kept one effort for "
+                         f"{stall_ms:.0f} ms (the agent silent)")  # fmt: skip
     time.sleep(0.5)
     before_ms = 1e3 * longest_saturation_s(list(setup.rows), time.monotonic() - 1.0, 1.0)
     result["saturation_before_ms"] = before_ms

@@ -12,6 +12,7 @@ from dataclasses import asdict
 import pinocchio as pin
 
 from app.bench.camera import measure_camera
+from app.bench.faults import measure_faults
 from app.bench.figure import format_table
 from app.bench.headless import measure_headless
 from app.bench.link import measure_link
@@ -40,6 +41,7 @@ def run_bench(*, quick: bool, json_path: str | None, soak_s: float = 0.0) -> int
     figures += measure_headless(quick)
     figures += measure_link(quick)
     figures += measure_placement(quick)
+    figures += measure_faults(quick)
     figures += measure_camera(quick)
     figures += measure_tune(quick)
     figures += measure_start_up(quick, browser_reason)
