@@ -802,7 +802,8 @@ class RobotNode:
     def shutdown(self, why: str) -> None:
         """The one way out: the controlled stop (at most WAY_OUT_STOP_S, until the arm is at
         rest), then parking (`LinkGuard.park`), then zero torque — within WAY_OUT_S in all,
-        each step printed and journalled. An E-STOP meanwhile still lands (zero at once)."""
+        each step printed and journalled. An E-STOP meanwhile still lands (zero at once). A
+        robot in this process (`robot --sim`: the plant ends with it) only says so."""
         self.exiting = why
         started = time.monotonic()
         deadline = started + WAY_OUT_S
@@ -816,6 +817,8 @@ class RobotNode:
             self.onboard.halt(f"the robot side is ending: {why}")
         if not self.engaged:
             say("the simulated robot never moved (brakes on since it started)")
+        elif not self.paced:
+            say("the simulated plant ends with this process: nothing to park")
         elif self.guard.mode not in ("estopped", "released"):
             say("1/3 the controlled stop (category 1)")
             self.guard.lose(f"way out: {why}", self.now_s())
