@@ -276,6 +276,9 @@ def _serve_sim(args, scenario, wire, config, stop, node_options: dict) -> int:
                 plant, session, wire, joint_names=Q1_JOINT_NAMES, rate_hz=scenario.rate_hz
             )
             what = "simulated STOCK robot (no link fields, no watchdog: the last effort stays)"
+            # fault injection (`app.bench.faults`): the robot's clock stepped back 1 s / ahead 10 s
+            signal.signal(signal.SIGUSR1, lambda *_: node.step_clock(-1.0))
+            signal.signal(signal.SIGUSR2, lambda *_: node.step_clock(10.0))
         else:
             node = RobotNode(
                 plant,

@@ -31,12 +31,12 @@ class RunnerApi:
         self._send("pause")
 
     def stop(self) -> None:
-        """The controlled stop (category 1): wheels brake, the arm holds against gravity,
-        until Start (which resumes the reference from where it stopped)."""
+        """Stop (IEC 60204-1 category 2: held with power): wheels brake, the arm holds against
+        gravity, until Start (which resumes the reference from where it stopped)."""
         self._send("stop")
 
     def estop(self) -> None:
-        """Zero torque, latched until `reset()`."""
+        """E-STOP (category 0): zero torque, latched until `reset()` (a re-arm leaves it)."""
         self._send("estop")
 
     def reset(self) -> None:

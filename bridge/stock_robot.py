@@ -12,6 +12,9 @@ counted), and one beyond the URDF's effort limits is refused by the plant (the p
 stays). Publishes `<ns>/joint_states` (no odometry: a stock arm-and-tracks robot has no
 `diff_drive_controller` here) at the control rate, stamped with the robot's own clock.
 
+Fault injection from outside (the fault suite, `app.bench.faults`): SIGUSR1 steps the stamps
+back 1 s, SIGUSR2 ahead 10 s (a robot whose wall clock was stepped), from the next state on.
+
 Like `ductbot robot --sim`, the simulated robot stands still (brakes on, its clock stopped, each
 stamp 1 ns after the last) until its first effort arrives, so whatever commands it later starts
 from the scenario's initial state.
@@ -56,7 +59,7 @@ class StockEffortRobot:
         self._gid = os.urandom(16)
         self._seq = 0
         self._epoch_ns = time.monotonic_ns()
-        self._last_stamp_ns = 0
+        self.stamp_offset_ns = 0  # a stepped clock (fault injection: `step_clock`)
         self.engaged = False  # brakes on until the first effort
         self._pending = None
         self._pub_state = session.declare_publisher(
@@ -95,8 +98,9 @@ class StockEffortRobot:
 
     def _publish(self) -> None:
         state = self.plant.read_state()
-        stamp = max(self._epoch_ns + round(state.t_s * 1e9), self._last_stamp_ns + 1)
-        self._last_stamp_ns = stamp
+        stamp = self._epoch_ns + round(state.t_s * 1e9) + self.stamp_offset_ns
+        if not self.engaged:  # standing still: each stamp 1 ns after the last
+            stamp = self._standing_stamp = getattr(self, "_standing_stamp", stamp) + 1
         self._seq += 1
         attachment = None
         if self.wire.profile == "rmw_zenoh":
@@ -106,6 +110,10 @@ class StockEffortRobot:
         )
         self._pub_state.put(payload, attachment=attachment)
         self.counters.states_published += 1
+
+    def step_clock(self, by_s: float) -> None:
+        """The robot's clock steps by `by_s` [s] (a wall clock set back or ahead)."""
+        self.stamp_offset_ns += round(by_s * 1e9)
 
     def status(self) -> dict:
         state = self.plant.true_state()

@@ -1,6 +1,7 @@
-"""The controlled stop (IEC 60204-1 stop category 1): the wheels brake, the arm holds where it is
-against gravity. Pure math, explicit state: `ControlledStop.start` gives the `HoldState`,
-`ControlledStop.torque` the torque of a period.
+"""The controlled stop: the wheels brake, the arm holds where it is against gravity — what Stop
+(IEC 60204-1 category 2: held with power) holds with, and the first step of category 1 (then
+parking, `plan_park`, then zero torque). Pure math, explicit state: `ControlledStop.start` gives
+the `HoldState`, `ControlledStop.torque` the torque of a period.
 
 Not in the paper, whose only stop is the end of a run. Zero torque is not a safe stop for this
 arm: with Coulomb + viscous friction, from θ2 = 0.3, θ3 = 0.6 rad it drops the brush 6.7 mm in

@@ -186,7 +186,6 @@ def test_behind_the_agent_a_killed_controller_leaves_the_arm_held(processes, tmp
         assert link["mode"] == "lost", link
         drop = brush_moved_m(rows, killed, 2.0)
         print(f"brush moved over 2 s after the kill: {1e3 * drop:.2f} mm; agent {link}")
-        print("AGENT", {k: link.get(k) for k in ("delay_periods", "overruns", "worst_period_ms", "states_published", "hold_periods", "mode")})
         assert drop <= 0.015  # goal 5 mm (issue 15): 4–10 mm here; zero torque: > 130 mm
         assert agent.proc.poll() is None
         efforts = [e for t, _, e in rows if t > killed + 0.2]

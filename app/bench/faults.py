@@ -553,7 +553,7 @@ class Setup:
             return ""
         return f" (meanwhile the drives kept one effort for {1e3 * stall:.0f} ms: the agent silent)"
 
-    def rearm_run(self, timeout_s: float = 180.0) -> tuple[bool, str]:
+    def rearm_run(self, timeout_s: float = 90.0) -> tuple[bool, str]:
         """A fresh console's 3 s run (re-arm, reset, start: `headless`), after the first
         console is gone: (exit 0, its last words)."""
         if self.console is not None:
@@ -831,7 +831,7 @@ def _run_fault(setup: Setup, row: Row, result: dict, *, drive_s: float, rearm: b
     result["saturation_before_ms"] = before_ms
     if before_ms > 0:
         notes.append(f"before the fault the loop sat at an effort limit for {before_ms:.0f} ms "
-                     "of 1 s: not tracking (a loaded machine)")  # fmt: skip
+                     "of 1 s: not tracking before the fault")  # fmt: skip
     agent_lives = True
     agent_exit_s = None
     watch_s = WATCH_S + 0.5

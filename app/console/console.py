@@ -155,7 +155,11 @@ class Console:
             runner.record_event(line)
 
     def _watch_link(self, snapshot) -> None:
-        """Link losses and returns into the audit log (a robot over Zenoh)."""
+        """Link losses and returns, the robot side's journal and mode changes into the audit
+        log (a robot over Zenoh); a command the robot side refused as a notification on every
+        page of this console (it is this console's)."""
+        from app.onboard import REFUSED
+
         link = snapshot.link or {}
         state = link.get("link_state")
         if state != self._link_state:
@@ -163,6 +167,20 @@ class Console:
                 self.audit("link " + ("lost" if state == "lost" else "back"), state=state,
                            reason=link.get("lost_reason", ""))  # fmt: skip
             self._link_state = state
+        robot = link.get("robot") or {}
+        journal, mode = robot.get("journal"), robot.get("mode")
+        if journal and journal != getattr(self, "_robot_journal", None):
+            self._robot_journal = journal
+            self.audit("robot side journal", path=journal)  # the robot side's own record
+        if mode and mode != getattr(self, "_robot_mode", None):
+            self._robot_mode = mode
+            self.audit("robot side mode", mode=mode, reason=robot.get("mode_reason", ""))
+        refused = snapshot.error if snapshot.error.startswith(REFUSED) else ""
+        if refused and refused != getattr(self, "_refused_shown", ""):
+            for client in self.server.get_clients().values():
+                client.add_notification("Refused by the robot side", refused[len(REFUSED):],
+                                        auto_close_seconds=6.0)  # fmt: skip
+        self._refused_shown = refused
 
     def say(self, text: str) -> None:
         """The console's message line (in the Gains folder)."""

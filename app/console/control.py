@@ -7,7 +7,7 @@ first on the page) says who holds control and since when, with *Request control*
 folder has *Release* and, when someone asks, *Grant to <page>*. Control passes when the holder
 grants it, releases it (then any page may *Take control*), or when the holder's page closes —
 to the page that asked first, if any — and if the robot was moving then, it stops in a
-controlled stop first (Stop, category 1): nobody drives a moving robot unseen.
+controlled stop first (Stop, category 2: held with power): nobody drives a moving robot unseen.
 
 **E-STOP and Stop are never gated**: every page, and the Space and S keys on every page, stop
 the robot. A page that connects while no other page is open takes control by itself (one

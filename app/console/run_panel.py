@@ -28,14 +28,14 @@ class RunPanel:
                 "Stop",
                 color="orange",
                 icon=viser.Icon.PLAYER_STOP,
-                hint="Controlled stop: wheels brake, the arm holds against gravity; Start resumes",
+                hint="Stop (category 2): wheels brake, the arm held with power; Start resumes",
             )
             self.reset = gui.add_button("Reset", icon=viser.Icon.REFRESH)
             self.estop = gui.add_button(
                 "E-STOP",
                 color="red",
                 icon=viser.Icon.HAND_STOP,
-                hint="Zero torque now; latched until Reset (key: Space)",
+                hint="E-STOP (category 0): zero torque now; latched until Reset (key: Space)",
             )
             gui.add_markdown(keys_text())
         self.start.on_click(gate.guard("Start", lambda _: runner.start()))
