@@ -204,8 +204,9 @@ class LoopCore:
         self.brush.reset(self.sim_t_s)
 
     def _stop(self) -> None:
-        """Stop (IEC 60204-1 stop category 2: a controlled stop, held with power). Across a link (the loop here, the robot over
-        the wire): the robot side holds the robot (`bridge.link_guard`) and this loop stops.
+        """Stop (IEC 60204-1 stop category 2: a controlled stop, held with power). Across a
+        link (the loop here, the robot over the wire): the robot side holds the robot
+        (`bridge.link_guard`) and this loop stops.
         Otherwise — the simulated plant, or the loop on the robot (`app.onboard`) — the law
         itself stops the robot where it is: the reference decelerates over STOP_BLEND_S to rest
         at q1d + q̇1d·STOP_BLEND_S/2 and is held there, so Ŵ, ∫x2 and the robust term keep
