@@ -703,6 +703,8 @@ class RobotNode:
                 f"robot link back after {gap_ms:.0f} ms: the controlled stop holds from the "
                 "state read now; Re-arm to drive"
             )
+            if self.onboard is not None and self.onboard.core is not None:
+                self.onboard.core.error = self.guard.reason  # what the consoles read
         self.journal.write("robot_back", gap_ms=round(gap_ms, 1), mode=self.guard.mode)
 
     def run(self, stop: threading.Event, duration_s: float | None = None) -> str:

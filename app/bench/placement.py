@@ -359,23 +359,29 @@ def measure_placement(quick: bool) -> list[Figure]:
         agent = agent_figures(_at_rate(name, rate_hz) if rate_hz else name, seconds)
         j, ratio = _worst(agent["rms"], agent["in_process"])
         late = agent["delays"]
+        what = (f"{name} onboard through the agent to the stock robot ({agent['rate_hz']:g} Hz; "
+                f"delays measured, periods: {late}): RMS error of {Q1_JOINT_NAMES[j]}")  # fmt: skip
+        if not np.all(np.isfinite(agent["rms"])):  # a failed trial says so, never a NaN figure
+            figures.append(with_goal(Figure(
+                f"{what} — the trial FAILED: {agent['error'] or 'no history came back'}",
+                float("nan"), "rad"), False, "≤ 1.5× in-process (same rate)"))  # fmt: skip
+            continue
         figures.append(with_goal(
-            Figure(f"{name} onboard through the agent to the stock robot "
-                   f"({agent['rate_hz']:g} Hz; delays measured, periods: {late}): RMS error of "
-                   f"{Q1_JOINT_NAMES[j]}", float(agent["rms"][j]), "rad",
-                   float(agent["in_process"][j]), ratio),
+            Figure(what, float(agent["rms"][j]), "rad", float(agent["in_process"][j]), ratio),
             ratio <= 1.5, "≤ 1.5× in-process (same rate)",
         ))  # fmt: skip
-    latency_ms = 1e3 * float(np.nanmax(agent["estop_latency_s"]))
+    latencies = np.asarray(agent["estop_latency_s"], dtype=float)
+    landed = np.isfinite(latencies)
+    latency_ms = 1e3 * float(np.max(latencies[landed])) if landed.any() else float("nan")
     period_ms = 1e3 / agent["rate_hz"]
+    missed = "" if landed.all() else f"; did NOT land in {int((~landed).sum())} trials"
     # seen in the stock robot's joint states: the effort a cycle applies is reported with the
     # next state, a period later, one more hop away — both counted in, so the goal gets them
     figures.append(with_goal(
         Figure("E-STOP through the agent → zero effort reported by the drives (worst of "
-               f"{len(agent['estop_latency_s'])}; loopback: 3 hops of ≈ 0.3 ms)", latency_ms,
-               "ms"),
-        latency_ms <= 3 * 0.5 + 3 * period_ms,
-        "≤ one-way delay + 2 periods (+ the report's period and hop)",
+               f"{len(latencies)}; loopback: 3 hops of ≈ 0.3 ms){missed}", latency_ms, "ms"),
+        bool(landed.all()) and latency_ms <= 3 * 0.5 + 3 * period_ms,
+        "lands every time, ≤ one-way delay + 2 periods (+ the report's period and hop)",
     ))  # fmt: skip
     if quick:
         return figures
