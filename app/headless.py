@@ -171,9 +171,10 @@ def _run_onboard(scenario: Scenario, args, out: Path) -> int:
                 file=sys.stderr,
             )
             return 1
-        if robot_mode != "estopped":
-            runner.rearm()  # running is the operator's go-ahead (after an earlier console's loss)
-        runner.reset()  # with --reset-estop on an e-stopped robot: the deliberate reset
+        runner.rearm()  # running is the operator's go-ahead (after an earlier console's loss;
+        # on an e-stopped robot it takes control but leaves the E-STOP, which only a Reset
+        # clears: with --reset-estop, the next line, the deliberate reset)
+        runner.reset()
         runner.set_controller(scenario.controller)
         runner.set_gains(scenario.gains)
         if hasattr(scenario.reference, "sketch"):  # --path: the plan goes over, sampled

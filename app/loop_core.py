@@ -31,7 +31,9 @@ from controller.reference import (
     BlendedReference,
     DelayedReference,
     HoldReference,
+    OffsetReference,
     ReferenceSample,
+    wheel_turns_offset,
 )
 from robot_description import Q1_JOINT_NAMES, DuctRobot
 
@@ -180,7 +182,10 @@ class LoopCore:
             self.remote.restart_clock()
             state = self.remote.true_state()
             here = ReferenceSample(state.q1.copy(), np.zeros(5), np.zeros(5))
-            reference = BlendedReference(s.reference, 0.0, here, blend_s=REMOTE_BLEND_S)
+            offset = wheel_turns_offset(state.q1, s.reference.sample(0.0).q1d)
+            if np.any(offset):  # the wheels turned since: start from their own angle
+                reference = OffsetReference(reference, offset)
+            reference = BlendedReference(reference, 0.0, here, blend_s=REMOTE_BLEND_S)
         self.loop = ControlLoop(
             self.plant, self.controllers[self.controller], self.gains, reference
         )

@@ -253,6 +253,11 @@ class OnboardLoop:
         self._started_s = time.monotonic()
         self.console_lost = ""
         self._lost_at_s = 0.0
+        self.plant.state = node.robot.true_state()  # the robot as it stands, to build from
+        self._spare: LoopCore | None = LoopCore(scenario, robot=self.plant, engine=engine)
+        self._spare.running = True  # one period now (its torque goes nowhere): the law's first
+        self._spare.tick()  # call costs ≈ 0.1 s, which a console taking control never waits
+        self._spare.running = False
 
     @property
     def active(self) -> bool:
@@ -314,7 +319,7 @@ class OnboardLoop:
             self._release()
             return
         if self.core is None:
-            self.core = LoopCore(self.scenario, robot=self.plant, engine=self._engine)
+            self.core = self._take_spare()
         if op == "heartbeat":
             return
         if op == "rearm":
@@ -407,10 +412,24 @@ class OnboardLoop:
         if core is not None and core.running and core.stopped_at_s is None:
             raise CommandError("release: the robot moves — Stop or Pause first")
         if self.core is not None:
-            self.core.close()
-            self.core = None
+            self._spare, self.core = self.core, None  # kept: the next console's starts at once
         self._sender, self._sender_gone = None, False
         self.counters["released"] += 1
+
+    def _take_spare(self) -> LoopCore:
+        """The loop for a console that takes onboard control: built when the robot side
+        started (`__init__`), so that taking control costs no period — building one takes
+        0.7–1.8 s here, during which the robot side sent nothing and a stock robot kept its
+        last effort — and put back to the scenario's controller and gains, reset to where the
+        robot is."""
+        core, self._spare = self._spare, None
+        if core is None:  # (never after __init__: a released loop becomes the spare)
+            core = LoopCore(self.scenario, robot=self.plant, engine=self._engine)
+        else:
+            core.command("controller", self.scenario.controller)
+            core.command("gains", self.scenario.gains)
+            core.command("reset")
+        return core
 
     def _gains(self, args: dict) -> None:
         from controller.stability import UnstableGains, require_stable
@@ -536,8 +555,9 @@ class OnboardLoop:
         self._pub.put(json.dumps(status))
 
     def close(self) -> None:
-        if self.core is not None:
-            self.core.close()
+        for core in (self.core, self._spare):
+            if core is not None:
+                core.close()
         self.inbound.undeclare()
 
 

@@ -316,6 +316,8 @@ def _serve_sim(args, scenario, wire, config, stop, node_options: dict) -> int:
 
 
 def _serve_agent(args, scenario, ros_wire, ductbot_wire, configs, stop, node_options: dict) -> int:
+    from app.assembly import warm_up_compiled
+    from app.compiled_code import LOOP, is_cached
     from bridge.interface import LinkLostError
     from bridge.zenoh_client import ZenohRobot
     from bridge.zenoh_robot import RobotNode
@@ -323,6 +325,8 @@ def _serve_agent(args, scenario, ros_wire, ductbot_wire, configs, stop, node_opt
     from robot_description import Q1_JOINT_NAMES, DuctRobot
 
     nominal = DuctRobot.load()
+    if is_cached(LOOP):  # the onboard loop's law from the disk cache now: no stall later
+        warm_up_compiled(scenario)
     priority = _priority(args.realtime)
     try:
         robot_session = open_session(configs[0])

@@ -98,7 +98,8 @@ from controller.safe_stop import PARK_POSE_RAD, ControlledStop
 COMMAND_TIMEOUT_S = 0.05
 SEQ_AHEAD_MAX = 2**20  # a sequence number further ahead than this is refused, not adopted
 ESTOP_REPEAT_S = 1.0  # E-STOP's zero is sent every period until the states report it, or this
-SATURATION_LIMIT_S = 0.05  # the law's torque at a limit this long: the controlled stop instead
+SATURATION_LIMIT_S = 0.05  # a joint's torque at one limit this long: the controlled stop instead
+SATURATION_WINDOW = 200  # … or at a limit in more than half of this many periods
 WAY_OUT_S = 30.0  # the way out's whole bound: the stop, parking (≈ 10 s), zero torque
 WAY_OUT_STOP_S = 1.5  # of which the controlled stop at most (it ends once the arm is at rest)
 CONTROL_SENDERS_KEPT = 64  # control senders whose sequence is remembered (the oldest forgotten)
@@ -322,7 +323,9 @@ class RobotNode:
         self._estop_until_s = -1.0  # E-STOP's zero is repeated until then, or until it shows
         self._last_zero_s = -1.0
         self._gap_since_s: float | None = None  # the robot's states paused (paced)
-        self._saturated_s = 0.0
+        self._saturated_run = np.zeros(5)  # per joint: how long at a limit with one sign [s]
+        self._saturated_sign = np.zeros(5)
+        self._saturated_recent: collections.deque = collections.deque(maxlen=SATURATION_WINDOW)
         self._last_state_mono: float | None = None
         self._loop_t_s = 0.0  # the onboard loop's time (paced: disciplined, class docstring)
         self._last_robot_t_s: float | None = None
@@ -637,6 +640,10 @@ class RobotNode:
         previous, self._previous_state = self._previous_state, state
         if not self.paced or effort is None:
             return
+        if self.onboard is not None and self.onboard.active:  # the loop measures them: reused
+            self.delay_periods = self.onboard.plant.delay_periods or self.delay_periods
+            self._residual_dq1 = self.onboard.plant.residual_dq1
+            return
         k = delay_from_effort(effort, list(self.sent_torques))
         if k is not None:
             if len(self._delays) == self._delays.maxlen:
@@ -933,20 +940,33 @@ class RobotNode:
         return tau
 
     def _watch_saturation(self, tau, now_s: float) -> None:
-        """The commanded torque at an effort limit for SATURATION_LIMIT_S: the loop (or the
-        controller) is driving the arm into its limits — the controlled stop instead."""
-        if np.any(np.abs(tau) >= 0.999 * self.limits_Nm):
-            self._saturated_s += self.dt_s
-        else:
-            self._saturated_s = 0.0
-        if self._saturated_s > SATURATION_LIMIT_S:
-            self._saturated_s = 0.0
-            self.counters.saturation_stops += 1
-            limit_ms = SATURATION_LIMIT_S * 1e3
-            why = f"the torque sat at an effort limit for {limit_ms:.0f} ms: held; Re-arm"
-            self.guard.lose(why, now_s)
-            if self.onboard is not None and self.onboard.active:
-                self.onboard.halt(why)
+        """The commanded torque driving the arm into its limits: one joint at an effort limit
+        with the same sign for SATURATION_LIMIT_S (a runaway), or at a limit in more than half
+        of the last SATURATION_WINDOW periods (chatter the loop cannot hold) — the controlled
+        stop instead. Saturation that alternates briefly (the paper's gains chatter through
+        the agent at 1 kHz here, 13–65 ms at a time, and track) is left to the law."""
+        at_limit = np.abs(tau) >= 0.999 * self.limits_Nm
+        sign = np.sign(tau) * at_limit
+        same = at_limit & (sign == self._saturated_sign)
+        self._saturated_run = np.where(same, self._saturated_run + self.dt_s,
+                                       np.where(at_limit, self.dt_s, 0.0))  # fmt: skip
+        self._saturated_sign = sign
+        self._saturated_recent.append(bool(at_limit.any()))
+        share = sum(self._saturated_recent) / self._saturated_recent.maxlen
+        if self._saturated_run.max() <= SATURATION_LIMIT_S and share <= 0.5:
+            return
+        j = int(np.argmax(self._saturated_run))
+        why = (f"{self.names[j]}'s torque at its limit for {SATURATION_LIMIT_S * 1e3:.0f} ms"
+               if self._saturated_run.max() > SATURATION_LIMIT_S
+               else f"the torque at a limit in {100 * share:.0f} % of the last "
+                    f"{self._saturated_recent.maxlen} periods")  # fmt: skip
+        self._saturated_run = np.zeros(5)
+        self._saturated_recent.clear()
+        self.counters.saturation_stops += 1
+        why = f"{why}: the controlled stop holds; Re-arm"
+        self.guard.lose(why, now_s)
+        if self.onboard is not None and self.onboard.active:
+            self.onboard.halt(why)
 
     def close(self) -> None:
         if self.onboard is not None:

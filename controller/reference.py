@@ -215,6 +215,31 @@ class DelayedReference:
         return self.inner.sample(t_s - self.delay_s)
 
 
+@dataclass(frozen=True)
+class OffsetReference:
+    """`inner` shifted by a constant q1 offset (5,) [rad]: q1d(t) = inner(t) + offset, the
+    rates unchanged. A remote robot's Reset starts the reference's wheel angles from the
+    wheels' own, to within a turn (`wheel_turns_offset`): a tracked platform's wheel angle has
+    no meaning of its own, and blending wheels turned 50 rad back to the reference's start over
+    the 2 s blend asked 25 rad/s of them (over their limit: the torque pinned at 20 N·m)."""
+
+    inner: Reference
+    offset_q1: np.ndarray
+
+    def sample(self, t_s: float) -> ReferenceSample:
+        s = self.inner.sample(t_s)
+        return ReferenceSample(s.q1d + self.offset_q1, s.dq1d, s.ddq1d)
+
+
+def wheel_turns_offset(q1_now, q1d_start) -> np.ndarray:
+    """The offset (5,) [rad] of whole wheel turns (2π each) that brings the reference's start
+    wheel angles within ±π of the wheels' now; zero on the arm joints."""
+    offset = np.zeros(5)
+    delta = np.asarray(q1_now, dtype=float)[:2] - np.asarray(q1d_start, dtype=float)[:2]
+    offset[:2] = 2.0 * math.pi * np.round(delta / (2.0 * math.pi))
+    return offset
+
+
 # The quintic Hermite basis on s ∈ [0, 1], coefficients of s⁰ … s⁵: rows weigh p0, h v0, h² a0,
 # h² a1, h v1, p1 (the value, slope and curvature at each end).
 _HERMITE5 = np.array(

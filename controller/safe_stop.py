@@ -45,7 +45,7 @@ import numpy as np
 
 from controller.exceptions import ControllerError
 
-HOLD_BANDWIDTH_RADPS = 80.0
+HOLD_BANDWIDTH_RADPS = 40.0
 HOLD_DAMPING_RATIO = 1.0
 WHEEL_BRAKE_NMS = 1.0
 WHEEL_PARK_NMPRAD = 20.0

@@ -196,29 +196,14 @@ def test_behind_the_agent_a_killed_controller_leaves_the_arm_held(processes, tmp
         agent_session.close()
 
 
-# Coulomb + viscous friction at 750 Hz: the agent and the stock robot are two Python processes at
-# the control rate beside the console on this 2-core machine; at 1 kHz the agent misses states
-# (its loop runs at ≈ 900 Hz) and the paper's gains, near the sampled-data stability edge, chatter
-# into the effort limits even with the delay predicted (README "Limitations"); at 750 Hz the
-# paper's reference is tracked through the agent without saturating.
-STOCK_750_HZ = """
-name = "stock-750"
-rate_hz = 750.0
-[friction]
-kind = "coulomb-viscous"
-[controller]
-gains = "sim-tuned"
-"""
-
-
 def test_onboard_behind_the_agent_a_killed_console_leaves_the_robot_held(processes, tmp_path):
     """The issue's three terminals: the stock robot (Coulomb + viscous friction), the agent, and
     a console (`headless --robot zenoh`, control onboard) running the paper's reference — killed
     (SIGKILL) mid-run. The loop on the agent notices (the console's liveliness token goes at
     once; its heartbeat within 100 ms), stops the robot where it is and holds it with the law."""
     robot, consoles = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
-    scenario = tmp_path / "stock-750.toml"
-    scenario.write_text(STOCK_750_HZ)
+    # gains for the agent's delay (its scenario file says why: the paper's chatter behind it)
+    scenario = REPO / "app/scenarios/paper-coulomb-agent.toml"
     processes("robot", "--sim", "--stock", "--listen", robot, "--scenario", str(scenario))
     agent = processes(
         "robot", "--hardware", "ros2", "--connect", robot, "--listen", consoles,
@@ -241,7 +226,7 @@ def test_onboard_behind_the_agent_a_killed_console_leaves_the_robot_held(process
     )  # fmt: skip
     try:
         deadline = time.monotonic() + 120
-        while link.get("commands_applied", 0) < 6000:  # 8 s into the 20 s run
+        while link.get("commands_applied", 0) < 6000:  # 6 s into the 20 s run
             assert console.poll() is None, console.stderr.read()
             assert time.monotonic() < deadline, link
             time.sleep(0.05)
@@ -357,7 +342,7 @@ def test_a_secured_console_drives_the_stock_robot_through_the_secured_agent(proc
     keys = tmp_path / "keys"
     make_keys(keys)
     robot, consoles = f"tcp/127.0.0.1:{free_port()}", f"tls/127.0.0.1:{free_port()}"
-    scenario = ("--scenario", "paper-coulomb")
+    scenario = ("--scenario", "paper-coulomb-agent")
     processes("robot", "--sim", "--stock", "--listen", robot, *scenario)
     processes("robot", "--hardware", "ros2", "--secure", str(keys), "--connect", robot,
               "--listen", consoles, *scenario, ready="guard")  # fmt: skip

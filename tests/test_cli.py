@@ -89,7 +89,8 @@ def bench_report(tmp_path_factory):
 
 def test_bench_quick_writes_the_figures(bench_report):
     report, stdout = bench_report
-    assert set(report) == {"figures", "skipped", "machine", "date"}
+    assert set(report) == {"figures", "skipped", "failed", "machine", "date"}
+    assert report["failed"] == [], report["failed"]  # a failed trial, by name
     names = [f["name"] for f in report["figures"]]
     for family in (
         "plant step",

@@ -15,8 +15,10 @@ agent's figures (`ductbot/link`, 10 Hz) and the onboard loop's status (`ductbot/
 A row (`run_row`): start the three, drive for a few seconds, inject one fault (`ROWS`: the
 robot frozen by SIGSTOP, the agent signalled, the console killed or stopped, the console's link
 paused through `app.bench.netem.DelayProxy`, a second console (`Intruder`), a flood of garbage on
-a key the agent reads (`flood`)), watch, then — where the agent lives — an E-STOP as a console
-sends it, and a fresh 3 s console run (re-arm and start). Columns:
+a key the agent reads (`flood`), the robot's stamps stepped back 1 s or ahead 10 s
+(`step_robot_clock`: the stock robot's SIGUSR1 / SIGUSR2)), watch, then — where the agent
+lives — an E-STOP as a console sends it, and a fresh 3 s console run (re-arm and start).
+Columns:
 
     estop_lands            zero effort at the drives after the E-STOP, and zero it stays
                            (None: the agent is gone, nothing to send it to)
@@ -129,6 +131,11 @@ class Proc:
         text = "\n".join(t for _, tag, t in self.lines if stream in (None, tag))
         return text[-chars:]
 
+    def said(self, chars: int = 400) -> str:
+        """Its last words, without the files it says it wrote, on one line."""
+        text = " / ".join(t for _, _, t in self.lines if t.strip() and not t.startswith("wrote "))
+        return text[-chars:]
+
     def lines_since(self, since_s: float) -> list[str]:
         return [text for t, _, text in self.lines if t >= since_s]
 
@@ -165,7 +172,7 @@ class Proc:
 
 
 # ----------------------------------------------------------------------------- scenarios
-def write_scenario(path: Path, *, base: str = "paper-coulomb", rate_hz: float = 1000.0,
+def write_scenario(path: Path, *, base: str = "paper-coulomb-agent", rate_hz: float = 1000.0,
                    duration_s: float = 60.0, transient_s: float | None = None) -> Path:  # fmt: skip
     """A packaged scenario (or a .toml file) at another rate and duration, as a file."""
     import re
@@ -183,10 +190,10 @@ def write_scenario(path: Path, *, base: str = "paper-coulomb", rate_hz: float = 
 # ----------------------------------------------------------------------------- watching
 class Watcher:
     """An independent Zenoh peer: the stock robot's joint states at `robot` — `rows` of
-    (arrival monotonic s, q1 (5,), effort (5,)) — and, at `agent`, the agent's figures (`link`,
-    the latest; `link_log` of (t, figures)) and the onboard loop's status (`status`, the latest
-    without its history rows; `status_log` of (t, status)). `estop()` sends an E-STOP as a
-    console does."""
+    (arrival monotonic s, q1 (5,), effort (5,)), `stamps` of (arrival, header stamp ns) — and,
+    at `agent`, the agent's figures (`link`, the latest; `link_log` of (t, figures)) and the
+    onboard loop's status (`status`, the latest without its history rows; `status_log` of
+    (t, status)). `estop()` sends an E-STOP as a console does."""
 
     def __init__(self, robot: str, agent: str):
         import zenoh
@@ -195,6 +202,7 @@ class Watcher:
         from bridge.zenoh_session import make_config, open_session
 
         self.rows: list[tuple[float, np.ndarray, np.ndarray]] = []
+        self.stamps: list[tuple[float, int]] = []  # (arrival, the state's header stamp [ns])
         self.link: dict = {}
         self.link_log: list[tuple[float, dict]] = []
         self.status: dict = {}
@@ -205,7 +213,11 @@ class Watcher:
 
         def on_state(sample):
             msg = self._store.deserialize_cdr(bytes(sample.payload.to_bytes()), JOINT_STATE)
-            self.rows.append((time.monotonic(), np.array(msg.position), np.array(msg.effort)))
+            now = time.monotonic()
+            self.rows.append((now, np.array(msg.position), np.array(msg.effort)))
+            self.stamps.append(
+                (now, msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+            )
 
         def on_link(sample):
             try:
@@ -440,7 +452,7 @@ class Setup:
     `realtime`: the stock robot and the agent at real-time priority (`--realtime`), as a
     robot's ros2_control loop runs."""
 
-    def __init__(self, *, scenario: str = "paper-coulomb", rate_hz: float = 1000.0,
+    def __init__(self, *, scenario: str = "paper-coulomb-agent", rate_hz: float = 1000.0,
                  console: bool = False, via_proxy: bool = False, duration_s: float = 60.0,
                  hold_timeout_s: float | None = None, start_timeout_s: float = 180.0,
                  realtime: bool = False):  # fmt: skip
@@ -531,7 +543,7 @@ class Setup:
             if self.console is not None and not self.console.alive:
                 self.console.wait_exit(2.0)  # its last words
                 raise RowError(f"the console exited {self.console.proc.returncode} before "
-                               f"driving{self._stall()}: {self.console.tail(600)}")  # fmt: skip
+                               f"driving{self._stall()}: {self.console.said(400)}")  # fmt: skip
             if not self.agent.alive:
                 raise RowError(f"the agent exited {self.agent.proc.returncode}: "
                                f"{self.agent.tail(1200)}")  # fmt: skip
@@ -605,6 +617,30 @@ def freeze_robot(setup: Setup, seconds: float, *, estop: bool = False) -> dict:
     finally:
         robot.send_signal(signal.SIGCONT)
     return {"stopped_s": stopped, "resumed_s": time.monotonic(), "estop_s": estop_s}
+
+
+def step_robot_clock(setup: Setup, by_s: float) -> dict:
+    """Step the stock robot's clock (its stamps) by -1 s (SIGUSR1) or +10 s (SIGUSR2): sent_s,
+    and the step seen in its stamps (the largest jump from one state to the next after it, less
+    a period). RowError if the robot has no such injection (the signal ended it) or no step is
+    seen."""
+    if by_s not in CLOCK_STEPS:
+        raise RowError(f"the stock robot steps its clock by {sorted(CLOCK_STEPS)} s, not {by_s}")
+    stamps = setup.watcher.stamps
+    sent = time.monotonic()
+    setup.robot.signal(CLOCK_STEPS[by_s])
+    time.sleep(0.3)
+    if not setup.robot.alive:
+        raise RowError(
+            f"{NOT_INJECTABLE} (the signal ended it: exit {setup.robot.proc.returncode})"
+        )
+    after = np.array([ns for t, ns in list(stamps) if t > sent - 0.05], dtype=np.int64)
+    steps = np.diff(after) * 1e-9 if len(after) > 1 else np.zeros(1)
+    seen = float(steps[np.argmax(np.abs(steps))]) if len(steps) else 0.0
+    if abs(seen) < 0.5 * abs(by_s):
+        raise RowError(f"no clock step of {by_s:+g} s in the stock robot's stamps (largest "
+                       f"{seen:+.3f} s)")  # fmt: skip
+    return {"sent_s": sent, "seen_step_s": seen - 1.0 / setup.rate_hz}
 
 
 def signal_agent(setup: Setup, sig: int, timeout_s: float = 15.0) -> dict:
@@ -778,8 +814,9 @@ ROWS = {
 }
 QUICK_ROWS = ("robot frozen 150 ms", "agent SIGTERM", "console kill -9",
               "flood on ductbot/control")  # fmt: skip
-NOT_INJECTABLE = ("not injectable yet: the stock robot (`ductbot robot --sim --stock`) has no "
-                  "option to jump its stamps")  # fmt: skip
+NOT_INJECTABLE = ("not injectable: this stock robot (`ductbot robot --sim --stock`) has no "
+                  "clock step on SIGUSR1 / SIGUSR2")  # fmt: skip
+CLOCK_STEPS = {-1.0: signal.SIGUSR1, 10.0: signal.SIGUSR2}  # the stock robot's, by step [s]
 
 
 def empty_result(name: str) -> dict:
@@ -800,9 +837,6 @@ def run_row(name: str, *, rate_hz: float = 1000.0, drive_s: float = 3.0,
     row = ROWS.get(name)
     if row is None:
         result["error"] = f"no such row (rows: {', '.join(ROWS)})"
-        return result
-    if row.kind == "stamps":
-        result["skipped"] = NOT_INJECTABLE
         return result
     started = time.monotonic()
     try:
@@ -891,6 +925,10 @@ def _run_fault(setup: Setup, row: Row, result: dict, *, drive_s: float, rearm: b
         result["states_share"] = round(seen / expected, 3)
         notes.append(f"flood {report['rate']:.0f} msg/s ({report['big']} of 3 MB); robot "
                      f"states {100 * seen / expected:.0f} % of expected")  # fmt: skip
+    elif row.kind == "stamps":
+        step = step_robot_clock(setup, row.value)
+        fault_s = step["sent_s"]
+        notes.append(f"stamps stepped {step['seen_step_s']:+.3f} s (seen)")
     else:
         raise RowError(f"unknown fault kind {row.kind!r}")
     time.sleep(max(0.0, fault_s + watch_s - time.monotonic()))
@@ -1032,7 +1070,9 @@ def run_rows(names, *, rate_hz: float = 1000.0) -> list[dict]:
 def measure_faults(quick: bool) -> list[Figure]:
     """Fault rows with real processes (module docstring): quick a few, full every row; prints
     the markdown table."""
-    results = run_rows(QUICK_ROWS if quick else tuple(ROWS))
+    # `ductbot bench --quick` (CI) takes one row — the fault suite's invariants are
+    # tests/test_faults.py's; `python -m app.bench.faults --quick` takes QUICK_ROWS
+    results = run_rows(("console kill -9",) if quick else tuple(ROWS))
     print(format_markdown(results), flush=True)
     return fault_figures(results)
 

@@ -352,9 +352,9 @@ def measure_placement(quick: bool) -> list[Figure]:
         if not quick:
             table["console"] = [placement_run(name, "console", d, j, seconds) for d, j in delays]
         figures += placement_figures(table)
-    runs = [("paper-coulomb", None)]
+    runs = [("paper-coulomb-agent", None)]  # gains for the agent's delay (the scenario's note)
     if not quick:
-        runs += [("paper-coulomb", 500.0), ("paper", None)]
+        runs += [("paper-coulomb-agent", 500.0), ("paper-coulomb", None), ("paper", None)]
     for name, rate_hz in runs:
         agent = agent_figures(_at_rate(name, rate_hz) if rate_hz else name, seconds)
         j, ratio = _worst(agent["rms"], agent["in_process"])

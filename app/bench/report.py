@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import math
 import os
 import platform
 import time
@@ -55,7 +56,12 @@ def run_bench(*, quick: bool, json_path: str | None, soak_s: float = 0.0) -> int
                 "reason": browser_reason,
             }
         )
+    # a trial that failed says so by name: out of the table (never a NaN figure), listed below
+    failed = [{"figure": f.name, "goal": f.goal} for f in figures if not math.isfinite(f.value)]
+    figures = [f for f in figures if math.isfinite(f.value)]
     print(format_table(figures))
+    for fail in failed:
+        print(f"\nFAILED: {fail['figure']}")
     for skip in skipped:
         print(f"\nskipped: {skip['figures']} — {skip['reason']}")
     print(f"\n({'quick' if quick else 'full'} bench, {time.perf_counter() - started:.1f} s)")
@@ -63,6 +69,7 @@ def run_bench(*, quick: bool, json_path: str | None, soak_s: float = 0.0) -> int
         report = {
             "figures": [asdict(f) for f in figures],
             "skipped": skipped,
+            "failed": failed,
             "machine": machine(),
             "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         }
