@@ -101,8 +101,9 @@ def test_an_estop_sent_while_the_robot_is_frozen_lands_when_it_resumes():
 def test_a_signalled_agent_parks_and_leaves_zero_torque(sig):
     """(c, d) The agent signalled while it holds the arm (no console: the way out alone; the
     bench's rows signal it while a console drives): it exits (0) within 40 s (the way out is
-    bounded at 30 s), the drives are left with zero effort — not the last torque, which a stock controller applies forever —
-    and it says the steps of its way out (parking, zero torque)."""
+    bounded at 30 s), the drives are left with zero effort — not the last torque, which a
+    stock controller applies forever — and it says the steps of its way out (parking, zero
+    torque)."""
     with Setup(rate_hz=RATE_HZ) as setup:
         time.sleep(1.0)
         assert np.any(effort_left_Nm(setup.rows)), "the agent should hold the arm (non-zero)"
