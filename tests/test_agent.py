@@ -267,12 +267,12 @@ def test_e_stop_through_the_agent_reaches_the_drives_within_a_few_periods(proces
     from app.scenario import load_scenario
 
     robot, consoles = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
-    processes("robot", "--sim", "--stock", "--listen", robot)
-    processes(
-        "robot", "--hardware", "ros2", "--connect", robot, "--listen", consoles, ready="guard"
-    )
+    scenario = ("--scenario", "paper-coulomb-agent")  # gains for the agent's delay: it drives
+    processes("robot", "--sim", "--stock", "--listen", robot, *scenario)
+    processes("robot", "--hardware", "ros2", "--connect", robot, "--listen", consoles,
+              *scenario, ready="guard")  # fmt: skip
     session, rows = watch_stock(robot)
-    runner = OnboardRunner(load_scenario("paper"), LinkSpec(connect=(consoles,)))
+    runner = OnboardRunner(load_scenario(scenario[1]), LinkSpec(connect=(consoles,)))
     try:
         latencies = []
         for _ in range(3):
