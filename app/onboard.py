@@ -253,11 +253,16 @@ class OnboardLoop:
         self._started_s = time.monotonic()
         self.console_lost = ""
         self._lost_at_s = 0.0
-        self.plant.state = node.robot.true_state()  # the robot as it stands, to build from
-        self._spare: LoopCore | None = LoopCore(scenario, robot=self.plant, engine=engine)
-        self._spare.running = True  # one period now (its torque goes nowhere): the law's first
-        self._spare.tick()  # call costs ≈ 0.1 s, which a console taking control never waits
-        self._spare.running = False
+        self._spare: LoopCore | None = None
+        from app.compiled_code import LOOP, is_cached
+
+        if engine != "auto" or is_cached(LOOP):  # (a first run on a machine compiles once, in
+            # the robot side's own background compile: this loop is built at the first command)
+            self.plant.state = node.robot.true_state()  # the robot as it stands, to build from
+            self._spare = LoopCore(scenario, robot=self.plant, engine=engine)
+            self._spare.running = True  # one period now (its torque goes nowhere): the law's
+            self._spare.tick()  # first call costs ≈ 0.1 s, which taking control never waits
+            self._spare.running = False
 
     @property
     def active(self) -> bool:
@@ -423,7 +428,7 @@ class OnboardLoop:
         last effort — and put back to the scenario's controller and gains, reset to where the
         robot is."""
         core, self._spare = self._spare, None
-        if core is None:  # (never after __init__: a released loop becomes the spare)
+        if core is None:  # a first run on this machine (`__init__`); a released loop is kept
             core = LoopCore(self.scenario, robot=self.plant, engine=self._engine)
         else:
             core.command("controller", self.scenario.controller)

@@ -172,8 +172,10 @@ def _process_main(
                 clock.wait(idle=handle)
             elif not core.running:  # a remote robot's states pace the loop while it runs
                 handle(0.001)
-    finally:
-        core.command("estop")
+    finally:  # in-process: the simulated plant's torque to zero; a remote robot is not
+        # e-stopped by a loop that ends (category 0 would drop its arm, and latch): its guard
+        # holds it (Stop, category 2), the controller's token gone
+        core.command("estop" if core.link is None else "stop")
         core.close()
 
 

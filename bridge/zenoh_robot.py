@@ -942,9 +942,9 @@ class RobotNode:
     def _watch_saturation(self, tau, now_s: float) -> None:
         """The commanded torque driving the arm into its limits: one joint at an effort limit
         with the same sign for SATURATION_LIMIT_S (a runaway), or at a limit in more than half
-        of the last SATURATION_WINDOW periods (chatter the loop cannot hold) — the controlled
-        stop instead. Saturation that alternates briefly (the paper's gains chatter through
-        the agent at 1 kHz here, 13–65 ms at a time, and track) is left to the law."""
+        of the last SATURATION_WINDOW periods (chatter the onboard loop cannot hold) — the
+        controlled stop instead. Saturation that alternates briefly (the paper's gains chatter
+        through the agent at 1 kHz here, 13–65 ms at a time, and track) is left to the law."""
         at_limit = np.abs(tau) >= 0.999 * self.limits_Nm
         sign = np.sign(tau) * at_limit
         same = at_limit & (sign == self._saturated_sign)
@@ -953,8 +953,9 @@ class RobotNode:
         self._saturated_sign = sign
         self._saturated_recent.append(bool(at_limit.any()))
         share = sum(self._saturated_recent) / self._saturated_recent.maxlen
-        if self._saturated_run.max() <= SATURATION_LIMIT_S and share <= 0.5:
-            return
+        onboard = self.onboard is not None and self.onboard.active
+        if self._saturated_run.max() <= SATURATION_LIMIT_S and (share <= 0.5 or not onboard):
+            return  # (chatter from a console's loop across the wire: its own business)
         j = int(np.argmax(self._saturated_run))
         why = (f"{self.names[j]}'s torque at its limit for {SATURATION_LIMIT_S * 1e3:.0f} ms"
                if self._saturated_run.max() > SATURATION_LIMIT_S
