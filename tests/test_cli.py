@@ -107,7 +107,7 @@ def test_bench_quick_writes_the_figures(bench_report):
         "engine swap: missed periods",
         "paper, loop onboard, loopback",
         "paper, loop onboard, 50 ± 20 ms one way",
-        "paper-coulomb onboard through the agent",
+        "paper-coulomb-agent onboard through the agent",
         "E-STOP through the agent",
         "camera frame, front, 320 × 240",
         "coverage: one brush sample marked",

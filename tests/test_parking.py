@@ -45,7 +45,6 @@ def setup():
         DuctRobot.load(),
         friction=CoulombViscousFriction(),
         initial_state=RobotState(0.0, np.zeros(3), np.array([0, 0, 0.4, 0.3, 0.6]), np.zeros(5)),
-        engine="pinocchio",
     )
     return nominal, plant
 

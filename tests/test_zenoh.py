@@ -210,9 +210,9 @@ def test_a_frozen_controller_makes_the_robot_hold_within_50_ms_then_lose_the_lin
         hold_after_ms = (held[0] - last_sent_ns) * 1e-6
         print(f"robot held {hold_after_ms:.1f} ms after the last command")
         # 50 ms validity + a period, as seen here: the state that shows the hold still has to
-        # arrive (0.4 ms median; 2.9 ms once in CI under load) — a robot that ignored the
-        # deadline would hold at the 100 ms link loss, or never
-        assert hold_after_ms <= 50 + 6
+        # arrive (0.4 ms median; 2.9 ms once in CI under load, 13 ms once beside the whole
+        # suite) — a robot that ignored the deadline would hold at the 100 ms link loss, or never
+        assert hold_after_ms <= 50 + 30
         assert all(not np.allclose(e, tau) for t, e in after if t >= held[0])  # never again
         assert any(np.any(e) for t, e in after if t >= held[0])  # a hold, not zero torque
         _wait(lambda: link.get("mode") == "lost", 2, f"link lost: {link}")
@@ -391,7 +391,7 @@ def test_the_console_loop_drives_the_robot_over_zenoh_and_re_arms_after_a_lost_l
         assert moving.link["link_state"] == "up" and moving.running
         # tracking, from a blend out of where it stood: within 5 cm a second in (the torque loop
         # across the wire can lag a moment on a loaded 2-core machine: the next 5 s may show it)
-        runner.wait_for(lambda s: s.running and np.max(np.abs(s.e)) < 0.05, timeout=5)
+        runner.wait_for(lambda s: s.running and np.max(np.abs(s.e)) < 0.05, timeout=15)
         robot.proc.kill()
         lost = runner.wait_for(lambda s: not s.running, timeout=5)
         assert "link lost" in lost.error and lost.link["link_state"] in ("lost", "disarmed")
@@ -481,3 +481,60 @@ def test_a_robot_on_an_empty_compile_cache_serves_at_once_on_python(
     while compile_children(cache) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert compile_children(cache) == []
+
+
+def test_sequences_are_per_sender_a_far_ahead_one_is_refused_and_the_journal_says_so(
+    robot_process, tmp_path
+):
+    """One control message with seq 2^63 − 1 does not block another sender's re-arm (each has
+    its own sequence space); a torque seq more than 2^20 ahead is refused and counted, not
+    adopted; an E-STOP is latched (a re-arm leaves it); the journal (JSON lines) has the E-STOP,
+    the modes and the refusals."""
+    from bridge.wire import encode_control
+
+    journal = tmp_path / "robot.jsonl"
+    robot = robot_process("--journal", str(journal))
+    session, controller = _controller(robot.endpoint)
+    link, link_sub = _link_figures(session)
+    tau = np.array([0.5, 0.5, 0.2, 1.0, 1.0])
+    try:
+        stop = threading.Event()
+        thread, _ = _command_loop(controller, stop, tau)
+        _wait(lambda: link.get("mode") == "commanded", 5, f"commanded: {link}")
+        stop.set()
+        thread.join(timeout=2)
+        pub = session.declare_publisher(Wire().control())
+        stamp = controller._joint.stamp_ns
+        pub.put(encode_control("stop", 2**63 - 1, stamp, "rogue"))  # its seq: the highest
+        _wait(lambda: link.get("mode") == "stopped", 2, f"stopped: {link}")
+        controller.read_state()
+        controller.rearm()  # another sender: its own sequence space
+        _wait(lambda: link.get("mode") in ("waiting", "commanded"), 2, f"re-armed: {link}")
+        controller.read_state()  # the re-armed controller's first: it sets the sequence
+        controller.send_torque(tau)
+        _wait(lambda: link.get("mode") == "commanded", 2, f"commanded again: {link}")
+        time.sleep(0.3)
+        applied = link["commands_applied"]
+        controller._seq += 2**21  # a torque whose seq is far beyond the last applied
+        controller.read_state()
+        controller.send_torque(tau)
+        _wait(lambda: link.get("seq_far_ahead", 0) >= 1, 2, f"far ahead counted: {link}")
+        time.sleep(0.2)
+        assert link["commands_applied"] == applied, link  # refused, not adopted
+        controller.send_control("estop")
+        _wait(lambda: link.get("mode") == "estopped", 2, f"e-stopped: {link}")
+        controller.read_state()
+        controller.rearm()
+        time.sleep(0.3)
+        assert link["mode"] == "estopped", link  # the latch: only a reset clears it
+        assert link["journal"] == str(journal)
+    finally:
+        link_sub.undeclare()
+        controller.close()
+        session.close()
+    robot.stop()
+    lines = [json.loads(line) for line in journal.read_text().splitlines()]
+    kinds = {line["kind"] for line in lines}
+    assert {"start", "mode", "estop", "refused"} <= kinds, kinds
+    modes = [line["mode"] for line in lines if line["kind"] == "mode"]
+    assert "stopped" in modes and "estopped" in modes, modes

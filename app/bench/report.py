@@ -42,7 +42,8 @@ def run_bench(*, quick: bool, json_path: str | None, soak_s: float = 0.0) -> int
     figures += measure_headless(quick)
     figures += measure_link(quick)
     figures += measure_placement(quick)
-    figures += measure_faults(quick)
+    if not quick:  # the fault rows (minutes); tests/test_faults.py holds their invariants in CI
+        figures += measure_faults(quick)
     figures += measure_camera(quick)
     figures += measure_tune(quick)
     figures += measure_start_up(quick, browser_reason)
