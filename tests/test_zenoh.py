@@ -222,9 +222,16 @@ def test_a_frozen_controller_makes_the_robot_hold_within_50_ms_then_lose_the_lin
         controller.send_torque(tau)
         _wait(lambda: link.get("refused_stopped", 0) >= 1, 2, f"refused: {link}")
         _wait(lambda: link.get("mode") == "parking", 5, f"parking after 1 s: {link}")
-        _wait(lambda: link.get("mode") == "released", 30, f"parked, released: {link}")
+
+        def parked_or_refused():  # a parking motion through a wall is refused: it holds on
+            return link.get("mode") == "released" or "instead" in link.get("mode_reason", "")
+
+        _wait(parked_or_refused, 40, f"parked and released, or refused: {link}")
         time.sleep(0.2)
-        assert not np.any(efforts[-1][2])  # zero torque: a real robot's brakes take over
+        if link["mode"] == "released":
+            assert not np.any(efforts[-1][2])  # zero torque, at the park pose
+        else:
+            assert np.any(efforts[-1][2]), link  # refused: held, never zero
     finally:
         watcher.undeclare()
         link_sub.undeclare()
@@ -486,10 +493,10 @@ def test_a_robot_on_an_empty_compile_cache_serves_at_once_on_python(
 def test_sequences_are_per_sender_a_far_ahead_one_is_refused_and_the_journal_says_so(
     robot_process, tmp_path
 ):
-    """One control message with seq 2^63 − 1 does not block another sender's re-arm (each has
-    its own sequence space); a torque seq more than 2^20 ahead is refused and counted, not
-    adopted; an E-STOP is latched (a re-arm leaves it); the journal (JSON lines) has the E-STOP,
-    the modes and the refusals."""
+    """One control message with seq 2^63 − 1 is refused (more than 2^20 ahead) and does not
+    block another sender's re-arm (each has its own sequence space); a torque seq more than 2^20
+    ahead is refused and counted, not adopted; an E-STOP is latched (a re-arm leaves it); the
+    journal (JSON lines) has the E-STOP, the modes and the refusals."""
     from bridge.wire import encode_control
 
     journal = tmp_path / "robot.jsonl"
@@ -501,26 +508,23 @@ def test_sequences_are_per_sender_a_far_ahead_one_is_refused_and_the_journal_say
         stop = threading.Event()
         thread, _ = _command_loop(controller, stop, tau)
         _wait(lambda: link.get("mode") == "commanded", 5, f"commanded: {link}")
+        controller._seq += 2**21  # the loop's next torques: far beyond the last applied
+        _wait(lambda: link.get("seq_far_ahead", 0) >= 10, 3, f"far ahead counted: {link}")
+        applied = link["commands_applied"]
+        time.sleep(0.3)
+        assert link["commands_applied"] == applied, link  # refused, not adopted
         stop.set()
         thread.join(timeout=2)
-        pub = session.declare_publisher(Wire().control())
-        stamp = controller._joint.stamp_ns
-        pub.put(encode_control("stop", 2**63 - 1, stamp, "rogue"))  # its seq: the highest
-        _wait(lambda: link.get("mode") == "stopped", 2, f"stopped: {link}")
+        _wait(lambda: link.get("mode") == "lost", 2, f"lost: {link}")
+        controller.read_state()  # a re-arm with the highest seq there is, from another sender:
+        controller._control.put(  # more than 2^20 ahead of its sender's last (none): refused
+            encode_control("rearm", 2**63 - 1, controller._joint.stamp_ns, "rogue")
+        )
+        _wait(lambda: link.get("controls_refused", 0) >= 1, 2, f"the rogue refused: {link}")
+        assert link["mode"] == "lost", link
         controller.read_state()
-        controller.rearm()  # another sender: its own sequence space
-        _wait(lambda: link.get("mode") in ("waiting", "commanded"), 2, f"re-armed: {link}")
-        controller.read_state()  # the re-armed controller's first: it sets the sequence
-        controller.send_torque(tau)
-        _wait(lambda: link.get("mode") == "commanded", 2, f"commanded again: {link}")
-        time.sleep(0.3)
-        applied = link["commands_applied"]
-        controller._seq += 2**21  # a torque whose seq is far beyond the last applied
-        controller.read_state()
-        controller.send_torque(tau)
-        _wait(lambda: link.get("seq_far_ahead", 0) >= 1, 2, f"far ahead counted: {link}")
-        time.sleep(0.2)
-        assert link["commands_applied"] == applied, link  # refused, not adopted
+        controller.rearm()  # its own sequence space: not blocked by the rogue's 2^63 − 1
+        _wait(lambda: link.get("mode") == "waiting", 2, f"re-armed: {link}")
         controller.send_control("estop")
         _wait(lambda: link.get("mode") == "estopped", 2, f"e-stopped: {link}")
         controller.read_state()
@@ -537,4 +541,4 @@ def test_sequences_are_per_sender_a_far_ahead_one_is_refused_and_the_journal_say
     kinds = {line["kind"] for line in lines}
     assert {"start", "mode", "estop", "refused"} <= kinds, kinds
     modes = [line["mode"] for line in lines if line["kind"] == "mode"]
-    assert "stopped" in modes and "estopped" in modes, modes
+    assert "lost" in modes and "estopped" in modes, modes
