@@ -183,7 +183,7 @@ class LoopCore:
             state = self.remote.true_state()
             here = ReferenceSample(state.q1.copy(), np.zeros(5), np.zeros(5))
             offset = wheel_turns_offset(state.q1, s.reference.sample(0.0).q1d)
-            if np.any(offset):  # the wheels turned since: start from their own angle
+            if np.any(offset):  # the wheels start the reference from their own angles
                 reference = OffsetReference(reference, offset)
             reference = BlendedReference(reference, 0.0, here, blend_s=REMOTE_BLEND_S)
         self.loop = ControlLoop(
@@ -303,10 +303,12 @@ class LoopCore:
         elif name == "gains":
             self.gains = args[0]
             self.loop.set_gains(self.gains)
-        elif name == "controller":
+        elif name == "controller":  # the reference in force goes on (after a remote Reset:
+            # blended in from where the robot stood — the scenario's own, from its start, asked
+            # a robot that stood elsewhere for its torque limits at once)
             self.controller = args[0]
             self.loop = ControlLoop(
-                self.plant, self.controllers[self.controller], self.gains, self.scenario.reference
+                self.plant, self.controllers[self.controller], self.gains, self.loop.reference
             )
         elif name in ("disturbance", "payload") and self.remote is not None:
             self.error = f"{name}: set on the robot's side (`ductbot robot --scenario …`)"

@@ -219,9 +219,9 @@ class DelayedReference:
 class OffsetReference:
     """`inner` shifted by a constant q1 offset (5,) [rad]: q1d(t) = inner(t) + offset, the
     rates unchanged. A remote robot's Reset starts the reference's wheel angles from the
-    wheels' own, to within a turn (`wheel_turns_offset`): a tracked platform's wheel angle has
-    no meaning of its own, and blending wheels turned 50 rad back to the reference's start over
-    the 2 s blend asked 25 rad/s of them (over their limit: the torque pinned at 20 N·m)."""
+    wheels' own (`wheel_turns_offset`): a tracked platform's wheel angle has no meaning of its
+    own, and blending wheels turned 50 rad back to the reference's start over the 2 s blend
+    asked 25 rad/s of them (over their limit: the torque pinned at 20 N·m)."""
 
     inner: Reference
     offset_q1: np.ndarray
@@ -232,11 +232,11 @@ class OffsetReference:
 
 
 def wheel_turns_offset(q1_now, q1d_start) -> np.ndarray:
-    """The offset (5,) [rad] of whole wheel turns (2π each) that brings the reference's start
-    wheel angles within ±π of the wheels' now; zero on the arm joints."""
+    """The offset (5,) [rad] that starts the reference's wheel angles at the wheels' now (the
+    reference's start wheel angles subtracted); zero on the arm joints. Within a turn was not
+    enough: closing up to π rad in the 2 s blend pinned a wheel at its 20 N·m for > 50 ms."""
     offset = np.zeros(5)
-    delta = np.asarray(q1_now, dtype=float)[:2] - np.asarray(q1d_start, dtype=float)[:2]
-    offset[:2] = 2.0 * math.pi * np.round(delta / (2.0 * math.pi))
+    offset[:2] = np.asarray(q1_now, dtype=float)[:2] - np.asarray(q1d_start, dtype=float)[:2]
     return offset
 
 
