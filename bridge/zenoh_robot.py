@@ -668,8 +668,9 @@ class RobotNode:
         measured delay under the torques still in flight (`controller.prediction`, the onboard
         loop's Smith predictor). Without it the hold, whose gains are set for no delay, rang
         into the limits at 500 Hz with the states 2–3 periods late (29–61 mm of brush motion in
-        2 s, simulated); with it the hold moves the brush 2.3–2.4 mm at 500–2000 Hz with 1–5
-        periods of delay (paper-coulomb, the paper's d(t), the arm moving when the stop began)."""
+        2 s, simulated); with it the hold (ω = 40 rad/s) moves the brush 8.9 mm at 500–2000 Hz
+        with 1–5 periods of delay — d(t)'s sway (paper-coulomb, the arm moving when the stop
+        began; `controller.safe_stop` says why not stiffer)."""
         k = self.delay_periods
         in_flight = list(self.sent_torques)[-k:] if k else []
         if not self.paced or k == 0 or len(in_flight) < k:

@@ -13,7 +13,7 @@ arm: with Coulomb + viscous friction, from θ2 = 0.3, θ3 = 0.6 rad it drops the
 each joint clipped to its URDF effort limit, so braking and holding stay within what the drives
 give. Ḡ is the nominal model's (the URDF), so what it does not know — a payload, the friction —
 is held by the PD term: K_p and K_d are set per joint from the nominal M̄'s diagonal at the hold
-pose for a natural frequency ω (80 rad/s) and a damping ratio ζ (1): K_p = I ω², K_d = 2 ζ I ω.
+pose for a natural frequency ω (40 rad/s) and a damping ratio ζ (1): K_p = I ω², K_d = 2 ζ I ω.
 A 1.5 kg payload the model does not know then costs < 5 mm at the brush (tests/test_safe_stop).
 b (1 N·m·s/rad) and k (20 N·m/rad) brake and park the wheels: φ_park follows a wheel while it
 turns faster than 3 rad/s and stays where it is below, so the spring parks the wheel once it is
@@ -27,10 +27,13 @@ the stiffest it tolerated — and still rang into the limits at 500 Hz with the 
 late (29–61 mm of brush motion in 2 s against paper-coulomb with the paper's d(t), the arm
 moving 0.3–0.5 rad/s when the stop began; 8.9 mm at 1–2 kHz, d(t)'s 4 N·m on arm_joint3 swaying
 it). The robot side therefore evaluates it at the state *predicted* for when its torque lands
-(`bridge.zenoh_robot.RobotNode._hold_state`, `controller.prediction`); then the delay costs
-nothing at 500–2000 Hz with 1–5 periods of delay, and ω = 80 rad/s holds the same case within
-2.3–2.4 mm (integral action on top, ω_i = 20 /s: 1.5 mm — left out: one more state to carry).
-Where no delay is measured (the simulated robot in its own process) the state is used as is.
+(`bridge.zenoh_robot.RobotNode._hold_state`, `controller.prediction`); then, simulated, the
+delay costs nothing at 500–2000 Hz with 1–5 periods of delay (8.9 mm at ω = 40), and ω = 80
+rad/s holds the same case within 2.3–2.4 mm (integral action on top, ω_i = 20 /s: 1.5 mm). ω
+stays 40: at 80, behind the real agent on this 2-core machine (which misses 10–40 % of its 1 kHz
+states, so the delay varies 1–5 periods), the hold chattered into the limits while waiting
+(58–171 ms saturated in every half second); at 40 it did not. Where no delay is measured (the
+simulated robot in its own process) the state is used as is.
 
 Why PD about where the stop began and not a pure damper: a damper lets gravity's error (the
 payload) pull the arm down at a steady rate; the spring stops it.
