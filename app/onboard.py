@@ -75,12 +75,6 @@ from bridge.clock import Timing
 from bridge.interface import RobotState
 from controller.exceptions import ControllerError
 from controller.gains import Gains
-from controller.prediction import (
-    MAX_DELAY_PERIODS,
-    delay_from_effort,
-    predict_state,
-    velocity_residual,
-)
 from controller.reference import SampledReference
 
 STATUS_PERIOD_S = 0.02  # status at 50 Hz
@@ -124,67 +118,30 @@ class OnboardPlant:
         self.torque_Nm: np.ndarray | None = None
         self._t0_s = 0.0
         self.applied_torque_Nm = np.zeros(5)
-        self.delay_periods = 0  # how many periods later than in-process a torque takes effect
-        self._delays = collections.deque(maxlen=200)
-        self._delay_counts = collections.Counter()
-        self._previous: RobotState | None = None  # the last period's state, for the residual
-        self.residual_dq1 = np.zeros(5)  # what the model missed last period (`prediction`)
+
+    @property
+    def delay_periods(self) -> int:
+        """How many periods later than in-process a torque takes effect: the node's measured
+        delay (`RobotNode.measured_delay`; 0 until measured, and for a robot that reports no
+        effort)."""
+        return self._node.measured_delay or 0
+
+    def delay_counts(self) -> dict[int, int]:
+        return self._node.delay_counts()
 
     def _relative(self, state: RobotState) -> RobotState:
         return dataclasses.replace(state, t_s=state.t_s - self._t0_s)
 
     def read_state(self) -> RobotState:
         """The state the torque computed from it will meet: the measured one carried forward
-        over the measured delay (`controller.prediction`), at its time."""
+        over the measured delay (`RobotNode.predicted`, `controller.prediction`), at its
+        time."""
         state = self._relative(self.state)
         k = self.delay_periods
-        if k == 0:
+        predicted = self._node.predicted(state, k)
+        if predicted is None:
             return state
-        in_flight = list(self._node.sent_torques)[-k:]
-        if len(in_flight) < k:
-            return state
-        dt = self._node.dt_s
-        pose, q1, dq1 = predict_state(
-            self.robot, state.base_pose, state.q1, state.dq1, in_flight, dt, self.residual_dq1
-        )
-        return RobotState(state.t_s + k * dt, pose, q1, dq1)
-
-    def measure_delay(self) -> None:
-        """Update the delay from the effort the robot reports with this state (a robot that
-        reports none, or the simulated plant in this process: 0)."""
-        effort = getattr(self._node.robot, "reported_effort_Nm", None)
-        if effort is None:
-            return
-        self._update_residual(effort)
-        k = delay_from_effort(effort, list(self._node.sent_torques))
-        if k is not None:  # the most frequent of the last 200 measurements
-            if len(self._delays) == self._delays.maxlen:
-                self._delay_counts[self._delays[0]] -= 1
-            self._delays.append(k)
-            self._delay_counts[k] += 1
-            self.delay_periods = max(self._delay_counts, key=self._delay_counts.__getitem__)
-
-    def delay_counts(self) -> dict[int, int]:
-        """How many of the last 200 measured delays were k periods, by k."""
-        return {k: n for k, n in sorted(self._delay_counts.items()) if n}
-
-    def _update_residual(self, effort_Nm) -> None:
-        """The last period's velocity residual, from the previous state to this one under the
-        effort reported with this one (what the drives applied between the two samples)."""
-        previous, state = self._previous, self.state
-        self._previous = state
-        if previous is None:
-            return
-        dt = self._node.dt_s
-        periods = round((state.t_s - previous.t_s) / dt)
-        if not 1 <= periods <= MAX_DELAY_PERIODS:  # a gap (or a restart): start afresh
-            self.residual_dq1 = np.zeros(5)
-            return
-        residual = velocity_residual(
-            self.robot, previous.base_pose, previous.q1, previous.dq1, state.dq1, effort_Nm,
-            dt, periods,
-        )  # fmt: skip
-        self.residual_dq1 = residual if np.all(np.isfinite(residual)) else np.zeros(5)
+        return RobotState(state.t_s + k * self._node.dt_s, *predicted)
 
     def true_state(self) -> RobotState:
         return self._relative(self.state)
@@ -221,7 +178,6 @@ class OnboardLoop:
     """The robot side of onboard control (module docstring), polled by a `RobotNode`."""
 
     def __init__(self, scenario: Scenario, node, session, wire, *, engine: str = "auto"):
-
         from app.assembly import GainsChecker
 
         self.scenario, self.node = scenario, node
@@ -229,7 +185,7 @@ class OnboardLoop:
         self.core: LoopCore | None = None
         self._engine = engine
         self.checker = GainsChecker(scenario)
-        from bridge.zenoh_robot import Inbound
+        from bridge.zenoh_robot import Inbound, SequenceSpaces
 
         command_key, status_key = loop_keys(wire)
         self.inbound = Inbound(session, command_key, capacity=COMMAND_RING,
@@ -238,10 +194,9 @@ class OnboardLoop:
         self.counters = collections.Counter()
         self.last_refused = ""
         self.refused_sender = ""
-        self._seqs: collections.OrderedDict[str, int] = collections.OrderedDict()
-        self._sender = None  # the console that drives, and its last sequence number
+        self._seqs = SequenceSpaces(SENDERS_KEPT)  # each sender's own
+        self._sender = None  # the console that drives
         self._sender_gone = False  # its liveliness token went away: another may take over
-        self._last_seq = 0
         self._last_command_s = 0.0
         self._status_seq = 0
         self._status_times = collections.OrderedDict()  # status_seq → monotonic s
@@ -293,15 +248,10 @@ class OnboardLoop:
 
     def _apply(self, command: dict) -> None:
         sender, seq, op = command["sender"], command["seq"], command["op"]
-        last = self._seqs.get(sender, 0)
-        if seq <= last:
-            raise CommandError(f"{op}: seq {seq} not after {last}: dropped")
-        if seq > last + 2**20:
-            raise CommandError(f"{op}: seq {seq} more than 2^20 ahead of {last}: refused")
-        self._seqs[sender] = seq
-        self._seqs.move_to_end(sender)
-        while len(self._seqs) > SENDERS_KEPT:
-            self._seqs.popitem(last=False)
+        refusal = self._seqs.refusal(sender, seq)
+        if refusal:
+            raise CommandError(f"{op}: {refusal}: refused")
+        self._seqs.take(sender, seq)
         if op in ALWAYS:  # from any console, whatever it answers
             self.counters["commands"] += 1
             if self.core is not None:
@@ -478,7 +428,6 @@ class OnboardLoop:
     def period(self, state: RobotState, now_s: float) -> np.ndarray | None:
         """This period's torque from the onboard loop (None: it is not running)."""
         self.plant.state, self.plant.torque_Nm = state, None
-        self.plant.measure_delay()
         core = self.core
         if core is None:
             return None

@@ -212,6 +212,34 @@ class Inbound:
         self._sub.undeclare()
 
 
+class SequenceSpaces:
+    """A sequence space per sender (the newest `kept` senders remembered): `refusal(sender,
+    seq)` says why a seq is not taken ('' if it is: after the sender's last, at most
+    SEQ_AHEAD_MAX ahead — a far one is refused, never adopted); `take` records it."""
+
+    def __init__(self, kept: int = CONTROL_SENDERS_KEPT):
+        self.kept = int(kept)
+        self._last: collections.OrderedDict[str, int] = collections.OrderedDict()
+
+    def refusal(self, sender: str, seq: int) -> str:
+        last = self._last.get(sender, 0)
+        if seq <= last:
+            return f"seq {seq} not after {last}"
+        if seq > last + SEQ_AHEAD_MAX:
+            return f"seq {seq} more than 2^20 ahead of {last}"
+        return ""
+
+    def take(self, sender: str, seq: int) -> bool:
+        """Record seq for the sender if it is taken (`refusal` ''); whether it was."""
+        if self.refusal(sender, seq):
+            return False
+        self._last[sender] = seq
+        self._last.move_to_end(sender)
+        while len(self._last) > self.kept:
+            self._last.popitem(last=False)
+        return True
+
+
 class RobotNode:
     """Serve `robot` (with `read_state`, `send_torque`, `step`, `applied_torque_Nm`) on `wire`.
     `nominal`: the model the controlled stop holds with and whose effort limits commands are
@@ -311,7 +339,7 @@ class RobotNode:
         # period; while a console drives it, its torque is this node's command.
         self.onboard = None
         self.sent_torques: collections.deque = collections.deque(maxlen=16)  # newest last
-        self._control_seqs: collections.OrderedDict[str, int] = collections.OrderedDict()
+        self._control_seqs = SequenceSpaces()
         self._gone: list[str] = []  # controllers whose token went away (the callback's news)
         self._started_ns = time.monotonic_ns()
         self._token = session.liveliness().declare_token(wire.liveliness("robot"))
@@ -332,13 +360,14 @@ class RobotNode:
         self._next_link_s = 0.0
         self._pipelined = None
         self.exiting = ""  # the way out's reason, once it began
-        # the hold's prediction (paced): the delay measured from the reported effort, the mode
-        # of the last 200 (2 until measured: the pipelined answer's), the last velocity residual
-        self.delay_periods = 2 if paced else 0
+        # the delay (paced) measured from the reported effort — the mode of the last 200
+        # (None until measured) — and the last velocity residual: the hold's prediction and
+        # the onboard loop's (`app.onboard.OnboardPlant`) both read them here
+        self.measured_delay: int | None = None
         self._delays: collections.deque = collections.deque(maxlen=200)
         self._delay_counts: collections.Counter = collections.Counter()
         self._previous_state = None
-        self._residual_dq1 = np.zeros(5)
+        self.residual_dq1 = np.zeros(5)
         if paced and hasattr(robot, "on_wait"):  # waiting for a state: the control key still
             robot.on_wait = self._while_waiting
         self.journal.write("start", paced=paced, rate_hz=rate, on_release=on_release,
@@ -436,20 +465,16 @@ class RobotNode:
         now_s = self.now_s()
         if control.op == "estop":  # never refused: an e-stop late is still an e-stop
             self.estop(f"E-STOP from {sender or 'a console'}")
-            self._note_seq(sender, control.seq)
+            self._control_seqs.take(sender, control.seq)
             return
         if control.op == "stop":  # never refused either (category 2)
             self.guard.operator_stop(now_s)
-            self._note_seq(sender, control.seq)
+            self._control_seqs.take(sender, control.seq)
             return
-        last = self._control_seqs.get(sender, 0)
-        if control.seq <= last:
-            return self._refuse_control(f"{control.op} seq {control.seq} not after {last}", sender)
-        if control.seq > last + SEQ_AHEAD_MAX:
-            return self._refuse_control(
-                f"{control.op} seq {control.seq} more than 2^20 ahead of {last}", sender
-            )
-        self._note_seq(sender, control.seq)
+        refusal = self._control_seqs.refusal(sender, control.seq)
+        if refusal:
+            return self._refuse_control(f"{control.op} {refusal}", sender)
+        self._control_seqs.take(sender, control.seq)
         published_ns = self._published.get(control.state_stamp_ns)
         if published_ns is None or time.monotonic_ns() - published_ns >= 1e9:
             c.stale += 1
@@ -464,14 +489,6 @@ class RobotNode:
             self.reset_estop(f"control key, sender {sender or '?'}")
         elif control.op == "park":
             self.guard.park(f"an operator's release ({sender or '?'}): parking", now_s)
-
-    def _note_seq(self, sender: str, seq: int) -> None:
-        last = self._control_seqs.get(sender, 0)
-        if last < seq <= last + SEQ_AHEAD_MAX:
-            self._control_seqs[sender] = seq
-            self._control_seqs.move_to_end(sender)
-            while len(self._control_seqs) > CONTROL_SENDERS_KEPT:
-                self._control_seqs.popitem(last=False)
 
     def estop(self, why: str) -> None:
         """Category 0: zero torque now, whatever the link's state, repeated each period until
@@ -633,16 +650,13 @@ class RobotNode:
             self.journal.write("overrun", period_ms=round(period_ms, 3))
 
     def _measure_delay(self, state) -> None:
-        """Paced: how many periods after the state it answers a torque acts (from the effort the
-        robot reports, `controller.prediction.delay_from_effort`), and the last period's
-        velocity residual — what the hold's prediction needs (`_hold_state`)."""
+        """How many periods after the state it answers a torque acts (from the effort the robot
+        reports with this state, `controller.prediction.delay_from_effort`: a robot that
+        reports none, the simulated plant in this process, has no delay), and the last
+        period's velocity residual — what the predictions need (`predicted`)."""
         effort = getattr(self.robot, "reported_effort_Nm", None)
         previous, self._previous_state = self._previous_state, state
-        if not self.paced or effort is None:
-            return
-        if self.onboard is not None and self.onboard.active:  # the loop measures them: reused
-            self.delay_periods = self.onboard.plant.delay_periods or self.delay_periods
-            self._residual_dq1 = self.onboard.plant.residual_dq1
+        if effort is None:
             return
         k = delay_from_effort(effort, list(self.sent_torques))
         if k is not None:
@@ -650,40 +664,60 @@ class RobotNode:
                 self._delay_counts[self._delays[0]] -= 1
             self._delays.append(k)
             self._delay_counts[k] += 1
-            self.delay_periods = max(self._delay_counts, key=self._delay_counts.__getitem__)
+            self.measured_delay = max(self._delay_counts, key=self._delay_counts.__getitem__)
         if previous is None:
             return
         periods = round((state.t_s - previous.t_s) / self.dt_s)
-        if not 1 <= periods <= MAX_DELAY_PERIODS:
-            self._residual_dq1 = np.zeros(5)
+        if not 1 <= periods <= MAX_DELAY_PERIODS:  # a gap (or a restart): start afresh
+            self.residual_dq1 = np.zeros(5)
             return
         residual = velocity_residual(
             self.nominal, previous.base_pose, previous.q1, previous.dq1, state.dq1, effort,
             self.dt_s, periods,
         )  # fmt: skip
-        self._residual_dq1 = residual if np.all(np.isfinite(residual)) else np.zeros(5)
+        self.residual_dq1 = residual if np.all(np.isfinite(residual)) else np.zeros(5)
+
+    @property
+    def delay_periods(self) -> int:
+        """The hold's delay: the measured one; paced until measured, 2 (the pipelined
+        answer's); else 0."""
+        if self.measured_delay is not None:
+            return self.measured_delay
+        return 2 if self.paced else 0
+
+    def delay_counts(self) -> dict[int, int]:
+        """How many of the last 200 measured delays were k periods, by k."""
+        return {k: n for k, n in sorted(self._delay_counts.items()) if n}
+
+    def predicted(self, state, k: int):
+        """(pose, q1, q̇1) of `state` carried k periods forward under the last k torques sent,
+        with the last residual (`controller.prediction`); None if fewer were sent, or if the
+        prediction is not finite."""
+        in_flight = list(self.sent_torques)[-k:] if k else []
+        if k == 0 or len(in_flight) < k:
+            return None
+        pose, q1, dq1 = predict_state(
+            self.nominal, state.base_pose, state.q1, state.dq1, in_flight, self.dt_s,
+            self.residual_dq1,
+        )  # fmt: skip
+        if not (np.all(np.isfinite(q1)) and np.all(np.isfinite(dq1))):
+            return None
+        return pose, q1, dq1
 
     def _hold_state(self, state):
         """The state the guard's torque will meet: paced, the measured state carried over the
-        measured delay under the torques still in flight (`controller.prediction`, the onboard
-        loop's Smith predictor). Without it the hold, whose gains are set for no delay, rang
+        measured delay under the torques still in flight (`predicted`, the onboard loop's
+        Smith predictor). Without it the hold, whose gains are set for no delay, rang
         into the limits at 500 Hz with the states 2–3 periods late (29–61 mm of brush motion in
         2 s, simulated); with it the hold (ω = 40 rad/s) moves the brush 8.9 mm at 500–2000 Hz
         with 1–5 periods of delay — d(t)'s sway (paper-coulomb, the arm moving when the stop
         began; `controller.safe_stop` says why not stiffer)."""
-        k = self.delay_periods
-        in_flight = list(self.sent_torques)[-k:] if k else []
-        if not self.paced or k == 0 or len(in_flight) < k:
+        predicted = self.predicted(state, self.delay_periods) if self.paced else None
+        if predicted is None:
             return state
         from bridge.interface import RobotState
 
-        pose, q1, dq1 = predict_state(
-            self.nominal, state.base_pose, state.q1, state.dq1, in_flight, self.dt_s,
-            self._residual_dq1,
-        )  # fmt: skip
-        if not (np.all(np.isfinite(q1)) and np.all(np.isfinite(dq1))):
-            return state
-        return RobotState(state.t_s, pose, q1, dq1)
+        return RobotState(state.t_s, *predicted)
 
     def _robot_gap(self, error: Exception) -> None:
         """A paced robot's read_state found no state: its link is down (a gap)."""
