@@ -221,10 +221,15 @@ def test_a_frozen_controller_makes_the_robot_hold_within_50_ms_then_lose_the_lin
         controller.read_state()
         controller.send_torque(tau)
         _wait(lambda: link.get("refused_stopped", 0) >= 1, 2, f"refused: {link}")
-        _wait(lambda: link.get("mode") == "parking", 5, f"parking after 1 s: {link}")
 
-        def parked_or_refused():  # a parking motion through a wall is refused: it holds on
-            return link.get("mode") == "released" or "instead" in link.get("mode_reason", "")
+        def refused_park():  # a parking motion through a wall is refused: it holds on (the
+            return "instead" in link.get("mode_reason", "")  # figures, 10 Hz, miss "parking")
+
+        _wait(lambda: link.get("mode") == "parking" or refused_park(), 5,
+              f"parking after 1 s: {link}")  # fmt: skip
+
+        def parked_or_refused():
+            return link.get("mode") == "released" or refused_park()
 
         _wait(parked_or_refused, 40, f"parked and released, or refused: {link}")
         time.sleep(0.2)
