@@ -100,6 +100,18 @@ def _add_serve(sub) -> None:
         "no TLS: put an SSH tunnel or a TLS reverse proxy with a password in front)",
     )
     p.add_argument("--port", type=int, default=8080, help="port (default 8080; 0 = any free)")
+    p.add_argument("--token", default=None,
+                   help="the console's token (default: a new random one; the printed URL carries "
+                   "it, and a page without it gets no GUI)")  # fmt: skip
+    p.add_argument("--no-token", action="store_true",
+                   help="ask pages for no token (behind a reverse proxy that authenticates): "
+                   "then no page takes control by itself")  # fmt: skip
+    p.add_argument("--allow-origin", action="append", default=[], metavar="URL",
+                   help="also admit pages from this origin (a reverse proxy's, e.g. "
+                   "https://console.example); repeatable")  # fmt: skip
+    p.add_argument("--trust-proxy-header", default=None, metavar="NAME",
+                   help="the header in which a reverse proxy names the user (audited with "
+                   "each page, e.g. X-Forwarded-User)")  # fmt: skip
     p.add_argument("--layout", default=None, help="duct layout JSON (default: packaged layout)")
     p.add_argument("--scenario", default="paper", help="'paper' or a scenario .toml file")
     p.add_argument("--gains", default=None, metavar="FILE.toml",
@@ -442,6 +454,10 @@ def main(argv: list[str] | None = None) -> int:
             command_started_s=STARTED_S,
             allow_remote=args.allow_remote,
             gains_path=args.gains,
+            token=args.token,
+            no_token=args.no_token,
+            allow_origins=tuple(args.allow_origin),
+            trust_proxy_header=args.trust_proxy_header,
         )
     if args.command == "robot":
         from app.robot_node import main as robot_main

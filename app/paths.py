@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from pathlib import Path
 
 from controller.planning import PlanningError, Sketch
@@ -45,8 +46,34 @@ def sketch_from_bytes(raw: bytes, *, source: str = "(bytes)") -> Sketch:
 def save_path_file(sketch: Sketch, path: str | os.PathLike[str]) -> Path:
     """Write atomically (a temporary file renamed over the target): never half a file."""
     path = Path(path)
+    import tempfile
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(sketch.to_dict(), indent=2) + "\n", encoding="utf-8")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "w", encoding="utf-8") as file:  # a fresh name: no planted link
+        file.write(json.dumps(sketch.to_dict(), indent=2) + "\n")
+    os.chmod(tmp, 0o644)
     os.replace(tmp, path)
+    return path
+
+
+PAGE_FILE_NAME = re.compile(r"[A-Za-z0-9_-]{1,64}")
+
+
+def page_file(directory: str | os.PathLike[str], name: str, *, suffix: str = ".json") -> Path:
+    """The file a page names: `directory/<name><suffix>` — a page names a file, never a path.
+    `name` is 1–64 letters, digits, `-` or `_` (`suffix` may be typed too: it is added anyway);
+    a file there that is a symlink is refused (it would lead out of `directory`). PathFileError
+    naming the rule otherwise."""
+    text = str(name).strip()
+    if text.endswith(suffix):
+        text = text[: -len(suffix)]
+    if not PAGE_FILE_NAME.fullmatch(text):
+        raise PathFileError(
+            f"file name {str(name)[:80]!r}: 1-64 letters, digits, '-' or '_' (it is saved as "
+            f"{Path(directory) / ('<name>' + suffix)}; no folders, no '..')"
+        )
+    path = Path(directory) / f"{text}{suffix}"
+    if path.is_symlink():
+        raise PathFileError(f"{path} is a symbolic link: refused (it could lead elsewhere)")
     return path

@@ -20,11 +20,14 @@ pytestmark = pytest.mark.browser
 
 @pytest.fixture(scope="module")
 def console(chromium):
-    import viser
+    from app.console.admission import PageAdmission, open_server
 
-    server = viser.ViserServer(host="127.0.0.1", port=0, label="ductbot", verbose=False)
-    app = Console(server, load_scenario("paper"), DuctScene.build(default_layout()))
-    yield app, f"http://127.0.0.1:{server.get_port()}"
+    admission = PageAdmission(token=PageAdmission.new_token())
+    server, url = open_server("127.0.0.1", 0, admission, label="ductbot")
+    app = Console(server, load_scenario("paper"), DuctScene.build(default_layout()),
+                  admission=admission)  # fmt: skip
+    admission.audit = app.audit
+    yield app, url  # the URL with its token, as `ductbot serve` prints it
     app.close()
     server.stop()
 
@@ -570,8 +573,8 @@ def test_one_page_drives_the_others_watch_stop_and_take_over(console, browser):
     """`app.console.control`: the first page is in control; a second page is a spectator —
     its Start is disabled and, forced, refused with the reason — but its E-STOP stops the robot;
     it asks for control, the holder grants it; the new holder's page closing while the robot
-    moves stops it (a controlled stop) and control passes to the page left; the audit log
-    has it all."""
+    moves stops it (a controlled stop) and nobody holds control until the page left takes it;
+    the audit log has it all."""
     import json
 
     app, url = console
@@ -619,10 +622,14 @@ def test_one_page_drives_the_others_watch_stop_and_take_over(console, browser):
         wait_until(lambda: start_second.is_enabled(), what="the new holder's Start enabled")
         start_second.click()
         app.runner.wait_for(lambda s: s.running and s.sim_t_s > 0.3)
-        # the holder's page closes while the robot moves: a controlled stop, control passes
+        # the holder's page closes while the robot moves: a controlled stop, and control is
+        # nobody's until a page takes it with a click (never handed over unasked)
         second.close()
         second = None
         app.runner.wait_for(lambda s: s.stopped, timeout=10)
+        first.get_by_text("Nobody is in control", exact=False).wait_for(timeout=10_000)
+        assert app.gate.holder is None
+        first.get_by_role("button", name="Take control").click()
         first.get_by_text("You are in control", exact=False).wait_for(timeout=10_000)
         events = [json.loads(line) for line in app.audit_log.path.read_text().splitlines()]
         kinds = [e["event"] for e in events]
@@ -634,6 +641,52 @@ def test_one_page_drives_the_others_watch_stop_and_take_over(console, browser):
         if second is not None:
             second.close()
         first.close()
+
+
+def test_a_page_from_another_origin_cannot_open_the_consoles_websocket(console, browser):
+    """Cross-site websocket hijacking: a page served from another origin (here another port on
+    127.0.0.1 — the same site, so the operator's cookie goes along) opens the console's
+    websocket from its JavaScript in the operator's browser: refused at the door."""
+    import http.server
+    import threading
+    import urllib.parse
+
+    import viser
+
+    app, url = console
+    port = urllib.parse.urlsplit(url).port
+    evil = (f"<script>const ws = new WebSocket('ws://127.0.0.1:{port}/', "
+            f"['viser-v{viser.__version__}']); window.result = 'pending';"
+            "ws.onopen = () => window.result = 'open';"
+            "ws.onclose = () => { if (window.result !== 'open') window.result = 'refused'; };"
+            "</script>").encode()  # fmt: skip
+
+    class Evil(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html")
+            self.end_headers()
+            self.wfile.write(evil)
+
+        def log_message(self, *args):
+            pass
+
+    site = http.server.HTTPServer(("127.0.0.1", 0), Evil)
+    threading.Thread(target=site.serve_forever, daemon=True).start()
+    context = browser.new_context()
+    try:
+        operator = context.new_page()
+        operator.goto(url)  # the operator's console: the cookie is in this browser
+        operator.get_by_role("button", name="E-STOP", exact=True).wait_for(timeout=60_000)
+        refused = app.admission.counts["refused_origin"]
+        page = context.new_page()
+        page.goto(f"http://127.0.0.1:{site.server_port}/")
+        page.wait_for_function("() => window.result !== 'pending'", timeout=10_000)
+        assert page.evaluate("window.result") == "refused"
+        assert app.admission.counts["refused_origin"] == refused + 1
+    finally:
+        context.close()
+        site.shutdown()
 
 
 def test_the_tune_folder_tunes_in_the_background_and_applies_the_best(console, browser, tmp_path):

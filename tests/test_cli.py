@@ -8,6 +8,7 @@ import re
 import socket
 import subprocess
 import time
+import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -162,11 +163,18 @@ def test_serve_binds_loopback_and_serves_the_console():
     process = _serve()
     try:
         lines = _lines_until(process, "starting…")  # printed as soon as the port is open
-        match = re.search(r"ductbot console: http://(127\.0\.0\.1):(\d+)", lines[-1])
-        assert match, f"no loopback URL printed: {lines[-1]!r}"
-        with urllib.request.urlopen(f"http://127.0.0.1:{match.group(2)}/", timeout=10) as page:
-            assert page.status == 200
+        match = re.search(r"ductbot console: (http://(127\.0\.0\.1):(\d+)/\?token=\S+)",
+                          lines[-1])  # fmt: skip
+        assert match, f"no loopback URL with its token printed: {lines[-1]!r}"
+        opener = urllib.request.build_opener(urllib.request.HTTPCookieProcessor())
+        with opener.open(match.group(1), timeout=10) as page:  # the token → a cookie → /
+            assert page.status == 200 and page.url.endswith(f":{match.group(3)}/")
             assert b"<html" in page.read().lower()
+        try:  # the page without the token: an explanation, no GUI
+            urllib.request.urlopen(f"http://127.0.0.1:{match.group(3)}/", timeout=10)
+            raise AssertionError("the console served its page without the token")
+        except urllib.error.HTTPError as error:
+            assert error.code == 403 and b"token" in error.read()
         ready = _lines_until(process, "ready")[-1]
         assert "engine compiled" in ready, ready  # the session's cache is warm (conftest)
     finally:

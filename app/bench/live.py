@@ -144,9 +144,9 @@ def live_loop(
     measuring; camera: the camera pane's choice (front, brush or off); tuning: its Tune folder
     started (`ductbot tune` in the background at SCHED_IDLE, one worker on all cores but one) and
     measured once its workers run."""
-    import viser
     from playwright.sync_api import sync_playwright
 
+    from app.console.admission import PageAdmission, open_server
     from app.console.console import Console
     from app.scenario import load_scenario
     from robot_description.duct import DuctScene, default_layout
@@ -154,9 +154,10 @@ def live_loop(
     chromium = chromium_path()
     if chromium is None:
         return {"error": "no Chromium on this machine (apt-get install -y chromium)"}
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    console = Console(server, load_scenario("paper"), DuctScene.build(default_layout()))
-    url = f"http://127.0.0.1:{server.get_port()}"
+    admission = PageAdmission(token=PageAdmission.new_token())
+    server, url = open_server("127.0.0.1", 0, admission)
+    console = Console(server, load_scenario("paper"), DuctScene.build(default_layout()),
+                      admission=admission)  # fmt: skip
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=chromium, args=LAUNCH_ARGS)

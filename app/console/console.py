@@ -25,6 +25,7 @@ from app.console.controller_panel import ControllerPanel
 from app.console.coverage_view import CoverageView
 from app.console.gains_panel import GainsPanel
 from app.console.hotkeys import Hotkeys
+from app.console.page_filter import PageFilter
 from app.console.plots import PlotsPanel
 from app.console.report_panel import ReportPanel
 from app.console.run_panel import RunPanel
@@ -56,12 +57,19 @@ class Console:
         record_dir: Path = Path("runs/recordings"),
         link=None,
         engine: str = "auto",
+        admission=None,
     ):
         """Builds the console in the order a page sees it: a status line at once (what the
         console is doing, never an empty page), the loop's process started, the scene built
-        while it starts, then — once the loop runs — the panels. engine: `LoopCore`'s."""
+        while it starts, then — once the loop runs — the panels. engine: `LoopCore`'s;
+        admission: the `PageAdmission` in front of `server` (`open_server`; None: pages were
+        not admitted, so none takes control by itself)."""
         self.server, self.scenario, self.duct = server, scenario, duct
+        self.admission = admission
+        self.runs_dir = record_dir.parent  # every file the console writes is under it
         started = time.monotonic()
+        self._audit = AuditLog(record_dir.parent / "audit", record=self._record_audit)
+        self.page_filter = PageFilter(server, audit=self.audit)  # before any page acts
         self.status = StatusPanel(server)
         self.robot = DuctRobot.load()
         self.link = link  # app.runner.LinkSpec: the robot over Zenoh; None: simulated here
@@ -76,7 +84,6 @@ class Console:
                 link.wire().liveliness("console")
             )
         self._stop = threading.Event()
-        self._audit = AuditLog(record_dir.parent / "audit", record=self._record_audit)
         self._link_state = None
         self.scene = SceneView(server, duct, self.robot)
         self.coverage = CoverageView(server, duct, self.robot)
@@ -100,6 +107,7 @@ class Console:
         else:
             gui.configure_theme(control_layout="fixed", control_width="large")
         self.gate = ControlGate(self.server, self, audit=self.audit)
+        self.page_filter.gate = self.gate.refusal
         self.run_panel = RunPanel(self.server, self.runner, on_reset=self.reset, say=self.say,
                                   gate=self.gate)  # fmt: skip
         remote = (self._zenoh, self.link.wire()) if self.link is not None else None
@@ -120,6 +128,7 @@ class Console:
         self.hotkeys = Hotkeys(self.server, self.runner, self.teleop, self.gate)
         self.gains = GainsPanel(self.server, self.runner, self.scenario.gains, self.gate)
         self.plots = PlotsPanel(self.server)
+        self.gate.driving(self.plots.window_s)  # every page's plots: the holder's choice
         self.report = ReportPanel(self.server, self, record_dir.parent / "reports")
         self.tuning = TunePanel(self.server, self, record_dir.parent / "tune")
 

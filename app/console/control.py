@@ -11,11 +11,17 @@ controlled stop first (Stop, category 2: held with power): nobody drives a movin
 
 **E-STOP and Stop are never gated**: every page, and the Space and S keys on every page, stop
 the robot. A page that connects while no other page is open takes control by itself (one
-operator at a laptop never sees the folder in the way).
+operator at a laptop never sees the folder in the way) — only if it came in with the console's
+token (`app.console.admission`). Control is never handed over unasked: when the holder's page
+closes or releases, nobody holds control (the robot stopped first if it moved) until a page
+takes it with a click — a page that asked is told, it is not given control.
 
-Gating. Each driving control's callback goes through `ControlGate.guard` (buttons, holds, keys)
-or `guard_value` (sliders, dropdowns, checkboxes: a refused change is put back). Calls with no
-page behind them (the console's own code, tests) pass. Disabling is per page: viser's shared
+Gating. A page's change of a driving control is refused before viser applies it
+(`refusal`, asked by `app.console.page_filter.PageFilter` for every value a page sends: the
+spectator's control is put back on its page only, nobody else ever sees the value); behind that,
+each driving control's callback goes through `ControlGate.guard` (buttons, holds, keys) or
+`guard_value` (sliders, dropdowns, checkboxes). Calls with no page behind them (the console's own
+code, tests) pass. Disabling is per page: viser's shared
 handles have one `disabled` for every page, so the gate sends the update to each spectator's
 connection only (viser's `GuiUpdateMessage`, its own wire message — the one internal of viser
 used here; the gate's refusal stands behind it in any case). A refused action is counted,
@@ -42,6 +48,7 @@ class ControlGate:
         self.requests: list[int] = []  # pages that asked, oldest first
         self.refused = 0
         self._handles: list = []  # driving controls: disabled on spectators' pages
+        self._gated: dict[str, str] = {}  # their inputs' uuids → label (`refusal`)
         self._pages: dict[int, dict] = {}  # client id → its Control folder's handles
         self._lock = threading.RLock()
         server.on_client_connect(self._connected)
@@ -57,11 +64,28 @@ class ControlGate:
         return client is None or client.client_id == self.holder
 
     def driving(self, *handles):
-        """Register driving controls (disabled on spectators' pages); the first handle."""
+        """Register driving controls (disabled on spectators' pages, refused from them on the
+        server); the first handle."""
         with self._lock:
             self._handles.extend(handles)
+            self._gated.update(
+                {h._impl.uuid: getattr(h._impl.props, "label", None) or getattr(h, "name", "?")
+                 for h in handles if not isinstance(h, viser.CommandHandle)}
+            )  # fmt: skip
         self._update_pages()
         return handles[0] if handles else None
+
+    def refusal(self, client_id: int, uuid: str) -> str:
+        """ "" if page `client_id` may change the input `uuid` now, else what it tried (the
+        refusal told to the page, counted and audited, as `guard` does)."""
+        with self._lock:
+            what = self._gated.get(uuid)
+            if what is None or client_id == self.holder:
+                return ""
+        client = self.server.get_clients().get(client_id)
+        if client is not None:
+            self.refuse(client, what)
+        return what
 
     def guard(self, what: str, action, *, log: bool = True):
         """A callback (event → None) that runs `action(event)` for the page in control and
@@ -194,16 +218,19 @@ class ControlGate:
                 "said": gui.add_markdown(""),
             }
         cid = client.client_id
+        who = self._who(client)
         page["take"].on_click(lambda _: self.take(cid))
         page["release"].on_click(lambda _: self.release(cid))
         page["request"].on_click(lambda _: self.request(cid))
         page["grant"].on_click(lambda _: self.requests and self.grant(cid, self.requests[0]))
         with self._lock:
             self._pages[cid] = page
+            for other in [c for c in self._pages if c != cid and not self._live(c)]:
+                self._pages.pop(other)  # closed before viser said it opened: no page
             alone = len(self._pages) == 1
-            self.audit("page opened", client=self.label(cid))
-            if self.holder is None and alone:
-                self._set_holder(cid, "took control (the only page)")
+            self.audit("page opened", client=self.label(cid), **who)
+            if self.holder is None and alone and who.get("came_with_token"):
+                self._set_holder(cid, "took control (the only page, with the token)")
         self._update_pages()
 
     def _disconnected(self, client: viser.ClientHandle) -> None:
@@ -213,16 +240,25 @@ class ControlGate:
             if cid in self.requests:
                 self.requests.remove(cid)
             self.audit("page closed", client=self.label(cid))
-            if self.holder == cid:
+            if self.holder == cid:  # never handed over unasked: a click takes it
                 self._stop_if_moving("the page in control closed")
-                waiting = [r for r in self.requests if r in self._pages]
-                if waiting:
-                    self._set_holder(waiting[0], "got control (the holder's page closed)")
-                elif len(self._pages) == 1:
-                    self._set_holder(next(iter(self._pages)), "took control (the only page)")
-                else:
-                    self._set_holder(None, "control freed (the holder's page closed)")
+                self._set_holder(None, "control freed (the holder's page closed)")
         self._update_pages()
+
+    def _live(self, client_id: int) -> bool:
+        from app.console.admission import connection_of
+
+        return connection_of(self.server, client_id) is not None
+
+    def _who(self, client) -> dict:
+        """The page's remote address, user agent, proxy user and whether it came with the
+        token (`PageAdmission.who`); {} for a console without admission."""
+        from app.console.admission import connection_of
+
+        admission = getattr(self.console, "admission", None)
+        if admission is None:
+            return {}
+        return admission.who(connection_of(self.server, client.client_id))
 
     def _update_pages(self) -> None:
         with warnings.catch_warnings():  # a page closing meanwhile: viser warns, nothing lost

@@ -86,7 +86,10 @@ class ControllerPanel:
             "Reset network weights", lambda _: runner.reset_weights()))  # fmt: skip
         gate.driving(self.controller, self.reference, self.disturbance, self.payload,
                      self.reset_weights)  # fmt: skip
-        self.record.on_update(lambda _: self._set_recording())
+        self.record.on_update(
+            gate.guard_value(self.record, "Record (MCAP)", lambda _: self._set_recording())
+        )
+        gate.driving(self.record)
         self.view_3d.on_update(lambda _: on_view_3d(bool(self.view_3d.value)))
 
     def show_reference(self, kind: str) -> None:

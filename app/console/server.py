@@ -7,8 +7,6 @@ import logging
 import sys
 import time
 
-import viser
-
 from app.console.console import Console
 from app.console.status import engine_line
 from app.scenario import ScenarioError, load_scenario
@@ -80,11 +78,31 @@ def serve(
     command_started_s: float | None = None,
     allow_remote: bool = False,
     gains_path: str | None = None,
+    token: str | None = None,
+    no_token: bool = False,
+    allow_origins: tuple[str, ...] = (),
+    trust_proxy_header: str | None = None,
 ) -> int:
     """`ductbot serve`. command_started_s: time.monotonic() when the command started, for the
     "ready in … s" line (default: now). A host that is not loopback needs allow_remote
-    (`is_loopback`): viser has no authentication and no TLS."""
+    (`is_loopback`): viser has no authentication and no TLS. Pages are admitted by
+    `app.console.admission` (the token — `token`, a new one by default, none with
+    `no_token` — and the origin, `allow_origins` more)."""
+    from app.console.admission import PageAdmission, normalise_origin, open_server
+
     started_s = time.monotonic() if command_started_s is None else command_started_s
+    if token is not None and no_token:
+        print("ductbot serve: --token and --no-token exclude each other", file=sys.stderr)
+        return 2
+    try:
+        origins = tuple(normalise_origin(o) for o in allow_origins)
+        admission = PageAdmission(
+            token=None if no_token else (token if token is not None else PageAdmission.new_token()),
+            allowed_origins=origins, bind_host=host, trust_proxy_header=trust_proxy_header,
+        )  # fmt: skip
+    except ValueError as error:
+        print(f"ductbot serve: {error}", file=sys.stderr)
+        return 2
     if not (isinstance(port, int) and 0 <= port <= 65535):
         print(
             f"ductbot serve: --port must be an integer in [0, 65535], got {port}", file=sys.stderr
@@ -124,13 +142,14 @@ def serve(
     quiet_handshake_failures()
     server = console = None
     try:  # Ctrl-C or SIGTERM at any point, start-up included, ends it cleanly
-        server = viser.ViserServer(host=host, port=port, label="ductbot", verbose=False)
-        url = f"http://{host}:{server.get_port()}"
+        server, url = open_server(host, port, admission, label="ductbot")
         print(f"ductbot console: {url}  starting… (Ctrl-C to stop)", flush=True)
         try:
             console = Console(
-                server, scenario, DuctScene.build(layout), loop_mode=loop_mode, link=link
-            )
+                server, scenario, DuctScene.build(layout), loop_mode=loop_mode, link=link,
+                admission=admission,
+            )  # fmt: skip
+            admission.audit = console.audit
         except RuntimeError as error:  # the loop process did not start
             print(f"ductbot serve: {error}", file=sys.stderr)
             return 1

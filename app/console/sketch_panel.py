@@ -4,7 +4,7 @@ the duct mesh by trimesh, `DuctScene.raycast`). Markers can be dragged along the
 undone, cleared; the planned platform and brush paths are previewed after every change; a "wall
 pass" fills a wall patch given by two clicked corners. Run path plans from the robot's state at
 that moment and hands the plan to the loop, which blends into it. Paths save to and load from
-JSON files.
+JSON files in `runs/paths/`, named on the page (a name, never a path: `app.paths.page_file`).
 
 Callbacks run in viser's thread pool: the sketch's points (`SketchPoints`) are guarded by one lock.
 """
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import viser
 
-from app.paths import PathFileError, load_path_file, save_path_file
+from app.paths import PathFileError, load_path_file, page_file, save_path_file
 from controller.planning import (
     ArmGeometry,
     PlanningError,
@@ -68,20 +68,20 @@ class SketchPanel:
             self.clear = gui.add_button("Clear all")
             self.run = gui.add_button("Run path", icon=viser.Icon.ROUTE)
             self.message = gui.add_markdown("")
-            self.file = gui.add_text("Path file", "runs/paths/path.json")
+            self.file = gui.add_text("Path name", "path", hint="saved as runs/paths/<name>.json")
             self.save = gui.add_button("Save path")
             self.load = gui.add_button("Load path")
         gate = console.gate
         self.undo.on_click(gate.guard("Undo last", lambda _: self._undo()))
         self.clear.on_click(gate.guard("Clear all", lambda _: self._clear()))
         self.run.on_click(gate.guard("Run path", lambda _: self.run_path()))
-        self.save.on_click(lambda _: self._save())  # writing a file drives nothing
+        self.save.on_click(gate.guard("Save path", lambda _: self._save()))
         self.load.on_click(gate.guard("Load path", lambda _: self._load()))
         self.speed.on_update(gate.guard_value(self.speed, "Platform speed",
                                               lambda _: self._refresh()))  # fmt: skip
         server.scene.on_click()(gate.guard("A click in the duct", self._clicked))
         gate.driving(self.mode, self.click_kind, self.pitch, self.speed, self.undo, self.clear,
-                     self.run, self.load)  # fmt: skip
+                     self.run, self.file, self.save, self.load)  # fmt: skip
 
     # --------------------------------------------------------------------------- editing
     def _clicked(self, event) -> None:
@@ -239,16 +239,20 @@ class SketchPanel:
         self._say(f"running the path: {plan.duration_s:.1f} s")
         return True
 
+    def _file(self) -> Path:
+        """The file the page names in *Path name* (PathFileError naming the rule)."""
+        return page_file(self.console.runs_dir / "paths", self.file.value)
+
     def _save(self) -> None:
         try:
-            path = save_path_file(self.sketch(), Path(self.file.value))
+            path = save_path_file(self.sketch(), self._file())
             self._say(f"saved `{path}`")
-        except (OSError, PlanningError) as error:
+        except (OSError, PlanningError, PathFileError) as error:
             self._say(f"**not saved:** {error}")
 
     def _load(self) -> None:
         try:
-            sketch = load_path_file(self.file.value)
+            sketch = load_path_file(self._file())
         except PathFileError as error:
             self._say(f"**not loaded:** {error}")
             return
