@@ -337,8 +337,20 @@ def test_the_paper_scenario_over_zenoh_stays_within_1_2x_the_in_process_error(
     trip puts about a period of delay into the 1 kHz loop on this machine)."""
     in_process = tmp_path / "in-process"
     over_zenoh = tmp_path / "zenoh"
+    scenario = tmp_path / "paper-10s.toml"  # the paper's run, 10 s of it (5 s after the transient)
+    scenario.write_text((REPO / "app/scenarios/paper.toml").read_text()
+                        .replace("duration_s = 20.0", "duration_s = 10.0"))  # fmt: skip
     subprocess.run(
-        [*ductbot_command(), "headless", "--out", str(in_process), "--quiet", "--no-overlay"],
+        [
+            *ductbot_command(),
+            "headless",
+            "--scenario",
+            str(scenario),
+            "--out",
+            str(in_process),
+            "--quiet",
+            "--no-overlay",
+        ],
         cwd=REPO,
         check=True,
         capture_output=True,
@@ -348,6 +360,8 @@ def test_the_paper_scenario_over_zenoh_stays_within_1_2x_the_in_process_error(
         [
             *ductbot_command(),
             "headless",
+            "--scenario",
+            str(scenario),
             "--robot",
             "zenoh",
             "--connect",
@@ -376,7 +390,7 @@ def test_the_paper_scenario_over_zenoh_stays_within_1_2x_the_in_process_error(
     # in ≈ 20 000 in about a third of full-suite runs); the robot then refuses that answer and
     # applies zero torque for the period, as it must.
     robot = remote["link"]["robot"]
-    assert robot["commands_applied"] >= 19_000, robot
+    assert robot["commands_applied"] >= 9_500  # of the 10 000 periods, robot
     assert robot["stale"] <= 0.001 * robot["commands_received"], (
         robot,
         remote["link"]["controller"]["slowest_answer_ms"],

@@ -277,7 +277,7 @@ def measure_link(quick: bool) -> list[Figure]:
     """3. State → command round trip over Zenoh with `ductbot robot --sim`, against a bare
     zenoh-python echo between two processes with the same configuration (alternating rounds)."""
 
-    result = compare(seconds=2.0 if quick else 5.0, rounds=2 if quick else 3)
+    result = compare(seconds=1.5 if quick else 5.0, rounds=1 if quick else 3)
     ours, echo = result["ductbot"], result["bare_echo"]
     return [
         with_goal(
@@ -313,7 +313,7 @@ def closed_loop_figures(quick: bool) -> list[Figure]:
 
     figures = []
     for answer_wait in (0.6,) if quick else (0.6, 0.9):
-        result = closed_loop_over_wire(6.0 if quick else 20.0, answer_wait)
+        result = closed_loop_over_wire(4.0 if quick else 20.0, answer_wait)
         j = int(np.argmax(result["ratio"]))  # the joint the link hurts most
         worst = result["ratio"][j]
         figures.append(

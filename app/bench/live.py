@@ -246,7 +246,7 @@ def _start_tuning(console, timeout_s: float = 300.0) -> None:
 def measure_live(quick: bool, soak_s: float) -> list[Figure]:
     """2, 4, 5. The console's loop with two Chromium clients, plots in the browser, memory."""
 
-    seconds = 8.0 if quick else 60.0
+    seconds = 5.0 if quick else 60.0
     idle = idle_loop(min(seconds, 10.0))
     live = live_loop(seconds, clients=2, soak_s=soak_s)
     if "error" in live:
@@ -314,7 +314,7 @@ def measure_live(quick: bool, soak_s: float) -> list[Figure]:
     figures.append(_camera_figure(live, "3D view on, 2 pages"))
     if not quick:  # quick: no camera-off and tuning comparisons (they take a minute more)
         figures += _comparison_figures(live, seconds)
-    plots_only = live_loop(8.0 if quick else 20.0, clients=1, view_3d=False)
+    plots_only = live_loop(5.0 if quick else 20.0, clients=1, view_3d=False)
     if "error" not in plots_only:
         figures.append(_camera_figure(plots_only, "3D view off, 1 page"))
         figures.append(

@@ -343,7 +343,7 @@ def outage_run(outage_s: float = 0.3, delay_s: float = 0.002, jitter_s: float = 
 def measure_placement(quick: bool) -> list[Figure]:
     """The issue's placement figures (full: both scenarios, four delays and both placements,
     the agent, the outage; quick: onboard on the paper scenario at two delays, the agent)."""
-    seconds = 8.0 if quick else 20.0
+    seconds = 7.0 if quick else 20.0  # > the 5 s transient
     figures = []
     scenarios = ("paper",) if quick else ("paper", "paper-coulomb")
     for name in scenarios:
