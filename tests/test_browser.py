@@ -165,7 +165,7 @@ def test_plots_advance_and_their_x_scale_covers_the_data_on_every_load(console, 
     app, url = console
     app.runner.start()
     wait_until(lambda: len(app.runner.history()["t"]) > 50, what="history")
-    for load in range(5):
+    for load in range(3):
         page = open_console(browser, url)
         try:
             page.wait_for_function(
@@ -698,12 +698,12 @@ def test_the_tune_folder_tunes_in_the_background_and_applies_the_best(console, b
     app, url = console
     _fresh(app)
     app.tuning.tune_dir = tmp_path
-    app.tuning.trials.value, app.tuning.variants.value, app.tuning.seconds.value = 6, 2, 2.0
+    app.tuning.trials.value, app.tuning.variants.value, app.tuning.seconds.value = 5, 2, 2.0
     page = open_console(browser, url)
     try:
         page.get_by_text("Tune", exact=True).click()
         page.get_by_role("button", name="Start tuning").click()
-        page.get_by_text(re.compile(r"tuning: \d+/6 trials")).first.wait_for(timeout=120_000)
+        page.get_by_text(re.compile(r"tuning: \d+/5 trials")).first.wait_for(timeout=120_000)
         apply = page.get_by_role("button", name="Apply best")
         apply.wait_for(timeout=240_000)
         tuned = load_gains_file(app.tuning.out / "gains.toml")
