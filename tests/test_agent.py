@@ -177,8 +177,14 @@ def test_behind_the_agent_a_killed_controller_leaves_the_arm_held(processes, tmp
             assert controller.poll() is None, controller.stderr.read()
             assert time.monotonic() < deadline, link
             time.sleep(0.05)
-        moving = [q1[3] for t, q1, _ in rows if t > time.monotonic() - 1.0]
-        assert np.ptp(moving) > 0.02  # the arm was moving when the controller died
+
+        def moving():  # the arm's speed over the last 0.2 s [rad/s] (its target: a sine)
+            recent = [q1[3] for t, q1, _ in list(rows) if t > time.monotonic() - 0.2]
+            return np.ptp(recent) / 0.2 if len(recent) > 10 else 0.0
+
+        while moving() < 0.08:  # kill it with the arm moving (not at the sine's turn)
+            assert time.monotonic() < deadline + 10, moving()
+            time.sleep(0.02)
         controller.send_signal(signal.SIGKILL)
         killed = time.monotonic()
         controller.wait(5)

@@ -203,7 +203,7 @@ def test_serve_on_an_empty_compile_cache_runs_on_python_meanwhile(tmp_path, comp
     cache = tmp_path / "numba"
     process = _serve(env={**os.environ, "NUMBA_CACHE_DIR": str(cache)})
     try:
-        port = re.search(r":(\d+)\s", _lines_until(process, "starting…")[-1]).group(1)
+        port = re.search(r":(\d+)/", _lines_until(process, "starting…")[-1]).group(1)
         ready = _lines_until(process, "ready")[-1]
         assert "engine Python · compiling the control code in the background" in ready, ready
         assert len(compile_children(cache)) == 1
