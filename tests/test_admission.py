@@ -15,7 +15,13 @@ import viser
 import websockets.sync.client as ws_client
 from websockets.exceptions import InvalidStatus
 
-from app.console.admission import COOKIE_PREFIX, PageAdmission, normalise_origin, open_server
+from app.console.admission import (
+    COOKIE_PREFIX,
+    PageAdmission,
+    connection_of,
+    normalise_origin,
+    open_server,
+)
 from app.console.console import Console
 from app.console.control import ControlGate
 from app.scenario import load_scenario
@@ -299,6 +305,28 @@ def test_the_audit_log_says_who_opened_each_page(console):
     lines = [line for line in _audited(app, "page opened") if f'"page {cid}"' in line]
     assert lines and '"remote": "127.0.0.1:' in lines[-1] and '"user_agent": "' in lines[-1]
     assert '"came_with_token": true' in lines[-1]
+
+
+def test_a_proxys_user_header_and_an_allowed_origin_are_taken_when_asked_for():
+    admission = PageAdmission(token="t0ken", allowed_origins=("https://console.example",),
+                              trust_proxy_header="X-Forwarded-User")  # fmt: skip
+    server, _ = open_server("127.0.0.1", 0, admission)
+    try:
+        port = server.get_port()
+        page = ws_client.connect(
+            f"ws://127.0.0.1:{port}/", origin="https://console.example",
+            additional_headers={"Cookie": f"{COOKIE_PREFIX}{port}=t0ken",
+                                "X-Forwarded-User": "alice"},
+            subprotocols=[SUBPROTOCOL], open_timeout=10,
+        )  # fmt: skip
+        page.send(msgspec.msgpack.encode({"type": "ViewerCameraMessage", **CAMERA}))
+        _wait(lambda: server.get_clients(), what="the proxied page")
+        (cid,) = server.get_clients()
+        who = admission.who(connection_of(server, cid))
+        assert who["proxy_user"] == "alice" and who["came_with_token"], who
+        page.close()
+    finally:
+        server.stop()
 
 
 def test_allow_origin_is_an_origin():

@@ -518,12 +518,22 @@ def test_the_camera_pane_shows_new_frames_of_the_duct(console, browser, tmp_path
         assert picture.size == (320, 240)
         t_image = message.log_time
         assert ticks[0].log_time <= t_image <= ticks[-1].log_time + 10**9  # on the loop's clock
-        app.camera.choice.value = "off"
-        wait_until(lambda: "off" in app.camera.age.content, what="the camera off")
+        # each page's own camera: a second page switched off leaves the first one's pane on
+        ids = set(app.server.get_clients())
+        other = open_console(browser, url)
+        (other_id,) = wait_until(lambda: set(app.server.get_clients()) - ids, what="page 2")
+        app.camera.choose("off", client_id=other_id)
+        other.get_by_text("camera: off", exact=False).first.wait_for(timeout=10_000)
+        frames = app.camera.frames
+        wait_until(lambda: app.camera.frames >= frames + 3, what="the first page's frames")
+        assert page.get_by_text("camera: off", exact=False).count() == 0
+        other.close()
+        app.camera.choose("off")
+        page.get_by_text("camera: off", exact=False).first.wait_for(timeout=10_000)
         frames = app.camera.frames
         time.sleep(0.6)
-        assert app.camera.frames == frames  # no rendering while off
-        app.camera.choice.value = "front"
+        assert app.camera.frames == frames  # no rendering while every page has it off
+        app.camera.choose("front")
     finally:
         page.close()
 
@@ -641,6 +651,50 @@ def test_one_page_drives_the_others_watch_stop_and_take_over(console, browser):
         if second is not None:
             second.close()
         first.close()
+
+
+def test_each_page_has_its_own_3d_view_and_follow(console, browser):
+    """`app.console.page_view`: one page's 3D view off hides the scene on that page only; one
+    page following the robot moves that page's camera only."""
+    app, url = console
+    _fresh(app)
+    ids = set(app.server.get_clients())
+    first = open_console(browser, url)
+    (first_id,) = wait_until(lambda: set(app.server.get_clients()) - ids, what="page 1")
+    second = open_console(browser, url)
+    triangles = "() => window.__viserTestpoints?.rendererInfo?.render?.triangles ?? 0"
+    try:
+        for page in (first, second):
+            page.wait_for_function(f"({triangles})() > 1000", timeout=30_000)
+        first.get_by_text("View", exact=True).click()
+        first.get_by_role("checkbox", name="3D view").click()
+        first.wait_for_function(f"({triangles})() < 200", timeout=20_000)
+        time.sleep(0.5)
+        assert second.evaluate(triangles) > 1000  # the other page still shows the duct
+        assert app.views.any_3d()
+        first.get_by_role("checkbox", name="3D view").click()
+        first.wait_for_function(f"({triangles})() > 1000", timeout=20_000)
+        # follow: only the first page's camera turns to the robot
+        clients = app.server.get_clients()
+        second_id = next(c for c in clients if c not in ids and c != first_id)
+        looks = {c: np.array(clients[c].camera.look_at) for c in (first_id, second_id)}
+        first.get_by_role("checkbox", name="Follow robot").click()
+        wait_until(lambda: [c.client_id for c in app.views.following()] == [first_id],
+                   what="page 1 following")  # fmt: skip
+        app.runner.start()
+        app.runner.wait_for(lambda s: s.sim_t_s > 2.0, timeout=30)
+        app.runner.pause()
+        pose = app.runner.snapshot().state.base_pose
+
+        def looks_at_robot():
+            look_at = app.server.get_clients()[first_id].camera.look_at
+            return np.allclose(look_at[:2], pose[:2], atol=0.05)
+
+        wait_until(looks_at_robot, what="page 1's camera on the robot")
+        assert np.allclose(app.server.get_clients()[second_id].camera.look_at, looks[second_id])
+    finally:
+        first.close()
+        second.close()
 
 
 def test_a_page_from_another_origin_cannot_open_the_consoles_websocket(console, browser):

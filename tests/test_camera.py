@@ -147,7 +147,7 @@ def test_the_simulated_robot_publishes_its_cameras_as_compressed_images(robot_pr
                 time.sleep(0.1)
             assert pane.frames >= 2 and "from the robot" in pane.age.content, pane.age.content
             assert pane.image.image.shape == (240, 320, 3)
-            assert {"front", "brush"} <= set(pane.choice.options)  # offered as they arrive
+            assert {"front", "brush"} <= set(pane.options)  # offered as they arrive
             # a console's report of a robot over Zenoh carries the robot's own pictures
             from app.console.report_panel import robot_photos
             from app.report import build_report

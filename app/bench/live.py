@@ -170,8 +170,8 @@ def live_loop(
                 page.get_by_role("button", name="E-STOP", exact=True).wait_for(timeout=120_000)
                 pages.append(page)
             if not view_3d:
-                console.view_3d.value = False
-            console.camera.choice.value = camera
+                console.views.set_view_3d(False)
+            console.camera.choose(camera)
             console.runner.start()
             if tuning:
                 _start_tuning(console)

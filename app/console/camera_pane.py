@@ -1,5 +1,8 @@
 """The console's camera pane: the front or the brush camera (`robot_description.camera`), or
-off, beside the 3D view, with the frame's age.
+off, with the frame's age — each page's own choice: a Camera folder per page (viser's
+`client.gui`, after its View folder), so one operator's switch changes nobody else's pane. Each
+camera some page shows is rendered (or relayed) once and put in the panes of the pages that
+chose it; nobody shows one, nothing is rendered.
 
 In-process (the simulated robot here), frames render in a process of their own (spawned: no
 interpreter lock shared with the GUI; the control loop has its own process anyway), at up to
@@ -24,6 +27,7 @@ import viser
 
 CAMERA_FPS = 10.0
 CHOICES = ("off", "front", "brush")
+CAMERA_ORDER = -998.0  # after the page's View folder (app.console.page_view.VIEW_ORDER)
 
 
 def _render_main(layout_dict: dict, requests, replies) -> None:
@@ -68,11 +72,13 @@ class CameraPane:
         self._latest: dict[str, tuple[float, object]] = {}  # camera → (arrival, ImageSample)
         self._subscribers = []
         self._options_lock = threading.Lock()
-        gui = server.gui
-        with gui.add_folder("Camera"):
-            self.choice = gui.add_dropdown("Camera", CHOICES, initial_value="front")
-            self.age = gui.add_markdown("camera: starting…")
-            self.image = gui.add_image(np.zeros((240, 320, 3), dtype=np.uint8), format="jpeg")
+        self.options = CHOICES  # what a page may choose (a robot's own cameras join it)
+        self.default = "front"  # a new page's choice (`choose`)
+        self._pages: dict[int, dict] = {}  # client id → its dropdown, age line and image
+        server.on_client_connect(self._page_opened)
+        server.on_client_disconnect(lambda client: self._pages.pop(client.client_id, None))
+        for client in server.get_clients().values():
+            self._page_opened(client)
         self._stop = threading.Event()
         self._process = None
         if remote is not None:
@@ -98,6 +104,53 @@ class CameraPane:
         self._thread = threading.Thread(target=self._feed, name="ductbot-camera-feed", daemon=True)
         self._thread.start()
 
+    # ------------------------------------------------------------------------------ pages
+    def _page_opened(self, client: viser.ClientHandle) -> None:
+        gui = client.gui
+        with gui.add_folder("Camera", order=CAMERA_ORDER):
+            page = {
+                "choice": gui.add_dropdown(
+                    "Camera", self.options, initial_value=self.default, hint="This page only"
+                ),
+                "age": gui.add_markdown("camera: starting…"),
+                "image": gui.add_image(np.zeros((240, 320, 3), dtype=np.uint8), format="jpeg"),
+            }
+        self._pages[client.client_id] = page
+
+    def choose(self, camera: str, client_id: int | None = None) -> None:
+        """Show `camera` on one page, or on every page open now and every page that opens
+        later (client_id None)."""
+        if camera not in self.options:
+            raise ValueError(f"camera must be one of {list(self.options)}, got {camera!r}")
+        if client_id is None:
+            self.default = camera
+        for cid, page in list(self._pages.items()):
+            if client_id in (None, cid):
+                page["choice"].value = camera
+
+    def choices(self) -> dict[str, list[dict]]:
+        """camera → the pages (their handles) that show it now, "off" included."""
+        wanted: dict[str, list[dict]] = {}
+        for page in list(self._pages.values()):
+            wanted.setdefault(page["choice"].value, []).append(page)
+        return wanted
+
+    @staticmethod
+    def _say(pages, text: str) -> None:
+        for page in pages:
+            page["age"].content = text
+
+    @staticmethod
+    def _show(pages, picture) -> None:
+        for page in pages:
+            page["image"].visible = True
+            page["image"].image = picture
+
+    def _off(self, pages) -> None:
+        for page in pages:
+            page["image"].visible = False
+        self._say(pages, "camera: off")
+
     def _send(self, message) -> None:
         if self._process is None:
             return
@@ -121,8 +174,10 @@ class CameraPane:
             self.malformed += 1
             return
         with self._options_lock:
-            if camera not in self.choice.options:
-                self.choice.options = (*self.choice.options, camera)
+            if camera not in self.options:
+                self.options = (*self.options, camera)
+                for page in list(self._pages.values()):
+                    page["choice"].options = self.options
 
     def _show_remote(self) -> None:
         """Put the newest frame of the chosen camera in the pane (decoded here: Pillow)."""
@@ -130,34 +185,34 @@ class CameraPane:
 
         from PIL import Image
 
-        shown = None
+        shown: dict[str, object] = {}  # camera → the frame its pages show
+        pictures: dict[str, object] = {}
         while not self._stop.wait(1.0 / CAMERA_FPS):
-            camera = self.choice.value
-            if camera == "off":
-                self.image.visible = False
-                self.age.content = "camera: off"
-                continue
-            self.image.visible = True
-            arrival, frame = self._latest.get(camera, (None, None))
-            if frame is None:
-                self.age.content = f"camera **{camera}**: no frames from the robot (yet)"
-                continue
-            if frame is not shown:
-                try:
-                    picture = np.asarray(Image.open(io.BytesIO(frame.data)).convert("RGB"))
-                except Exception as error:  # a robot's bad JPEG must not stop the pane
-                    self.age.content = f"camera **{camera}**: undecodable frame ({error})"
+            for camera, pages in self.choices().items():
+                if camera == "off":
+                    self._off(pages)
                     continue
-                self.image.image = picture
-                self.frames += 1
-                shown = frame
-                if self._recording():
-                    kind = "png" if "png" in frame.format else "jpeg"
-                    self.console.runner.record_image(camera, frame.frame_id, kind, frame.data)
-            self.age.content = (
-                f"camera **{camera}** (from the robot) · frame {self.frames} · "
-                f"{1e3 * (time.monotonic() - arrival):.0f} ms since it arrived"
-            )
+                arrival, frame = self._latest.get(camera, (None, None))
+                if frame is None:
+                    self._say(pages, f"camera **{camera}**: no frames from the robot (yet)")
+                    continue
+                if frame is not shown.get(camera):
+                    try:
+                        pictures[camera] = np.asarray(
+                            Image.open(io.BytesIO(frame.data)).convert("RGB")
+                        )
+                    except Exception as error:  # a robot's bad JPEG must not stop the pane
+                        self._say(pages, f"camera **{camera}**: undecodable frame ({error})")
+                        continue
+                    shown[camera] = frame
+                    self.frames += 1
+                    if self._recording():
+                        kind = "png" if "png" in frame.format else "jpeg"
+                        self.console.runner.record_image(camera, frame.frame_id, kind, frame.data)
+                self._show(pages, pictures[camera])
+                age_ms = 1e3 * (time.monotonic() - arrival)
+                self._say(pages, f"camera **{camera}** (from the robot) · frame {self.frames} · "
+                          f"{age_ms:.0f} ms since it arrived")  # fmt: skip
 
     def latest_frames(self) -> dict:
         """camera → (arrival [s, monotonic], ImageSample): the newest frame of each of the
@@ -179,41 +234,34 @@ class CameraPane:
 
     def _feed(self) -> None:
         if not self._replies.poll(60.0):
-            self.age.content = "camera: the render process did not start"
+            self._say(list(self._pages.values()), "camera: the render process did not start")
             return
         self._replies.recv()
         period = 1.0 / CAMERA_FPS
         while not self._stop.is_set():
             started = time.monotonic()
-            camera = self.choice.value
-            if camera == "off":
-                self.image.visible = False
-                self.age.content = "camera: off"
+            wanted = self.choices()
+            self._off(wanted.pop("off", []))
+            if not wanted:  # nobody looks: no rendering (≈ 0.7 core at 10 fps)
                 self._stop.wait(0.2)
-                continue
-            self.image.visible = True
-            if not self._server.get_clients():  # nobody looks: no rendering (≈ 0.7 core at 10 fps)
-                self.age.content = "camera: no page open"
-                self._stop.wait(0.3)
                 continue
             snapshot = self.console.runner.snapshot()
             state = snapshot.state
             q = np.array([*state.base_pose, *state.q1[2:]])
-            self._send(("render", camera, q, snapshot.recording))
-            if not self._replies.poll(5.0):
-                self.age.content = "camera: no frame for 5 s"
-                continue
-            _, (picture, render_ms, frame_id, jpeg) = self._replies.recv()
-            self.image.image = picture
-            if jpeg is not None:
-                self.console.runner.record_image(camera, frame_id, "jpeg", jpeg)
-            self.frames += 1
-            self.render_ms = render_ms
-            age_ms = 1e3 * (time.monotonic() - started)
-            self.age.content = (
-                f"camera **{camera}** · frame {self.frames} · {age_ms:.0f} ms old "
-                f"(render {render_ms:.0f} ms)"
-            )
+            for camera, pages in sorted(wanted.items(), key=lambda item: item[0]):
+                self._send(("render", camera, q, snapshot.recording))
+                if not self._replies.poll(5.0):
+                    self._say(pages, "camera: no frame for 5 s")
+                    continue
+                _, (picture, render_ms, frame_id, jpeg) = self._replies.recv()
+                self._show(pages, picture)
+                if jpeg is not None:
+                    self.console.runner.record_image(camera, frame_id, "jpeg", jpeg)
+                self.frames += 1
+                self.render_ms = render_ms
+                age_ms = 1e3 * (time.monotonic() - started)
+                self._say(pages, f"camera **{camera}** · frame {self.frames} · {age_ms:.0f} ms "
+                          f"old (render {render_ms:.0f} ms)")  # fmt: skip
             self._stop.wait(max(0.0, period - (time.monotonic() - started)))
 
     def close(self) -> None:

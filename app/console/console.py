@@ -26,6 +26,7 @@ from app.console.coverage_view import CoverageView
 from app.console.gains_panel import GainsPanel
 from app.console.hotkeys import Hotkeys
 from app.console.page_filter import PageFilter
+from app.console.page_view import PageViews
 from app.console.plots import PlotsPanel
 from app.console.report_panel import ReportPanel
 from app.console.run_panel import RunPanel
@@ -107,6 +108,7 @@ class Console:
         else:
             gui.configure_theme(control_layout="fixed", control_width="large")
         self.gate = ControlGate(self.server, self, audit=self.audit)
+        self.views = PageViews(self.server)  # each page's 3D view and follow
         self.page_filter.gate = self.gate.refusal
         self.run_panel = RunPanel(self.server, self.runner, on_reset=self.reset, say=self.say,
                                   gate=self.gate)  # fmt: skip
@@ -119,7 +121,6 @@ class Console:
             record_dir=record_dir,
             say=self.say,
             on_reference=self._reference_chosen,
-            on_view_3d=self._show_3d,
             gate=self.gate,
         )
         self.gains = None  # `say` before the Gains folder exists writes nothing
@@ -137,10 +138,6 @@ class Console:
     def reference(self):
         """The Reference dropdown (Controller folder)."""
         return self.controls.reference
-
-    @property
-    def view_3d(self):
-        return self.controls.view_3d
 
     @property
     def sliders(self):
@@ -202,10 +199,6 @@ class Console:
     def select_reference(self, kind: str) -> None:
         self.controls.select_reference(kind)
 
-    def _show_3d(self, visible: bool) -> None:
-        self.scene.set_visible(visible)
-        self.coverage.set_visible(visible)
-
     def reset(self) -> None:
         """The Reset button: the robot back to the scenario's start on the paper reference,
         paused, e-stop cleared, weights zeroed, trails and coverage cleared."""
@@ -234,9 +227,9 @@ class Console:
             try:
                 snapshot = self.runner.snapshot()
                 self.teleop.watchdog()
-                view_3d = self.view_3d.value
+                view_3d = self.views.any_3d()  # some page shows it (`PageViews`)
                 if view_3d and now >= next_scene:
-                    self.scene.update(snapshot, follow=self.controls.follow.value)
+                    self.scene.update(snapshot, follow=self.views.following())
                     self.coverage.draw()
                     next_scene = max(next_scene + 1.0 / SCENE_HZ, now)
                 if now >= next_coverage:

@@ -1,5 +1,6 @@
 """The console's Controller folder: which controller and reference, d(t), payload, the
-network's weights, recording, the camera following the robot, the 3D view."""
+network's weights, recording. (The 3D view and following the robot are each page's own:
+`app.console.page_view`.)"""
 
 from __future__ import annotations
 
@@ -13,8 +14,7 @@ from controller.exceptions import ControllerError
 
 class ControllerPanel:
     """The Controller folder. on_reference(kind, current): the console acts on a choice of
-    reference ("paper", "path", "teleop"); on_view_3d(visible): shows or hides the scene; say:
-    the console's message line."""
+    reference ("paper", "path", "teleop"); say: the console's message line."""
 
     def __init__(
         self,
@@ -25,7 +25,6 @@ class ControllerPanel:
         record_dir: Path,
         say,
         on_reference,
-        on_view_3d,
         gate,
     ):
         self.runner, self.record_dir, self.say = runner, record_dir, say
@@ -54,14 +53,6 @@ class ControllerPanel:
             )
             self.reset_weights = gui.add_button("Reset network weights")
             self.record = gui.add_checkbox("Record (MCAP)", False)
-            self.follow = gui.add_checkbox("Follow robot", False)
-            self.view_3d = gui.add_checkbox(
-                "3D view",
-                True,
-                hint="Off: the duct, robot and trails are hidden and not updated, for plots at "
-                "full rate in a browser without a GPU (software WebGL renders this scene at a "
-                "few frames per second, and the browser applies plot updates with frames).",
-            )
         self._showing_reference = False
         # driving: the page in control only (the view's switches and Record: every page)
         self.controller.on_update(
@@ -90,7 +81,6 @@ class ControllerPanel:
             gate.guard_value(self.record, "Record (MCAP)", lambda _: self._set_recording())
         )
         gate.driving(self.record)
-        self.view_3d.on_update(lambda _: on_view_3d(bool(self.view_3d.value)))
 
     def show_reference(self, kind: str) -> None:
         """Show `kind` in the Reference dropdown without acting on it."""

@@ -20,13 +20,14 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from collections import Counter
 
 import viser
 from viser import _messages
 
 MAX_TEXT = 1000  # characters in a text input
-_AUDIT_EVERY = 1  # every refusal is audited (a flood of them is also counted)
+AUDIT_PER_S = 50  # refusals audited a second per page at most; beyond, counted, one line a second
 
 ALLOWED = (
     _messages.GuiUpdateMessage,  # checked: value only (`_value_refusal`)
@@ -35,6 +36,10 @@ ALLOWED = (
     _messages.ViewerCameraMessage,  # the page's own view
     _messages.ScenePointerMessage,  # a click in the scene (sketching), gated
     _messages.SceneNodeClickMessage,
+    _messages.SceneNodeDragMessage,  # a sketch marker dragged, gated by the sketch panel
+    _messages.TransformControlsUpdateMessage,  # a gizmo's pose (the console has none)
+    _messages.TransformControlsDragStartMessage,
+    _messages.TransformControlsDragEndMessage,
     _messages.GetRenderResponseMessage,  # answers to the server's own requests
     _messages.LocalStorageGetItemResponseMessage,
 )
@@ -53,6 +58,7 @@ class PageFilter:
         self.refused: Counter = Counter()
         self.passed = 0
         self._lock = threading.Lock()
+        self._audit_window: dict = {}  # client id → (second started, lines, left out)
         ws = server._websock_server
         ws._handle_incoming_message = self._wrap(ws._handle_incoming_message, first=True)
         server.on_client_connect(self._connected)
@@ -105,10 +111,31 @@ class PageFilter:
                 else:
                     self.passed += 1
             if why:
-                self.audit("page message refused", client=self.label(client_id), why=why)
+                self._audit_refusal(client_id, why)
                 if kind in ("value", "not_in_control"):
                     self._put_back(client_id, message.uuid)
         return why
+
+    def _audit_refusal(self, client_id, why: str) -> None:
+        """An audit line per refusal, up to AUDIT_PER_S a second a page (a page flooding
+        refusals must not fill the disk): then one line a second with the count left out."""
+        now = time.monotonic()
+        with self._lock:
+            second, lines, quiet = self._audit_window.get(client_id, (now, 0, 0))
+            if now - second >= 1.0:
+                if quiet:
+                    self.audit("page messages refused", client=self.label(client_id),
+                               count=quiet, why="beyond the audit's lines a second")  # fmt: skip
+                second, lines, quiet = now, 0, 0
+            if lines < AUDIT_PER_S:
+                lines += 1
+                write = True
+            else:
+                quiet += 1
+                write = False
+            self._audit_window[client_id] = (second, lines, quiet)
+        if write:
+            self.audit("page message refused", client=self.label(client_id), why=why)
 
     def _handle(self, client_id, uuid: str):
         handle = self.server.gui._gui_input_handle_from_uuid.get(uuid)

@@ -57,8 +57,9 @@ class SceneView:
         self._trails = {key: [] for key in TRAIL_COLOURS}
         self._trail_handles = {}
 
-    def update(self, snapshot, *, follow: bool) -> None:
-        """The robot where the snapshot has it (and the cameras after it if `follow`)."""
+    def update(self, snapshot, *, follow=()) -> None:
+        """The robot where the snapshot has it (and the cameras of the pages in `follow`,
+        ClientHandles, after it)."""
         state = snapshot.state
         pose = state.base_pose
         with self.server.atomic():
@@ -66,9 +67,11 @@ class SceneView:
             self.base_frame.wxyz = wxyz_about_z(float(pose[2]))
             by_name = self.robot.urdf_configuration(state.q, state.wheel_angles)
             self.urdf_view.update_cfg(np.array([by_name[n] for n in self._joint_order]))
-        if follow:
-            for client in self.server.get_clients().values():
+        for client in follow:
+            try:
                 client.camera.look_at = (float(pose[0]), float(pose[1]), 0.15)
+            except Exception:  # the page closed meanwhile
+                pass
 
     def set_visible(self, visible: bool) -> None:
         """Show or hide the duct, the robot and the trails."""

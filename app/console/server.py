@@ -120,7 +120,9 @@ def serve(
             return 2
         print(
             f"ductbot serve: WARNING: the console binds {host} with no password and no TLS "
-            "(--allow-remote): anyone who reaches the port can drive the robot.",
+            "(--allow-remote): anyone who reaches the port and has the token can drive the "
+            "robot, and the token travels in clear. Pages are let in from the bound address's "
+            "origin only: --allow-origin URL for the name they use.",
             file=sys.stderr,
             flush=True,
         )
