@@ -62,3 +62,24 @@ class RobotProcess:
             self.proc.send_signal(signal.SIGCONT)
             self.proc.kill()
         self.proc.wait(timeout=10)
+
+
+VIEWER_CAMERA = dict(wxyz=[1.0, 0, 0, 0], position=[0.0, 0, 3], fov=1.0, near=0.01, far=100.0,
+                     image_height=720, image_width=1000, look_at=[0.0, 0, 0],
+                     up_direction=[0.0, 0, 1])  # fmt: skip
+
+
+def raw_page(port: int, *, headers=None, origin=None):
+    """A page without a browser on a viser server at 127.0.0.1:port: a websocket speaking
+    viser's protocol (msgpack), "connected" once its first camera message is in."""
+    import msgspec
+    import viser
+    import websockets.sync.client as ws_client
+
+    ws = ws_client.connect(
+        f"ws://127.0.0.1:{port}/", origin=origin or f"http://127.0.0.1:{port}",
+        additional_headers=headers or {}, subprotocols=[f"viser-v{viser.__version__}"],
+        open_timeout=10, max_size=None,
+    )  # fmt: skip
+    ws.send(msgspec.msgpack.encode({"type": "ViewerCameraMessage", **VIEWER_CAMERA}))
+    return ws

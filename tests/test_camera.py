@@ -138,15 +138,18 @@ def test_the_simulated_robot_publishes_its_cameras_as_compressed_images(robot_pr
         import viser
 
         from app.console.camera_pane import CameraPane
+        from tests.ductbot_cli import raw_page
 
         server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
         pane = CameraPane(server, None, remote=(session, wire))
+        viewer = raw_page(server.get_port())  # frames are decoded for the cameras pages show
         try:
             deadline = time.monotonic() + 20
             while pane.frames < 2 and time.monotonic() < deadline:
                 time.sleep(0.1)
-            assert pane.frames >= 2 and "from the robot" in pane.age.content, pane.age.content
-            assert pane.image.image.shape == (240, 320, 3)
+            (shown,) = pane._pages.values()
+            assert pane.frames >= 2 and "from the robot" in shown["age"].content, shown
+            assert shown["image"].image.shape == (240, 320, 3)
             assert {"front", "brush"} <= set(pane.options)  # offered as they arrive
             # a console's report of a robot over Zenoh carries the robot's own pictures
             from app.console.report_panel import robot_photos
@@ -158,6 +161,7 @@ def test_the_simulated_robot_publishes_its_cameras_as_compressed_images(robot_pr
             page = build_report(tmp_path)
             assert "Pictures from the robot" in page and page.count("data:image/jpeg") == 2
         finally:
+            viewer.close()
             pane.close()
             server.stop()
     for name, received in frames.items():

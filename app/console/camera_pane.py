@@ -21,6 +21,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import threading
 import time
+import warnings
 
 import numpy as np
 import viser
@@ -137,18 +138,24 @@ class CameraPane:
 
     @staticmethod
     def _say(pages, text: str) -> None:
-        for page in pages:
-            page["age"].content = text
+        with warnings.catch_warnings():  # a page closing meanwhile: viser warns, nothing lost
+            warnings.simplefilter("ignore", UserWarning)
+            for page in pages:
+                page["age"].content = text
 
     @staticmethod
     def _show(pages, picture) -> None:
-        for page in pages:
-            page["image"].visible = True
-            page["image"].image = picture
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            for page in pages:
+                page["image"].visible = True
+                page["image"].image = picture
 
     def _off(self, pages) -> None:
-        for page in pages:
-            page["image"].visible = False
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            for page in pages:
+                page["image"].visible = False
         self._say(pages, "camera: off")
 
     def _send(self, message) -> None:
