@@ -33,6 +33,8 @@ node's loop owns it.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from controller.exceptions import ControllerError
@@ -206,10 +208,7 @@ class LinkGuard:
                 return self._holding(state, now_s)
             self._hold = self.stop.start(state, now_s)
         target = self._park.target(now_s)
-        hold = self._hold.__class__(
-            target, self._hold.stiffness_Nmprad, self._hold.damping_Nmsprad,
-            self._hold.started_s, self._hold.wheel_park_rad,
-        )  # fmt: skip
+        hold = dataclasses.replace(self._hold, theta_hold_rad=target)
         tau, self._hold = self.stop.torque(hold, state)
         if self._park.done(now_s):
             if self._parked_s is None:
