@@ -769,6 +769,41 @@ FLOODER = textwrap.dedent(
 )
 
 
+IDLE_LOOP = textwrap.dedent(
+    """
+    import json, sys, time
+    seconds, period = float(sys.argv[1]), 1e-3
+    print("ticking", flush=True)
+    start = next_t = time.monotonic()
+    ticks = late = 0
+    while (now := time.monotonic()) - start < seconds:
+        next_t += period
+        time.sleep(max(0.0, next_t - time.monotonic()))
+        woke = time.monotonic()
+        ticks += 1
+        late += woke - next_t > 0.5 * period
+        if woke - next_t > period:
+            next_t = woke  # missed periods are not caught up
+    print(json.dumps({"ticks": ticks, "late": late, "seconds": time.monotonic() - start,
+                      "on_time_share": 1 - late / max(ticks, 1)}), flush=True)
+    """
+)
+
+
+def idle_loop(seconds: float) -> Proc:
+    """A bare 1 kHz Python loop in a process of its own, doing nothing: beside a flood, the
+    share of its periods on time (woken within half a period) is what the machine gives any
+    loop — the robot side's figure is judged against it."""
+    return Proc("the idle loop", [sys.executable, "-c", IDLE_LOOP, str(seconds)],
+                ready="ticking", timeout_s=30.0)  # fmt: skip
+
+
+def idle_loop_report(proc: Proc) -> dict:
+    proc.wait_exit(30.0)
+    lines = [t for _, tag, t in proc.lines if tag == "out" and t.startswith("{")]
+    return json.loads(lines[-1]) if lines else {}
+
+
 def flood(endpoint: str, key: str, *, rate: float = 10_000.0, seconds: float = 3.0,
           seed: int = 0) -> dict:  # fmt: skip
     """Garbage on `key` from a process of its own: random bytes of random sizes up to 64 kB
@@ -918,13 +953,18 @@ def _run_fault(setup: Setup, row: Row, result: dict, *, drive_s: float, rearm: b
         finally:
             intruder.close()
     elif row.kind == "flood":
+        beside = idle_loop(4.0)  # the flood's 3 s and its start-up
         report = flood(setup.agent_endpoint, row.value)
+        idle = idle_loop_report(beside)
         fault_s = report["started_s"]
         seen = states_between(setup.rows, report["started_s"], report["ended_s"])
         expected = (report["ended_s"] - report["started_s"]) * setup.rate_hz
         result["states_share"] = round(seen / expected, 3)
+        result["idle_loop_on_time_share"] = round(idle.get("on_time_share", math.nan), 3)
         notes.append(f"flood {report['rate']:.0f} msg/s ({report['big']} of 3 MB); robot "
-                     f"states {100 * seen / expected:.0f} % of expected")  # fmt: skip
+                     f"states {100 * seen / expected:.0f} % of expected; an idle 1 kHz loop "
+                     f"beside: {100 * idle.get('on_time_share', math.nan):.0f} % of its "
+                     "periods on time")  # fmt: skip
     elif row.kind == "stamps":
         step = step_robot_clock(setup, row.value)
         fault_s = step["sent_s"]
