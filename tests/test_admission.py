@@ -112,6 +112,13 @@ def _open_page(app, url, **kw):
     return page, cid
 
 
+def _fresh_pages(app, url, count=2):
+    """`count` raw pages, opened once the pages of the test before are gone (the first, alone,
+    takes control): [(page, client id), …]."""
+    _wait(lambda: not app.server.get_clients(), what="earlier pages gone")
+    return [_open_page(app, url) for _ in range(count)]
+
+
 def _audited(app, event):
     return [line for line in app.audit_log.path.read_text().splitlines() if f'"{event}"' in line]
 
@@ -165,9 +172,7 @@ def test_pages_may_send_values_and_nothing_else(console):
     URL request and an upload: refused, counted, audited — and the operator's E-STOP, Start and
     sliders still work after all of them."""
     app, url, _ = console
-    _wait(lambda: not app.server.get_clients(), what="earlier pages gone")
-    operator, operator_id = _open_page(app, url)
-    intruder, _ = _open_page(app, url)
+    (operator, operator_id), (intruder, _) = _fresh_pages(app, url)
     try:
         _wait(lambda: app.gate.holder == operator_id, what="the page alone to take control")
         estop, start = app.run_panel.estop, app.run_panel.start
@@ -211,9 +216,7 @@ def test_pages_may_send_values_and_nothing_else(console):
 
 def test_a_spectators_driving_inputs_are_refused_before_they_apply(console):
     app, url, _ = console
-    _wait(lambda: not app.server.get_clients(), what="earlier pages gone")
-    operator, operator_id = _open_page(app, url)
-    spectator, _spectator_id = _open_page(app, url)
+    (operator, operator_id), (spectator, _) = _fresh_pages(app, url)
     try:
         _wait(lambda: app.gate.holder == operator_id, what="the first page in control")
         preset = app.gains.preset
@@ -245,8 +248,7 @@ def test_a_spectators_driving_inputs_are_refused_before_they_apply(console):
 
 def test_files_are_named_never_pathed(console, tmp_path):
     app, url, runs = console
-    _wait(lambda: not app.server.get_clients(), what="earlier pages gone")
-    operator, operator_id = _open_page(app, url)
+    ((operator, operator_id),) = _fresh_pages(app, url, 1)
     try:
         _wait(lambda: app.gate.holder == operator_id, what="the page alone in control")
         paths = runs / "paths"
@@ -271,9 +273,7 @@ def test_files_are_named_never_pathed(console, tmp_path):
 
 def test_control_is_never_handed_over_unasked(console):
     app, url, _ = console
-    _wait(lambda: not app.server.get_clients(), what="earlier pages gone")
-    holder, holder_id = _open_page(app, url)
-    other, other_id = _open_page(app, url)
+    (holder, holder_id), (other, other_id) = _fresh_pages(app, url)
     _wait(lambda: app.gate.holder == holder_id, what="the first page alone in control")
     app.gate.request(other_id)
     holder.close()
