@@ -1,1 +1,2 @@
-"""The console, the control loop and the command line."""
+"""The console (`app.console`), the control loop and its runners, headless runs, the robot side
+(`robot_node`, `onboard`), tuning, the benchmarks (`app.bench`) and the command line (`cli`)."""

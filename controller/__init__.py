@@ -1,5 +1,10 @@
 """Pure control math and reference generation: no threads, no sockets, explicit state in and out.
 
-The RBF adaptive robust controller of the paper (eq. 6–18), its baseline and the references arrive
-with issue #3; this package is importable now so that the layout of the project is fixed.
+- `law`: the paper's adaptive robust controller with its RBF network (eq. 6–18) and the
+  baseline; `law_compiled`: the same law compiled (Numba); `rbf`: the network; `gains`: the
+  frozen, validated gains; `stability`: the discrete-time check a gain change meets first;
+- `reference`: the paper's reference q_1d and the references built on it; `planning`: sketched
+  paths and wall passes into a reference; `teleop`: hold-to-move;
+- `safe_stop`: the controlled stop and parking; `prediction`: the state predicted over a delay;
+- `exceptions`: `ControllerError`.
 """
