@@ -266,10 +266,16 @@ def _checked_serve(admission: PageAdmission):
 
 def open_server(host: str, port: int, admission: PageAdmission, **kwargs):
     """A `viser.ViserServer` on host:port with `admission` in front of it: (server, url)."""
+    import rich
     import viser
 
-    with _checked_serve(admission):
-        server = viser.ViserServer(host=host, port=port, verbose=False, **kwargs)
+    quiet, rich_print = (lambda *a, **k: None), rich.print
+    rich.print = quiet  # viser's banner gives the URL without the token: ours is printed instead
+    try:
+        with _checked_serve(admission):
+            server = viser.ViserServer(host=host, port=port, verbose=False, **kwargs)
+    finally:
+        rich.print = rich_print
     return server, admission.url(host, server.get_port())
 
 
