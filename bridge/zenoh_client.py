@@ -42,6 +42,7 @@ from bridge.zenoh_session import (
 )
 
 STATE_TIMEOUT_S = 0.1
+TOKEN_GRACE_S = 0.010  # the robot's token gone this long, no state since: the robot is gone
 COMMAND_VALID_NS = 50_000_000
 
 
@@ -96,7 +97,7 @@ class ZenohRobot:
         self.lost_reason = ""
         self.lost_at = math.nan
         self.robot_alive = False
-        self._robot_gone = False
+        self._token_gone_s: float | None = None  # when the robot's token went (monotonic)
         self.robot_link: dict = {}
         self._seq = 0
         self._gid = bytes(16)
@@ -155,9 +156,21 @@ class ZenohRobot:
         import zenoh
 
         self.robot_alive = sample.kind == zenoh.SampleKind.PUT
-        if not self.robot_alive:
-            self._lose("the robot's liveliness token went away")
-            self._robot_gone = True
+        if self.robot_alive:
+            self._token_gone_s = None
+        elif self._token_gone_s is None:
+            self._token_gone_s = time.monotonic()
+
+    def _robot_gone(self) -> bool:
+        """The robot's liveliness token gone for TOKEN_GRACE_S with no state since: the robot
+        died (a `kill -9` is known here in ≈ 13 ms + the grace, before the state timeout). A
+        token that goes and comes back within the grace while states flow — seen once in the
+        fault bench as a run began: "robot link back after 4 ms" ended the run — is not a
+        lost robot."""
+        gone = self._token_gone_s
+        if gone is None or time.monotonic() - gone < TOKEN_GRACE_S:
+            return False
+        return self._joint_arrived <= gone
 
     def _lose(self, reason: str) -> None:
         if self.link_state in ("up", "waiting"):
@@ -184,8 +197,9 @@ class ZenohRobot:
         deadline = time.monotonic() + self.state_timeout_s
         while True:
             self._poll()
-            if self._robot_gone:
-                self._robot_gone = False
+            if self._robot_gone():
+                self._token_gone_s = None
+                self._lose("the robot's liveliness token went away (no state since)")
                 raise LinkLostError(self.lost_reason)
             if self._joint is not None and self._joint.stamp_ns != self._returned_stamp:
                 break
