@@ -36,13 +36,13 @@ from bridge.wire import (
 from bridge.zenoh_session import (
     DEFAULT_ENDPOINT,
     POLL_S,
+    TOKEN_GRACE_S,
     make_config,
     open_session,
     reduce_timer_slack,
 )
 
 STATE_TIMEOUT_S = 0.1
-TOKEN_GRACE_S = 0.010  # the robot's token gone this long, no state since: the robot is gone
 COMMAND_VALID_NS = 50_000_000
 
 

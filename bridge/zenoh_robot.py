@@ -86,7 +86,7 @@ from bridge.wire import (
     encode_odometry,
     rmw_attachment,
 )
-from bridge.zenoh_session import POLL_S, reduce_timer_slack
+from bridge.zenoh_session import POLL_S, TOKEN_GRACE_S, reduce_timer_slack
 from controller.prediction import (
     MAX_DELAY_PERIODS,
     delay_from_effort,
@@ -340,7 +340,7 @@ class RobotNode:
         self.onboard = None
         self.sent_torques: collections.deque = collections.deque(maxlen=16)  # newest last
         self._control_seqs = SequenceSpaces()
-        self._gone: list[str] = []  # controllers whose token went away (the callback's news)
+        self._gone: dict[str, float] = {}  # token → when it went away (the callback's news)
         self._started_ns = time.monotonic_ns()
         self._token = session.liveliness().declare_token(wire.liveliness("robot"))
         self.peers_alive: set[str] = set()  # controller, console: their liveliness tokens
@@ -394,9 +394,10 @@ class RobotNode:
         with self._lock:
             if sample.kind == zenoh.SampleKind.PUT:
                 self.peers_alive.add(role)
+                self._gone.pop(role, None)  # back within the grace: it never went
             else:
                 self.peers_alive.discard(role)
-                self._gone.append(role)
+                self._gone.setdefault(role, time.monotonic())
 
     def now_s(self) -> float:
         """This node's clock [s since it started] (the guard's)."""
@@ -941,8 +942,11 @@ class RobotNode:
     def _guarded_torque(self, state, command) -> np.ndarray:
         """This period's torque: `command` (the newest valid one, or the onboard loop's) if the
         guard takes commands, else the controlled stop or zero (`LinkGuard`)."""
-        with self._lock:
-            gone, self._gone = self._gone, []
+        with self._lock:  # a token gone TOKEN_GRACE_S and not back (a token that flaps
+            now = time.monotonic()  # while a new peer joins comes back within a few ms)
+            gone = [t for t, since in self._gone.items() if now - since >= TOKEN_GRACE_S]
+            for token in gone:
+                del self._gone[token]
         now_s = self.now_s()
         for token in gone:  # "controller", "console", or "controller-<sender>" (onboard)
             role = token.split("-", 1)[0]

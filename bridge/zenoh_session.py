@@ -16,6 +16,9 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7448"  # 7447 is rmw_zenoh's router
 DEFAULT_SECURE_ENDPOINT = "tls/127.0.0.1:7448"  # --secure: TLS only
 DEFAULT_LEASE_MS = 1000
 POLL_S = 20e-6  # poll a subscriber's channel this often while waiting (Linux sleeps ≥ ~60 µs)
+TOKEN_GRACE_S = 0.010  # a liveliness token gone this long, and not back, is a peer gone: a token
+# that went and came back within a few ms while a new peer joined was seen (a console's run
+# ended by "robot link back after 4 ms"; a live console declared lost as a second one joined)
 POLL_TIMER_SLACK_NS = 1000  # the polling thread's timer slack (Linux default 50 µs)
 
 

@@ -78,6 +78,9 @@ KEYS = {"torque": "ductbot/torque", "control": "ductbot/control",
 INTRUDER = "intruder01"
 
 
+START_RETRIES = 1  # a console run stopped by the saturation watchdog before driving, again
+
+
 class RowError(RuntimeError):
     """A row could not run as asked (a process did not start, a console did not drive)."""
 
@@ -464,6 +467,7 @@ class Setup:
         self.robot: Proc | None = None
         self.agent: Proc | None = None
         self.console: Proc | None = None
+        self.start_retries = 0  # console runs the watchdog stopped before driving (retried)
         self.watcher: Watcher | None = None
         self.proxy = None
         self._others: list[Proc] = []
@@ -542,8 +546,16 @@ class Setup:
                 return status.get("onboard", {}).get("driver") or ""
             if self.console is not None and not self.console.alive:
                 self.console.wait_exit(2.0)  # its last words
+                said = self.console.said(400)
+                if "the torque at a limit" in said and self.start_retries < START_RETRIES:
+                    # the saturation watchdog stopped the law's start-up chatter before any
+                    # fault (a slow machine): the row's precondition, a console driving, is
+                    # not there yet — once more, and the row's notes say so
+                    self.start_retries += 1
+                    self.console = self.start_console(via_proxy=self.via_proxy)
+                    continue
                 raise RowError(f"the console exited {self.console.proc.returncode} before "
-                               f"driving{self._stall()}: {self.console.said(400)}")  # fmt: skip
+                               f"driving{self._stall()}: {said}")  # fmt: skip
             if not self.agent.alive:
                 raise RowError(f"the agent exited {self.agent.proc.returncode}: "
                                f"{self.agent.tail(1200)}")  # fmt: skip
@@ -887,6 +899,9 @@ def run_row(name: str, *, rate_hz: float = 1000.0, drive_s: float = 3.0,
 def _run_fault(setup: Setup, row: Row, result: dict, *, drive_s: float, rearm: bool) -> None:
     watcher, notes = setup.watcher, result["notes"]
     first_driver = setup.wait_driving(drive_s)
+    if setup.start_retries:
+        notes.append(f"the console's run started {setup.start_retries + 1} times: the "
+                     "saturation watchdog stopped the law's start-up before the fault")  # fmt: skip
     start_s = getattr(setup, "console_started_s", None)
     if start_s is not None:  # the agent silent while the console took control: stale effort
         stall_ms = 1e3 * longest_unchanged_effort_s(list(setup.rows), start_s,
