@@ -118,9 +118,8 @@ class PageAdmission:
         hosts = {"127.0.0.1", "localhost", "::1", self.bind_host}
         return {_origin_of(h, port) for h in hosts if h} | set(self.allowed_origins)
 
-    def _token_in(self, request) -> str | None:
+    def _token_in(self, request, port: int) -> str | None:
         cookies = request.headers.get_all("Cookie")
-        port = self._port_of(request)
         for header in cookies:
             for part in header.split(";"):
                 name, _, value = part.strip().partition("=")
@@ -135,9 +134,6 @@ class PageAdmission:
             return True
         return given is not None and hmac.compare_digest(given.encode(), self.token.encode())
 
-    def _port_of(self, request) -> int:
-        return getattr(request, "_ductbot_port", 0)
-
     def check(self, connection, request):
         """None to let viser answer, or a Response (a refusal, the token's redirect, the
         explanation)."""
@@ -145,10 +141,9 @@ class PageAdmission:
             port = int(connection.local_address[1])
         except Exception:
             port = 0
-        request._ductbot_port = port
         path = urllib.parse.urlsplit(request.path)
         is_websocket = (request.headers.get("Upgrade") or "").lower() == "websocket"
-        given = self._token_in(request)
+        given = self._token_in(request, port)
         if is_websocket:
             origin = (request.headers.get("Origin") or "").lower().rstrip("/")
             if origin not in self.own_origins(port):

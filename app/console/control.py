@@ -36,6 +36,8 @@ import warnings
 
 import viser
 
+from app.console.admission import connection_of
+
 CONTROL_ORDER = -1000.0  # the Control folder comes first on every page
 
 
@@ -246,15 +248,11 @@ class ControlGate:
         self._update_pages()
 
     def _live(self, client_id: int) -> bool:
-        from app.console.admission import connection_of
-
         return connection_of(self.server, client_id) is not None
 
     def _who(self, client) -> dict:
         """The page's remote address, user agent, proxy user and whether it came with the
         token (`PageAdmission.who`); {} for a console without admission."""
-        from app.console.admission import connection_of
-
         admission = getattr(self.console, "admission", None)
         if admission is None:
             return {}
