@@ -44,8 +44,12 @@ def browser(chromium):
 
 def open_console(browser, url):
     page = browser.new_page(viewport={"width": 1000, "height": 720})
-    page.goto(url)
-    page.get_by_role("button", name="E-STOP", exact=True).wait_for(timeout=60_000)
+    try:
+        page.goto(url)
+        page.get_by_role("button", name="E-STOP", exact=True).wait_for(timeout=60_000)
+    except BaseException:
+        page.close()  # a page left open would be the next test's "earlier page"
+        raise
     return page
 
 
@@ -340,11 +344,18 @@ def test_a_first_start_says_what_it_does_from_the_first_moment_and_start_moves_t
         )
         assert page.get_by_text("engine Python", exact=False).count() >= 1
         page.get_by_role("button", name="Start", exact=True).click()
-        page.wait_for_function(
-            r"""() => { const m = document.body.innerText.match(/RUNNING[\s\S]*?sim ([\d.]+) s/);
-                        return m && parseFloat(m[1]) > 0.2; }""",
-            timeout=30_000,
-        )
+        try:
+            page.wait_for_function(
+                r"""() => {
+                    const m = document.body.innerText.match(/RUNNING[\s\S]*?sim ([\d.]+) s/);
+                    return m && parseFloat(m[1]) > 0.2; }""",
+                timeout=30_000,
+            )
+        except Exception as error:  # say what the page said instead
+            text = page.evaluate("() => document.body.innerText")
+            raise AssertionError(
+                f"the robot did not move after Start; the page: {text[:1500]!r}"
+            ) from error
         page.get_by_role("button", name="E-STOP", exact=True).click()
         page.get_by_text("E-STOPPED", exact=False).wait_for(timeout=10_000)
     finally:
@@ -461,8 +472,8 @@ def test_a_wall_pass_shows_what_is_clean_in_the_view_and_the_status(console, bro
 
 def test_the_camera_pane_shows_new_frames_of_the_duct(console, browser, tmp_path):
     """The camera pane (`app.console.camera_pane`): frames rendered in their own process arrive
-    in the page — the pane's picture changes while the robot drives — and Off hides it; a
-    recording carries the frames (foxglove.CompressedImage) beside the control ticks."""
+    in the page — rendered once while the robot is at rest, changing while it drives — and Off
+    hides it; a recording carries the frames (foxglove.CompressedImage) beside the control ticks."""
     import base64
     import io
     import json
@@ -474,7 +485,11 @@ def test_the_camera_pane_shows_new_frames_of_the_duct(console, browser, tmp_path
     _fresh(app)
     page = open_console(browser, url)
     try:
-        wait_until(lambda: app.camera.frames >= 3, timeout=60, what="camera frames")
+        wait_until(lambda: app.camera.frames >= 1, timeout=60, what="camera frames")
+        page.get_by_text("robot at rest", exact=False).first.wait_for(timeout=10_000)
+        frames = app.camera.frames
+        time.sleep(0.6)
+        assert app.camera.frames == frames  # a robot at rest is not rendered again
         sources = set()
 
         def picture_src():

@@ -6,7 +6,10 @@ chose it; nobody shows one, nothing is rendered.
 
 In-process (the simulated robot here), frames render in a process of their own (spawned: no
 interpreter lock shared with the GUI; the control loop has its own process anyway), at up to
-CAMERA_FPS: a feed thread here sends the latest snapshot's pose, waits for the picture and puts
+CAMERA_FPS and at most RENDER_DUTY of a core (a frame takes ≈ 85 ms on this 2-core machine, so
+≈ 4 fps while the robot moves: the camera must not take the core the pages and the console
+need), and not at all while the robot is at rest (the picture would be the same; the pane says
+"at rest"): a feed thread here sends the latest snapshot's pose, waits for the picture and puts
 it in the pane (viser sends it to every page as JPEG). The render process keeps its own coverage
 grid from the brush samples the console's `CoverageView` takes, so the dust it draws is gone
 where the brush has been.
@@ -27,6 +30,8 @@ import numpy as np
 import viser
 
 CAMERA_FPS = 10.0
+RENDER_DUTY = 0.35  # the render process's share of one core, at most (the frame rate follows)
+AT_REST_RAD = 1e-6  # a pose closer than this to the last rendered one is not rendered again
 CHOICES = ("off", "front", "brush")
 CAMERA_ORDER = -998.0  # after the page's View folder (app.console.page_view.VIEW_ORDER)
 
@@ -76,8 +81,12 @@ class CameraPane:
         self.options = CHOICES  # what a page may choose (a robot's own cameras join it)
         self.default = "front"  # a new page's choice (`choose`)
         self._pages: dict[int, dict] = {}  # client id → its dropdown, age line and image
+        self._rendered_q: dict[str, np.ndarray] = {}  # camera → the pose of its last picture
+        self._pictures: dict[str, np.ndarray] = {}  # camera → its last picture
+        self._choice_lock = threading.Lock()
+        self._chosen: dict[int, str] = {}  # client id → its choice, for a page still opening
         server.on_client_connect(self._page_opened)
-        server.on_client_disconnect(lambda client: self._pages.pop(client.client_id, None))
+        server.on_client_disconnect(self._page_closed)
         for client in server.get_clients().values():
             self._page_opened(client)
         self._stop = threading.Event()
@@ -108,26 +117,37 @@ class CameraPane:
     # ------------------------------------------------------------------------------ pages
     def _page_opened(self, client: viser.ClientHandle) -> None:
         gui = client.gui
-        with gui.add_folder("Camera", order=CAMERA_ORDER):
+        with self._choice_lock, gui.add_folder("Camera", order=CAMERA_ORDER):
             page = {
                 "choice": gui.add_dropdown(
-                    "Camera", self.options, initial_value=self.default, hint="This page only"
+                    "Camera",
+                    self.options,
+                    initial_value=self._chosen.get(client.client_id, self.default),
+                    hint="This page only",
                 ),
                 "age": gui.add_markdown("camera: starting…"),
                 "image": gui.add_image(np.zeros((240, 320, 3), dtype=np.uint8), format="jpeg"),
             }
-        self._pages[client.client_id] = page
+            self._pages[client.client_id] = page
+
+    def _page_closed(self, client: viser.ClientHandle) -> None:
+        self._pages.pop(client.client_id, None)
+        self._chosen.pop(client.client_id, None)
 
     def choose(self, camera: str, client_id: int | None = None) -> None:
         """Show `camera` on one page, or on every page open now and every page that opens
         later (client_id None)."""
         if camera not in self.options:
             raise ValueError(f"camera must be one of {list(self.options)}, got {camera!r}")
-        if client_id is None:
-            self.default = camera
-        for cid, page in list(self._pages.items()):
-            if client_id in (None, cid):
-                page["choice"].value = camera
+        with self._choice_lock:
+            if client_id is None:
+                self.default = camera
+                self._chosen.clear()
+            else:  # a page viser lists may not have its folder yet (`_page_opened` reads this)
+                self._chosen[client_id] = camera
+            for cid, page in list(self._pages.items()):
+                if client_id in (None, cid):
+                    page["choice"].value = camera
 
     def choices(self) -> dict[str, list[dict]]:
         """camera → the pages (their handles) that show it now, "off" included."""
@@ -144,18 +164,20 @@ class CameraPane:
                 page["age"].content = text
 
     @staticmethod
-    def _show(pages, picture) -> None:
+    def _show(pages, picture, camera: str | None = None) -> None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
             for page in pages:
                 page["image"].visible = True
                 page["image"].image = picture
+                page["shown"] = camera
 
     def _off(self, pages) -> None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
             for page in pages:
                 page["image"].visible = False
+                page["shown"] = None
         self._say(pages, "camera: off")
 
     def _send(self, message) -> None:
@@ -238,13 +260,13 @@ class CameraPane:
 
     def clear(self) -> None:
         self._send(("clear",))
+        self._rendered_q.clear()  # the dust is back: every camera's picture is stale
 
     def _feed(self) -> None:
         if not self._replies.poll(60.0):
             self._say(list(self._pages.values()), "camera: the render process did not start")
             return
         self._replies.recv()
-        period = 1.0 / CAMERA_FPS
         while not self._stop.is_set():
             started = time.monotonic()
             wanted = self.choices()
@@ -255,21 +277,34 @@ class CameraPane:
             snapshot = self.console.runner.snapshot()
             state = snapshot.state
             q = np.array([*state.base_pose, *state.q1[2:]])
+            render_s = 0.0
             for camera, pages in sorted(wanted.items(), key=lambda item: item[0]):
+                last = self._rendered_q.get(camera)
+                if last is not None and np.max(np.abs(q - last)) < AT_REST_RAD:
+                    self._say(pages, f"camera **{camera}** · frame {self.frames} · robot at rest")
+                    for page in pages:  # a page that opened since has its picture too
+                        if page.get("shown") != camera:
+                            self._show([page], self._pictures[camera], camera)
+                    continue
                 self._send(("render", camera, q, snapshot.recording))
                 if not self._replies.poll(5.0):
                     self._say(pages, "camera: no frame for 5 s")
                     continue
                 _, (picture, render_ms, frame_id, jpeg) = self._replies.recv()
-                self._show(pages, picture)
+                self._rendered_q[camera] = q
+                self._pictures[camera] = picture
+                self._show(pages, picture, camera)
                 if jpeg is not None:
                     self.console.runner.record_image(camera, frame_id, "jpeg", jpeg)
                 self.frames += 1
                 self.render_ms = render_ms
+                render_s += 1e-3 * render_ms
                 age_ms = 1e3 * (time.monotonic() - started)
                 self._say(pages, f"camera **{camera}** · frame {self.frames} · {age_ms:.0f} ms "
                           f"old (render {render_ms:.0f} ms)")  # fmt: skip
-            self._stop.wait(max(0.0, period - (time.monotonic() - started)))
+            spent_s = time.monotonic() - started
+            idle_s = max(1.0 / CAMERA_FPS - spent_s, render_s * (1.0 / RENDER_DUTY - 1.0))
+            self._stop.wait(idle_s)
 
     def close(self) -> None:
         self._stop.set()
