@@ -4,6 +4,7 @@ reason; CI sets DUCTBOT_REQUIRE_BROWSER=1, which turns a missing Chromium into a
 
 from __future__ import annotations
 
+import contextlib
 import re
 import time
 
@@ -27,6 +28,10 @@ def console(chromium):
     app = Console(server, load_scenario("paper"), DuctScene.build(default_layout()),
                   admission=admission)  # fmt: skip
     admission.audit = app.audit
+    # pages open with the 3D view off (software WebGL on two cores: the scene costs a third of
+    # Chromium's CPU and most of the console's display work); a test that looks at the scene
+    # asks for it (`scene_shown`)
+    app.views.default_3d = False
     yield app, url  # the URL with its token, as `ductbot serve` prints it
     app.close()
     server.stop()
@@ -40,6 +45,16 @@ def browser(chromium):
         instance = p.chromium.launch(executable_path=chromium, args=LAUNCH_ARGS)
         yield instance
         instance.close()
+
+
+@contextlib.contextmanager
+def scene_shown(app):
+    """Pages opened meanwhile show the 3D view (the module's pages do not)."""
+    app.views.default_3d = True
+    try:
+        yield
+    finally:
+        app.views.default_3d = False
 
 
 def open_console(browser, url):
@@ -65,7 +80,8 @@ def wait_until(predicate, timeout=15.0, what="condition"):
 
 def test_page_connects_and_webgl_draws_the_robot(console, browser):
     app, url = console
-    page = open_console(browser, url)
+    with scene_shown(app):
+        page = open_console(browser, url)
     try:
         page.get_by_text("ductbot", exact=True).first.wait_for()
         page.wait_for_function(
@@ -226,7 +242,8 @@ def test_three_clicks_on_the_floor_become_waypoints_and_the_robot_drives_through
 ):
     app, url = console
     _fresh(app)
-    page = open_console(browser, url)
+    with scene_shown(app):
+        page = open_console(browser, url)
     try:
         page.wait_for_function(
             "() => window.__viserMutable?.nodeRefFromName?.['/duct'] != null", timeout=30_000
@@ -421,7 +438,8 @@ def test_a_wall_pass_shows_what_is_clean_in_the_view_and_the_status(console, bro
 
     app, url = console
     _fresh(app)
-    page = open_console(browser, url)
+    with scene_shown(app):
+        page = open_console(browser, url)
     try:
         # the console's wall pass on a patch ahead of the robot (it stands at the origin)
         waypoints, targets = wall_pass(
@@ -674,9 +692,11 @@ def test_each_page_has_its_own_3d_view_and_follow(console, browser):
     app, url = console
     _fresh(app)
     ids = set(app.server.get_clients())
-    first = open_console(browser, url)
+    with scene_shown(app):
+        first = open_console(browser, url)
     (first_id,) = wait_until(lambda: set(app.server.get_clients()) - ids, what="page 1")
-    second = open_console(browser, url)
+    with scene_shown(app):
+        second = open_console(browser, url)
     triangles = "() => window.__viserTestpoints?.rendererInfo?.render?.triangles ?? 0"
     try:
         for page in (first, second):

@@ -26,6 +26,7 @@ class PageViews:
         self.server = server
         self._pages: dict[int, dict] = {}  # client id → its handles and hidden frames
         self._lock = threading.Lock()
+        self.default_3d = True  # what a new page's 3D view starts as
         server.on_client_connect(self._opened)
         server.on_client_disconnect(self._closed)
         for client in server.get_clients().values():
@@ -35,7 +36,7 @@ class PageViews:
         gui = client.gui
         with gui.add_folder("View", order=VIEW_ORDER, expand_by_default=False):
             view_3d = gui.add_checkbox(
-                "3D view", True,
+                "3D view", self.default_3d,
                 hint="This page only. Off: the duct, robot and trails are hidden here, for plots "
                 "at full rate in a browser without a GPU (software WebGL renders this scene at "
                 "a few frames per second, and the browser applies plot updates with frames).",
@@ -45,6 +46,8 @@ class PageViews:
         view_3d.on_update(lambda _: self._show(client.client_id, bool(view_3d.value)))
         with self._lock:
             self._pages[client.client_id] = page
+        if not view_3d.value:
+            self._show(client.client_id, False)
 
     def _closed(self, client: viser.ClientHandle) -> None:
         with self._lock:
