@@ -38,17 +38,25 @@ def run_bench(*, quick: bool, json_path: str | None, soak_s: float = 0.0) -> int
     started = time.perf_counter()
     browser_reason = browser_unavailable_reason()
     skipped = []
-    figures = measure_model(quick)
-    figures += measure_headless(quick)
-    figures += measure_link(quick)
-    figures += measure_placement(quick)
+    parts: list[tuple[str, float]] = []  # (part, seconds): printed last
+
+    def part(name: str, measure, *args) -> list:
+        part_started = time.perf_counter()
+        found = measure(*args)
+        parts.append((name, time.perf_counter() - part_started))
+        return found
+
+    figures = part("model", measure_model, quick)
+    figures += part("headless", measure_headless, quick)
+    figures += part("link", measure_link, quick)
+    figures += part("placement", measure_placement, quick)
     if not quick:  # the fault rows (minutes); tests/test_faults.py holds their invariants in CI
-        figures += measure_faults(quick)
-    figures += measure_camera(quick)
-    figures += measure_tune(quick)
-    figures += measure_start_up(quick, browser_reason)
+        figures += part("faults", measure_faults, quick)
+    figures += part("camera", measure_camera, quick)
+    figures += part("tune", measure_tune, quick)
+    figures += part("start-up", measure_start_up, quick, browser_reason)
     if browser_reason is None:
-        figures += measure_live(quick, soak_s)
+        figures += part("live", measure_live, quick, soak_s)
     else:
         skipped.append(
             {
@@ -65,7 +73,9 @@ def run_bench(*, quick: bool, json_path: str | None, soak_s: float = 0.0) -> int
         print(f"\nFAILED: {fail['figure']}")
     for skip in skipped:
         print(f"\nskipped: {skip['figures']} — {skip['reason']}")
-    print(f"\n({'quick' if quick else 'full'} bench, {time.perf_counter() - started:.1f} s)")
+    took = ", ".join(f"{name} {seconds:.0f} s" for name, seconds in parts)
+    print(f"\n({'quick' if quick else 'full'} bench, {time.perf_counter() - started:.1f} s: "
+          f"{took})")  # fmt: skip
     if json_path:
         report = {
             "figures": [asdict(f) for f in figures],
