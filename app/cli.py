@@ -433,7 +433,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ductbot {args.command}: {refused}", file=sys.stderr)
         return 2
     if args.command == "headless":
-        from app.headless import main as headless_main
+        from app.headless.command import main as headless_main
 
         return headless_main(args)
     if args.command == "serve":
@@ -460,7 +460,7 @@ def main(argv: list[str] | None = None) -> int:
             trust_proxy_header=args.trust_proxy_header,
         )
     if args.command == "robot":
-        from app.robot_node import main as robot_main
+        from app.robot.node import main as robot_main
 
         return robot_main(args)
     if args.command == "bench":
@@ -468,11 +468,11 @@ def main(argv: list[str] | None = None) -> int:
 
         return run_bench(quick=args.quick, json_path=args.json_path, soak_s=args.soak)
     if args.command == "report":
-        from app.report import main as report_main
+        from app.headless.report import main as report_main
 
         return report_main(args)
     if args.command == "tune":
-        from app.tune import main as tune_main
+        from app.tune.command import main as tune_main
 
         return tune_main(args)
     if args.command == "keys":
@@ -494,7 +494,7 @@ def main(argv: list[str] | None = None) -> int:
         from robot_description.schema import print_json_schema
 
         if args.format == "scenario":
-            from app.scenario import ScenarioFile as model
+            from app.formats.scenario import ScenarioFile as model
         elif args.format == "path":
             from controller.planning import PathFile as model
         else:

@@ -1,7 +1,7 @@
 """The agent's camera relay: a real robot's cameras, bridged to its own Zenoh (zenoh-bridge-ros2dds
 or rmw_zenoh), reach the consoles on the agent's console session.
 
-The agent keeps its two sessions apart (`app.robot_node`): a console never reaches the robot's
+The agent keeps its two sessions apart (`app.robot.node`): a console never reaches the robot's
 topics, so nothing the robot's bridge publishes reaches a console unless the agent passes it on.
 This relay subscribes to every camera on the robot's side (`Wire.camera("*")`,
 `<ns>/camera/<name>/image_raw/compressed`, any profile) and puts each frame, as it came

@@ -1,6 +1,6 @@
 """A fixed-rate clock for control loops: deadlines start + k/f, period errors, missed periods.
 
-Used by the console's loop (`app.runner`) and the Zenoh robot node (`bridge.zenoh_robot`).
+Used by the console's loop (`app.loop.runner`) and the Zenoh robot node (`bridge.zenoh_robot`).
 """
 
 from __future__ import annotations

@@ -146,7 +146,7 @@ class SimulatedPlant:
         the state, torque and noise generator carried over. Safe to call from another thread
         while a loop steps the plant: the swap happens at the start of a step, between periods.
         (The compiled period compiles where it is first called, unless loaded: see
-        `app.compiled_code`.)"""
+        `app.loop.compiled_code`.)"""
         if engine not in ENGINES:
             raise ValueError(f"engine must be one of {list(ENGINES)}, got {engine!r}")
         self._pending_engine = engine

@@ -251,7 +251,7 @@ class RobotNode:
     Paced, with the loop here (the agent, onboard), the answer is **pipelined**: when state n
     arrives, the torque the loop computed from state n − 1 goes out first (through the guard,
     which checks it against state n: an e-stop or a stop read meanwhile wins), then the loop
-    computes from state n, predicting two periods ahead (`app.onboard.OnboardPlant`). A stock
+    computes from state n, predicting two periods ahead (`app.robot.onboard.OnboardPlant`). A stock
     effort controller applies the newest effort at the start of its cycle, right after it
     publishes the state; answering state n at once left ≈ 0.1 ms for the round trip and the
     law (1 kHz, this 2-core VM: 23 % of answers missed their cycle and then acted a period
@@ -335,7 +335,7 @@ class RobotNode:
             "control": Inbound(session, wire.control(), capacity=RING_CONTROL,
                                max_bytes=MAX_CONTROL_BYTES, expected_per_s=100.0),
         }  # fmt: skip
-        # The loop on the robot (`app.onboard.OnboardLoop`, set by the caller): polled every
+        # The loop on the robot (`app.robot.onboard.OnboardLoop`, set by the caller): polled every
         # period; while a console drives it, its torque is this node's command.
         self.onboard = None
         self.sent_torques: collections.deque = collections.deque(maxlen=16)  # newest last
@@ -362,7 +362,7 @@ class RobotNode:
         self.exiting = ""  # the way out's reason, once it began
         # the delay (paced) measured from the reported effort — the mode of the last 200
         # (None until measured) — and the last velocity residual: the hold's prediction and
-        # the onboard loop's (`app.onboard.OnboardPlant`) both read them here
+        # the onboard loop's (`app.robot.onboard.OnboardPlant`) both read them here
         self.measured_delay: int | None = None
         self._delays: collections.deque = collections.deque(maxlen=200)
         self._delay_counts: collections.Counter = collections.Counter()

@@ -261,7 +261,7 @@ class SampledReference:
     at both ends, so q1d, q̇1d, q̈1d are continuous and a quintic is reproduced exactly. Before
     the first sample: the first; after the last: the last (a planned path ends at rest).
 
-    What the robot side follows when the reference comes over the wire (`app.onboard`): a
+    What the robot side follows when the reference comes over the wire (`app.robot.onboard`): a
     sketched path's plan sampled by the console at 100 Hz (the plan's own pieces are quintics of
     ≥ 0.1 s, so 10 ms samples reproduce it to rounding). `start_pose` (3,): the platform pose the
     plan starts from (x, y, θ), as `PlannedPath.start_pose`."""

@@ -3,9 +3,9 @@
 Numba takes a cached function as valid while the function's own source file is unchanged; it does
 not look at the functions it calls. ductbot's compiled functions call, and inline, the dynamics
 in `robot_description/compiled.py`: after a change there, the plant period cached for
-`bridge/plant_compiled.py` and the headless loop cached for `app/batch.py` would go on running the
-old dynamics — found while changing them (the timings did not move), and a `git pull` or an
-upgrade would meet the same. (A removed type named in an old cache index even raises at load.)
+`bridge/plant_compiled.py` and the headless loop cached for `app/headless/batch.py` would go on
+running the old dynamics — found while changing them (the timings did not move), and a `git pull`
+or an upgrade would meet the same. (A removed type named in an old cache index even raises at load.)
 
 So `configure()` points Numba's cache at a directory named by a hash of every module with
 compiled code (`COMPILED_MODULES`): changed sources, a fresh directory, a first compile (≈ 1–2 min);
@@ -27,7 +27,7 @@ COMPILED_MODULES = (
     "robot_description/compiled.py",
     "bridge/plant_compiled.py",
     "controller/law_compiled.py",
-    "app/batch.py",
+    "app/headless/batch.py",
 )
 _ROOT = Path(__file__).resolve().parents[1]
 _configured: Path | None = None

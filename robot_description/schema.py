@@ -1,9 +1,10 @@
 """What the file formats share: strict pydantic models, one refusal style, their JSON Schema.
 
-The scenario TOML (`app.scenario.ScenarioFile`), the path JSON (`controller.planning.PathFile`)
-and the duct layout JSON (`robot_description.duct.LayoutFile`) are declared once each, as models
-on `FileModel`. `refusal` turns a pydantic `ValidationError` into the field's path in the file
-and a reason that says what is allowed there (read from the JSON Schema `ductbot schema`
+The scenario TOML (`app.formats.scenario.ScenarioFile`), the path JSON
+(`controller.planning.PathFile`) and the duct layout JSON (`robot_description.duct.LayoutFile`) are
+declared once each, as models on `FileModel`. `refusal` turns a pydantic `ValidationError` into the
+field's path in the file and a reason that says what is allowed there (read from the JSON Schema
+`ductbot schema`
 prints, units from the key's suffix: `_m` m, `_mps` m/s, …) and the value received:
 
     width_m: must be in [0.1, 5] m, got 0.05

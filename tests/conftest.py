@@ -12,9 +12,9 @@ import pytest
 def pytest_sessionstart(session) -> None:
     import dataclasses
 
-    from app.batch import ScenarioBatch
-    from app.scenario import load_scenario
-    from app.simulate import compile_headless_ahead
+    from app.formats.scenario import load_scenario
+    from app.headless.batch import ScenarioBatch
+    from app.headless.simulate import compile_headless_ahead
 
     paper = load_scenario("paper")
     compile_headless_ahead(paper, "tests")
@@ -40,7 +40,7 @@ def chromium() -> str:
 
 
 def _compile_children(cache_dir) -> list[int]:
-    """PIDs of `app.compiled_code` compile children whose NUMBA_CACHE_DIR is in `cache_dir`
+    """PIDs of `app.loop.compiled_code` compile children whose NUMBA_CACHE_DIR is in `cache_dir`
     (ductbot points it at a directory inside: `robot_description.numba_cache`)."""
     from pathlib import Path
 
@@ -50,7 +50,7 @@ def _compile_children(cache_dir) -> list[int]:
         if not proc.name.isdigit():
             continue
         try:
-            if b"app.compiled_code" not in (proc / "cmdline").read_bytes():
+            if b"app.loop.compiled_code" not in (proc / "cmdline").read_bytes():
                 continue
             environ = (proc / "environ").read_bytes().split(b"\0")
             if any(entry.startswith(wanted) for entry in environ):
@@ -62,7 +62,7 @@ def _compile_children(cache_dir) -> list[int]:
 
 @pytest.fixture
 def compile_children():
-    """A function: the compile children (`app.compiled_code`) using a given cache directory."""
+    """A function: the compile children (`app.loop.compiled_code`) using a given cache directory."""
     return _compile_children
 
 

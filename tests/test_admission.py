@@ -24,7 +24,7 @@ from app.console.admission import (
 )
 from app.console.console import Console
 from app.console.control import ControlGate
-from app.scenario import load_scenario
+from app.formats.scenario import load_scenario
 from robot_description.duct import DuctScene, default_layout
 
 SUBPROTOCOL = f"viser-v{viser.__version__}"

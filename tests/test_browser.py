@@ -13,7 +13,7 @@ import pytest
 
 from app.bench.live import LAUNCH_ARGS
 from app.console.console import Console
-from app.scenario import load_scenario
+from app.formats.scenario import load_scenario
 from robot_description.duct import DuctScene, default_layout
 
 pytestmark = pytest.mark.browser
@@ -782,7 +782,7 @@ def test_the_tune_folder_tunes_in_the_background_and_applies_the_best(console, b
     """`app.console.tune_panel`: Start tuning runs `ductbot tune` on the console's scenario in
     a process of its own, the page shows its progress, and Apply best puts the tuned gains
     through the stability check into the loop and onto the sliders."""
-    from app.tune import load_gains_file
+    from app.formats.gains import load_gains_file
 
     app, url = console
     _fresh(app)

@@ -153,7 +153,7 @@ def test_the_simulated_robot_publishes_its_cameras_as_compressed_images(robot_pr
             assert {"front", "brush"} <= set(pane.options)  # offered as they arrive
             # a console's report of a robot over Zenoh carries the robot's own pictures
             from app.console.report_panel import robot_photos
-            from app.report import build_report
+            from app.headless.report import build_report
 
             photos = robot_photos(pane, tmp_path)
             assert [p["camera"] for p in photos] == ["brush", "front"]

@@ -9,9 +9,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from app.outputs import metrics
-from app.scenario import load_scenario
-from app.simulate import preflight, simulate
+from app.formats.scenario import load_scenario
+from app.headless.outputs import metrics
+from app.headless.simulate import preflight, simulate
 from bridge.disturbance import NoDisturbance
 from bridge.friction import NoFriction
 from controller.exceptions import UnstableGains

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from app.assembly import build_plant
-from app.scenario import load_scenario
+from app.formats.scenario import load_scenario
+from app.loop.assembly import build_plant
 from bridge.disturbance import (
     PaperDisturbance,
     SinusoidDisturbance,
@@ -92,7 +92,7 @@ def test_compiled_period_matches_the_python_period(friction):
 @pytest.mark.parametrize("discretisation", ["gain-limited", "explicit"])
 @pytest.mark.parametrize("use_network, use_robust", [(True, True), (False, False), (True, False)])
 def test_compiled_law_matches_the_python_law(discretisation, use_network, use_robust):
-    from app.assembly import build_controller
+    from app.loop.assembly import build_controller
     from controller.law import AdaptiveRobustController
 
     scenario = load_scenario("paper")
@@ -124,7 +124,7 @@ def test_compiled_law_matches_the_python_law(discretisation, use_network, use_ro
 
 
 def test_compiled_law_refuses_non_finite_state_like_the_python_law():
-    from app.assembly import build_controller
+    from app.loop.assembly import build_controller
     from bridge.interface import RobotState
 
     scenario = load_scenario("paper")
@@ -139,8 +139,8 @@ def test_compiled_law_refuses_non_finite_state_like_the_python_law():
 
 @pytest.mark.parametrize("name", ["paper", "paper-coulomb"])
 def test_compiled_headless_run_matches_the_python_loop(name):
-    from app.outputs import metrics
-    from app.simulate import simulate
+    from app.headless.outputs import metrics
+    from app.headless.simulate import simulate
 
     scenario = load_scenario(name)
     scenario = scenario.__class__(**{**scenario.__dict__, "duration_s": 3.0})
@@ -160,7 +160,7 @@ def test_compiled_headless_run_matches_the_python_loop(name):
 
 
 def test_compiled_headless_run_stops_at_the_divergence_bound_like_the_python_loop():
-    from app.simulate import simulate
+    from app.headless.simulate import simulate
 
     scenario = load_scenario("paper")
     scenario = scenario.__class__(
@@ -176,7 +176,7 @@ def test_compiled_headless_run_stops_at_the_divergence_bound_like_the_python_loo
 def test_compiled_headless_run_draws_the_plants_measurement_noise():
     import dataclasses
 
-    from app.simulate import simulate
+    from app.headless.simulate import simulate
 
     scenario = dataclasses.replace(load_scenario("paper-coulomb"), duration_s=1.0)
     for noise in ((1e-4, 1e-3), (1e-4, 0.0), (0.0, 1e-3)):
@@ -187,16 +187,16 @@ def test_compiled_headless_run_draws_the_plants_measurement_noise():
 
 
 def test_a_batch_of_runs_gives_what_each_run_gives_alone():
-    """`app.batch.ScenarioBatch` (one compiled call, parallel over lanes): the same RMS, torque
-    RMS and saturation as `simulate` of each scenario — other rates, payloads, two payload
+    """`app.headless.batch.ScenarioBatch` (one compiled call, parallel over lanes): the same RMS,
+    torque RMS and saturation as `simulate` of each scenario — other rates, payloads, two payload
     steps (one inside a chunk, one at 0), noise, friction; a run that diverges stops as
     simulate's does; a subset and one lane give the same rows."""
     import dataclasses
 
-    from app.batch import ScenarioBatch
-    from app.outputs import rms_per_joint
-    from app.scenario import UncertaintyChange
-    from app.simulate import simulate
+    from app.formats.scenario import UncertaintyChange
+    from app.headless.batch import ScenarioBatch
+    from app.headless.outputs import rms_per_joint
+    from app.headless.simulate import simulate
 
     base = dataclasses.replace(load_scenario("paper-coulomb"), duration_s=1.6, transient_s=0.4)
     scenarios = [

@@ -1,4 +1,4 @@
-"""`app.compiled_code`: the cache markers and the background compile's failure path (its
+"""`app.loop.compiled_code`: the cache markers and the background compile's failure path (its
 success path runs in tests/test_runner.py, test_cli.py, test_zenoh.py and test_browser.py)."""
 
 from __future__ import annotations
@@ -7,8 +7,8 @@ import time
 
 import pytest
 
-from app.assembly import background_compile
-from app.compiled_code import BATCH, LOOP, is_cached, mark_cached
+from app.loop.assembly import background_compile
+from app.loop.compiled_code import BATCH, LOOP, is_cached, mark_cached
 
 
 def test_markers_say_what_was_compiled_in_this_cache_directory(monkeypatch, tmp_path):

@@ -1,13 +1,14 @@
 """Bad input, everywhere (issue 19): the three file parsers and the wire decoders fuzzed with
 hypothesis, and the command line fed bad files and bad numbers.
 
-The property, for a scenario TOML (`app.scenario.scenario_from_bytes`), a path JSON
-(`app.paths.sketch_from_bytes`) and a layout JSON (`robot_description.duct.layout_from_bytes`):
-whatever the bytes, the parser returns a valid object (one that survives its own round trip)
-or raises the project's own error (ScenarioError, PathFileError, DuctLayoutError) whose
-message is one printable line naming the field (`settings.platform_speed_mps: …`) or saying
-why the file is no such file (`not a JSON file: …`). Never another exception: a KeyError, a
-RecursionError or an OverflowError reaches the operator as a traceback.
+The property, for a scenario TOML (`app.formats.scenario.scenario_from_bytes`), a path JSON
+(`app.formats.paths.sketch_from_bytes`) and a layout JSON
+(`robot_description.duct.layout_from_bytes`): whatever the bytes, the parser returns a valid object
+(one that survives its own round trip) or raises the project's own error (ScenarioError,
+PathFileError, DuctLayoutError) whose message is one printable line naming the field
+(`settings.platform_speed_mps: …`) or saying why the file is no such file (`not a JSON file: …`).
+Never another exception: a KeyError, a RecursionError or an OverflowError reaches the operator as a
+traceback.
 
 The inputs: any bytes, and mutated copies of the packaged files (app/scenarios/paper.toml,
 app/scenarios/demo-wall-pass.json, robot_description/layouts/default.json): values replaced by
@@ -31,8 +32,8 @@ import pytest
 from hypothesis import HealthCheck, currently_in_test_context, event, given, settings
 from hypothesis import strategies as st
 
-from app.paths import PathFileError, load_path_file, sketch_from_bytes
-from app.scenario import Scenario, ScenarioError, ScenarioFile, scenario_from_bytes
+from app.formats.paths import PathFileError, load_path_file, sketch_from_bytes
+from app.formats.scenario import Scenario, ScenarioError, ScenarioFile, scenario_from_bytes
 from controller.planning import PathFile, Sketch
 from robot_description.duct import DuctLayout, DuctLayoutError, LayoutFile, layout_from_bytes
 from robot_description.schema import MAX_FILE_BYTES
@@ -550,7 +551,7 @@ WIRE = _wire_payloads()
 
 
 def _decode(kind: str, raw: bytes):
-    from app.onboard import decode_command as decode_loop_command
+    from app.robot.onboard import decode_command as decode_loop_command
     from bridge.wire import (
         decode_command,
         decode_compressed_image,
@@ -595,7 +596,7 @@ def test_every_wire_decoder_refuses_garbage_in_its_own_words(case):
     """Any bytes on a key the robot side or the console reads: a sample, or the decoder's own
     error (WireError, the loop's CommandError) in one line naming the message type or field —
     never another exception, never a non-finite number let through."""
-    from app.onboard import CommandError
+    from app.robot.onboard import CommandError
     from bridge.wire import WireError
 
     kind, raw = case

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from app.outputs import metrics, write_outputs
-from app.recording import TOPIC
-from app.scenario import ScenarioError, load_scenario, parse_scenario
-from app.simulate import simulate
+from app.formats.scenario import ScenarioError, load_scenario, parse_scenario
+from app.headless.outputs import metrics, write_outputs
+from app.headless.simulate import simulate
+from app.loop.recording import TOPIC
 from bridge.disturbance import StepDisturbance
 from controller.gains import PAPER_SIM
 from tests.ductbot_cli import ductbot_command
@@ -224,12 +224,12 @@ def test_a_figure_that_fails_loses_no_other_output(short_scenario, tmp_path, mon
     """A picture that cannot be drawn (as matplotlib's "arange: cannot compute length" for a
     run whose axes span 1e308) is named in metrics.json's outputs_failed; metrics.json, the
     log and the other figures are all written, and no half-written file is left."""
-    import app.figures
+    import app.headless.figures
 
     def fails(plt, run, runs, poses):
         raise ValueError("arange: cannot compute length\n(a second line)")
 
-    monkeypatch.setitem(app.figures.FIGURES, "fig9_pose_tracking.png", fails)
+    monkeypatch.setitem(app.headless.figures.FIGURES, "fig9_pose_tracking.png", fails)
     result = write_outputs(simulate(short_scenario), tmp_path)
     written = json.loads((tmp_path / "metrics.json").read_text())
     assert written == json.loads(json.dumps(result))
@@ -248,14 +248,14 @@ def test_headless_says_which_output_failed_and_exits_1(short_scenario, tmp_path,
                                                        capsys):  # fmt: skip
     """One line on stderr naming the output and why; exit 1, as for a run whose outputs are
     incomplete (README: 0 completed, 1 a run failed, 2 bad input)."""
-    import app.figures
+    import app.headless.figures
     from app.cli import build_parser
-    from app.headless import main
+    from app.headless.command import main
 
     def fails(plt, run, runs, poses):
         raise OverflowError("cannot convert float infinity to integer")
 
-    monkeypatch.setitem(app.figures.FIGURES, "torques.png", fails)
+    monkeypatch.setitem(app.headless.figures.FIGURES, "torques.png", fails)
     toml = tmp_path / "short.toml"
     toml.write_text(SHORT)
     out = tmp_path / "out"

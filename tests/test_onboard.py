@@ -1,4 +1,4 @@
-"""The loop on the robot side (`app.onboard`): `ductbot robot --sim` in a subprocess runs the
+"""The loop on the robot side (`app.robot.onboard`): `ductbot robot --sim` in a subprocess runs the
 console's loop; the console's runner (here, in this process) only sends what an operator
 changes and reads the status."""
 
@@ -10,11 +10,11 @@ import time
 import numpy as np
 import pytest
 
-from app.onboard import CommandError, OnboardLoop, decode_command  # noqa: F401
-from app.outputs import metrics
-from app.runner import LinkSpec, make_runner
-from app.scenario import load_scenario
-from app.simulate import simulate
+from app.formats.scenario import load_scenario
+from app.headless.outputs import metrics
+from app.headless.simulate import simulate
+from app.loop.runner import LinkSpec, make_runner
+from app.robot.onboard import CommandError, OnboardLoop, decode_command  # noqa: F401
 from tests.test_zenoh import session_to
 
 pytestmark = pytest.mark.zenoh
@@ -179,7 +179,7 @@ def test_the_loop_moves_between_the_robot_and_the_console_and_back(robot_process
     the console's loop again, re-armed), tracks, and moves back on board — the gains with it."""
     import dataclasses
 
-    from app.runner import PlacementSwitch
+    from app.loop.runner import PlacementSwitch
 
     robot = robot_process(duration_s=120)
     scenario = load_scenario("paper")

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.paths import PathFileError, load_path_file, save_path_file
+from app.formats.paths import PathFileError, load_path_file, save_path_file
 from controller.exceptions import InvalidReference
 from controller.planning import (
     ArmGeometry,

@@ -7,9 +7,9 @@ import time
 import numpy as np
 import pytest
 
-from app.loop_core import LoopCore
-from app.runner import ProcessRunner, ThreadRunner
-from app.scenario import load_scenario
+from app.formats.scenario import load_scenario
+from app.loop.core import LoopCore
+from app.loop.runner import ProcessRunner, ThreadRunner
 from controller.exceptions import UnstableGains
 
 

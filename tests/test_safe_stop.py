@@ -121,9 +121,9 @@ def test_a_reference_past_a_joint_limit_is_held_back_and_counted():
     limit (no stop contact); both engines run the same held reference."""
     import dataclasses
 
-    from app.loop_core import LoopCore
-    from app.scenario import load_scenario
-    from app.simulate import simulate
+    from app.formats.scenario import load_scenario
+    from app.headless.simulate import simulate
+    from app.loop.core import LoopCore
     from controller.reference import REFERENCE_LIMIT_MARGIN_RAD, SinusoidReference
 
     reference = SinusoidReference(
@@ -149,9 +149,9 @@ def test_a_reference_past_a_joint_limit_is_held_back_and_counted():
 def test_after_a_stop_the_reference_goes_on_from_where_the_stop_began():
     """Stop at t1, hold for 1.5 s, Start: once blended in, the reference is the original one
     1.5 s (plus the stop's own ramp) late — not restarted, not skipped ahead."""
-    from app.loop_core import LoopCore
-    from app.loop_reference import PATH_BLEND_S
-    from app.scenario import load_scenario
+    from app.formats.scenario import load_scenario
+    from app.loop.core import LoopCore
+    from app.loop.reference import PATH_BLEND_S
     from controller.reference import PaperReference
 
     core = LoopCore(load_scenario("paper"), engine="python")

@@ -13,7 +13,7 @@ import jsonschema
 import pytest
 from ductbot_cli import ductbot_command  # tests/ductbot_cli.py
 
-from app.scenario import ScenarioError, ScenarioFile, parse_scenario
+from app.formats.scenario import ScenarioError, ScenarioFile, parse_scenario
 from controller.planning import PathFile, PathSettings, PlanningError, Sketch
 from robot_description.duct import DuctLayout, DuctLayoutError, LayoutFile
 

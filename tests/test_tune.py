@@ -1,5 +1,5 @@
-"""`ductbot tune` (`app.tune`): the plant variants, the cost, the gains file, and real studies —
-one worker reproducible from its seed, two worker processes on one journal study."""
+"""`ductbot tune` (`app.tune.command`): the plant variants, the cost, the gains file, and real
+studies — one worker reproducible from its seed, two worker processes on one journal study."""
 
 from __future__ import annotations
 
@@ -10,8 +10,9 @@ import subprocess
 import numpy as np
 import pytest
 
-from app.scenario import ScenarioError, load_scenario
-from app.tune import (
+from app.formats.gains import load_gains_file
+from app.formats.scenario import ScenarioError, load_scenario
+from app.tune.command import (
     DIVERGED_COST,
     GAIN_RANGES,
     RATES_HZ,
@@ -19,7 +20,6 @@ from app.tune import (
     draw_variants,
     gains_from_params,
     gains_toml,
-    load_gains_file,
     params_from_gains,
     run_variant,
     scale_range,
@@ -179,7 +179,7 @@ def test_two_workers_share_one_journal_study(tmp_path):
                  "--storage", f"journal://{journal}", "--study", "shared",
                  "--sampler", "cmaes")  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]
-    from app.tune import _storage
+    from app.tune.command import _storage
 
     study = optuna.load_study(study_name="shared", storage=_storage(f"journal://{journal}"))
     finished = [t for t in study.trials if t.state.is_finished()]

@@ -402,8 +402,8 @@ def test_the_console_loop_drives_the_robot_over_zenoh_and_re_arms_after_a_lost_l
 ):
     """`ductbot serve --robot zenoh --control console`'s loop (the ProcessRunner the console
     uses)."""
-    from app.runner import LinkSpec, make_runner
-    from app.scenario import load_scenario
+    from app.formats.scenario import load_scenario
+    from app.loop.runner import LinkSpec, make_runner
 
     robot = robot_process()
     runner = make_runner(
@@ -440,8 +440,8 @@ def test_robot_controller_and_console_declare_liveliness_tokens(robot_process):
     import viser
 
     from app.console.console import Console
-    from app.runner import LinkSpec
-    from app.scenario import load_scenario
+    from app.formats.scenario import load_scenario
+    from app.loop.runner import LinkSpec
     from robot_description.duct import DuctScene, default_layout
 
     robot = robot_process()

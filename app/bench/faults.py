@@ -180,7 +180,7 @@ def write_scenario(path: Path, *, base: str = "paper-coulomb-agent", rate_hz: fl
     """A packaged scenario (or a .toml file) at another rate and duration, as a file."""
     import re
 
-    from app.scenario import packaged_scenario_path
+    from app.formats.scenario import packaged_scenario_path
 
     source = Path(base) if base.endswith(".toml") else packaged_scenario_path(base)
     text = re.sub(r"(?m)^(rate_hz|duration_s|transient_s)\s*=.*$", "", source.read_text())

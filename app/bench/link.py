@@ -170,10 +170,10 @@ def closed_loop_over_wire(seconds: float = 10.0, answer_wait: float = 0.6) -> di
     errors after the transient per joint, and their ratios."""
     import dataclasses
 
-    from app.assembly import warm_up_compiled
-    from app.outputs import metrics
-    from app.scenario import load_scenario
-    from app.simulate import simulate
+    from app.formats.scenario import load_scenario
+    from app.headless.outputs import metrics
+    from app.headless.simulate import simulate
+    from app.loop.assembly import warm_up_compiled
     from bridge.zenoh_client import LinkSpec
     from robot_description import DuctRobot
 

@@ -93,7 +93,7 @@ def idle_loop(seconds: float, rate_hz: float = 1000.0) -> dict:
 
 
 def _idle_loop_child(seconds: float, results) -> None:
-    from app.runner import raise_priority
+    from app.loop.runner import raise_priority
 
     priority = raise_priority()
     results.put({**idle_loop(seconds), "priority": priority})
@@ -148,7 +148,7 @@ def live_loop(
 
     from app.console.admission import PageAdmission, open_server
     from app.console.console import Console
-    from app.scenario import load_scenario
+    from app.formats.scenario import load_scenario
     from robot_description.duct import DuctScene, default_layout
 
     chromium = chromium_path()

@@ -4,11 +4,11 @@
 
 Each run: `ductbot robot --sim` in its own process, a delay proxy (`app.bench.netem`, one-way
 delay ± uniform jitter, both directions) between it and the console's session here, and the
-console's runner from `app.runner.make_runner` — "onboard" (the loop on the robot side; this
+console's runner from `app.loop.runner.make_runner` — "onboard" (the loop on the robot side; this
 side sends commands and reads the 100 Hz status) or "console" (the torque loop here, paced by
 the robot's states, the guard on the robot side). The figure is the worst joint's RMS error
 after the transient from the runner's history, beside the in-process run of the same scenario
-and length (`app.simulate`). Every run starts a fresh robot (the same initial state).
+and length (`app.headless.simulate`). Every run starts a fresh robot (the same initial state).
 
 Also, through the agent (`ductbot robot --hardware ros2` in front of `ductbot robot --sim
 --stock`, three processes): onboard tracking, E-STOP latency to the drives, and a 300 ms outage
@@ -60,9 +60,9 @@ def stop(proc: subprocess.Popen) -> None:
 
 
 def in_process_rms(scenario_name: str, seconds: float) -> np.ndarray:
-    from app.outputs import metrics
-    from app.scenario import load_scenario
-    from app.simulate import simulate
+    from app.formats.scenario import load_scenario
+    from app.headless.outputs import metrics
+    from app.headless.simulate import simulate
 
     scenario = dataclasses.replace(load_scenario(scenario_name), duration_s=seconds)
     return np.array(metrics(simulate(scenario))["rms_error_after_transient"])
@@ -72,8 +72,8 @@ def placement_run(scenario_name: str, control: str, delay_s: float, jitter_s: fl
                   seconds: float) -> dict:  # fmt: skip
     """One run over the proxy: RMS error per joint after the scenario's transient."""
     from app.bench.netem import DelayProxy
-    from app.runner import LinkSpec, make_runner
-    from app.scenario import load_scenario
+    from app.formats.scenario import load_scenario
+    from app.loop.runner import LinkSpec, make_runner
 
     scenario = load_scenario(scenario_name)
     port = free_port()
@@ -193,7 +193,7 @@ def _at_rate(name: str, rate_hz: float) -> str:
     """A packaged scenario at another control rate, as a scenario file (its path)."""
     import tempfile
 
-    from app.scenario import packaged_scenario_path
+    from app.formats.scenario import packaged_scenario_path
 
     text = re.sub(r"(?m)^rate_hz\s*=.*$", "", packaged_scenario_path(name).read_text())
     path = Path(tempfile.mkdtemp()) / f"{name}-{rate_hz:g}hz.toml"
@@ -204,8 +204,8 @@ def _at_rate(name: str, rate_hz: float) -> str:
 def agent_figures(scenario_name: str, seconds: float, estops: int = 3) -> dict:
     """Onboard through the agent: RMS per joint after the transient, and the E-STOP latency
     from the console's call to the first zero effort in the stock robot's joint states."""
-    from app.runner import LinkSpec, make_runner
-    from app.scenario import load_scenario, packaged_scenario_path
+    from app.formats.scenario import load_scenario, packaged_scenario_path
+    from app.loop.runner import LinkSpec, make_runner
     from bridge.wire import JOINT_STATE, typestore
     from bridge.zenoh_session import make_config, open_session
 
@@ -278,9 +278,9 @@ def outage_run(outage_s: float = 0.3, delay_s: float = 0.002, jitter_s: float = 
     import tempfile
 
     from app.bench.netem import DelayProxy
-    from app.headless import plan_path_file
-    from app.runner import LinkSpec, make_runner
-    from app.scenario import load_scenario
+    from app.formats.paths import plan_path_file
+    from app.formats.scenario import load_scenario
+    from app.loop.runner import LinkSpec, make_runner
 
     path = plan_path_file(str(REPO / "app" / "scenarios" / "demo-wall-pass.json"))
     scenario = load_scenario("paper").with_path(path)

@@ -178,8 +178,8 @@ def robot_start(cold: bool) -> dict:
 def engine_swap(timeout_s: float = 120.0) -> dict:
     """The console's loop process started on Python (engine="background"), running the paper
     scenario, until it has swapped to the compiled engine and run 1 s more on it."""
-    from app.runner import ProcessRunner
-    from app.scenario import load_scenario
+    from app.formats.scenario import load_scenario
+    from app.loop.runner import ProcessRunner
 
     runner = ProcessRunner(load_scenario("paper"), engine="background")
     try:
@@ -210,8 +210,8 @@ def measure_start_up(quick: bool, browser_reason: str | None) -> list[Figure]:
     """Time to controls (console) and to state on the wire (robot), cold and warm, and the
     engine swap (the functions above), each naming the engine it started on. With Chromium the
     console's figure is to Start moving the robot in a page; without, to its ready line."""
-    from app.assembly import compile_ahead
-    from app.scenario import load_scenario
+    from app.formats.scenario import load_scenario
+    from app.loop.assembly import compile_ahead
 
     compile_ahead(load_scenario("paper"), "ductbot bench")  # "warm" is this machine's cache
     figures = []

@@ -1,9 +1,10 @@
-"""Tuning figures (`ductbot tune`, `app.tune`): closed-loop steps a second of a batch of
-variants in one compiled call on every core (`app.batch.ScenarioBatch`) against one compiled
-headless run (`app.simulate.simulate`) and the batch on one thread; in the full bench also trials a
-minute with one worker process and with two on one study (one thread each, the same settings and
-seed, one after the other in one run), the issue's size — 200 trials × 16 variants × 20 s on both
-cores — and CMA-ES against TPE: the best cost each reaches in the same number of trials.
+"""Tuning figures (`ductbot tune`, `app.tune.command`): closed-loop steps a second of a batch of
+variants in one compiled call on every core (`app.headless.batch.ScenarioBatch`) against one
+compiled headless run (`app.headless.simulate.simulate`) and the batch on one thread; in the full
+bench also trials a minute with one worker process and with two on one study (one thread each, the
+same settings and seed, one after the other in one run), the issue's size — 200 trials × 16
+variants × 20 s on both cores — and CMA-ES against TPE: the best cost each reaches in the same
+number of trials.
 
     python -m app.bench.tune [--part batch|workers|size|samplers]
 """
@@ -42,10 +43,10 @@ def batch_figures(quick: bool) -> list[Figure]:
 
     import numba
 
-    from app.batch import ScenarioBatch
-    from app.scenario import load_scenario
-    from app.simulate import simulate
-    from app.tune import draw_variants, variant_scenario
+    from app.formats.scenario import load_scenario
+    from app.headless.batch import ScenarioBatch
+    from app.headless.simulate import simulate
+    from app.tune.command import draw_variants, variant_scenario
 
     count, seconds = (8, 2.0) if quick else (16, 20.0)
     base = dataclasses.replace(load_scenario("paper"), duration_s=seconds,

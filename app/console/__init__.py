@@ -11,5 +11,5 @@
   `sketch_panel`, `teleop_panel`, `gains_panel`, `plots`, `report_panel`, `tune_panel`;
   `hotkeys`: the keys.
 
-The control loop it drives is `app.runner`.
+The control loop it drives is `app.loop.runner`.
 """

@@ -1,5 +1,5 @@
 """The operator console on a running `viser.ViserServer`: the scene and the panels, driving a
-loop runner (`app.runner`), and the display thread that keeps them current.
+loop runner (`app.loop.runner`), and the display thread that keeps them current.
 
 Threads: viser runs GUI callbacks in its thread pool; they only call the runner's thread-safe
 commands (which swap an immutable object or set a flag) and set handle values. One display
@@ -18,7 +18,6 @@ from pathlib import Path
 
 import viser
 
-from app.audit import AuditLog
 from app.console.camera_pane import CameraPane
 from app.console.control import ControlGate
 from app.console.controller_panel import ControllerPanel
@@ -35,8 +34,9 @@ from app.console.sketch_panel import SketchPanel
 from app.console.status import StatusPanel
 from app.console.teleop_panel import TeleopPanel
 from app.console.tune_panel import TunePanel
-from app.runner import PlacementSwitch, make_runner
-from app.scenario import Scenario
+from app.formats.scenario import Scenario
+from app.loop.audit import AuditLog
+from app.loop.runner import PlacementSwitch, make_runner
 from robot_description import DuctRobot
 from robot_description.duct import DuctScene
 
@@ -73,7 +73,7 @@ class Console:
         self.page_filter = PageFilter(server, audit=self.audit)  # before any page acts
         self.status = StatusPanel(server)
         self.robot = DuctRobot.load()
-        self.link = link  # app.runner.LinkSpec: the robot over Zenoh; None: simulated here
+        self.link = link  # app.loop.runner.LinkSpec: the robot over Zenoh; None: simulated here
         if link is None:
             self.runner = make_runner(scenario, loop_mode, engine=engine, wait=False)
         else:  # the Link folder may move the loop between the robot side and here
@@ -152,7 +152,7 @@ class Console:
         return self._audit
 
     def audit(self, event: str, **fields) -> None:
-        """A line in the audit log (`app.audit`)."""
+        """A line in the audit log (`app.loop.audit`)."""
         self._audit(event, **fields)
 
     def _record_audit(self, line: str) -> None:
@@ -164,7 +164,7 @@ class Console:
         """Link losses and returns, the robot side's journal and mode changes into the audit
         log (a robot over Zenoh); a command the robot side refused as a notification on every
         page of this console (it is this console's)."""
-        from app.onboard import REFUSED
+        from app.robot.onboard import REFUSED
 
         link = snapshot.link or {}
         state = link.get("link_state")

@@ -1,7 +1,7 @@
 """The console's Gains folder: a preset, every gain as a slider, and the console's message line
 (what the last change did: applied with ρ, or refused and why).
 
-Every change goes through the runner's stability check (`app.runner_api.RunnerApi.set_gains`)
+Every change goes through the runner's stability check (`app.loop.runner_api.RunnerApi.set_gains`)
 before it reaches the loop; a refused one puts the sliders back to the gains in use.
 """
 

@@ -1,6 +1,6 @@
 """The console's Report folder: *Cleaning report* writes the session's run directory under
 `runs/reports/console-<date>/` — metrics.json, a coverage picture per surface, before/after
-pictures — and the one self-contained HTML report (`app.report.build_report`, the same page
+pictures — and the one self-contained HTML report (`app.headless.report.build_report`, the same page
 `ductbot report RUN_DIR` makes from a headless run) into it, and hands the HTML to the page that
 asked as a download.
 
@@ -64,8 +64,8 @@ class ReportPanel:
 
     def write(self) -> Path:
         """The run directory and its report.html; the HTML file's path."""
-        from app.outputs import write_coverage
-        from app.report import build_report
+        from app.headless.outputs import write_coverage
+        from app.headless.report import build_report
 
         stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
         out = self.report_dir / f"console-{stamp}"
@@ -93,8 +93,8 @@ class ReportPanel:
 
 def session_metrics(snapshot, history: dict, scenario, *, remote: bool) -> dict:
     """metrics.json of a console session, in the headless run's names where they mean the
-    same (`app.outputs.metrics`)."""
-    from app.outputs import rms_per_joint
+    same (`app.headless.outputs.metrics`)."""
+    from app.headless.outputs import rms_per_joint
     from robot_description import Q1_JOINT_NAMES
 
     e = history["e"]
@@ -124,8 +124,8 @@ def session_metrics(snapshot, history: dict, scenario, *, remote: bool) -> dict:
 
 def rendered_snapshots(duct, grid, touching: list, out: Path) -> list[dict]:
     """Before/after brush-camera pictures at SNAPSHOT_STATIONS of the moments the brush
-    touched a surface (`touching`: (t [s], q (6,))) (`app.outputs.snapshot_pictures`)."""
-    from app.outputs import SNAPSHOT_STATIONS, snapshot_pictures
+    touched a surface (`touching`: (t [s], q (6,))) (`app.headless.outputs.snapshot_pictures`)."""
+    from app.headless.outputs import SNAPSHOT_STATIONS, snapshot_pictures
 
     if not touching:
         return []

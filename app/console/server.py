@@ -9,7 +9,7 @@ import time
 
 from app.console.console import Console
 from app.console.status import engine_line
-from app.scenario import ScenarioError, load_scenario
+from app.formats.scenario import ScenarioError, load_scenario
 from robot_description.duct import DuctLayoutError, DuctScene, default_layout, load_layout
 
 
@@ -132,7 +132,7 @@ def serve(
         if gains_path:  # a gains file (`ductbot tune`'s gains.toml): the sliders start there
             import dataclasses
 
-            from app.tune import load_gains_file
+            from app.formats.gains import load_gains_file
 
             scenario = dataclasses.replace(scenario, gains=load_gains_file(gains_path))
     except (DuctLayoutError, ScenarioError, OSError) as error:

@@ -4,7 +4,8 @@ the duct mesh by trimesh, `DuctScene.raycast`). Markers can be dragged along the
 undone, cleared; the planned platform and brush paths are previewed after every change; a "wall
 pass" fills a wall patch given by two clicked corners. Run path plans from the robot's state at
 that moment and hands the plan to the loop, which blends into it. Paths save to and load from
-JSON files in `runs/paths/`, named on the page (a name, never a path: `app.paths.page_file`).
+JSON files in `runs/paths/`, named on the page (a name, never a path:
+`app.formats.paths.page_file`).
 
 Callbacks run in viser's thread pool: the sketch's points (`SketchPoints`) are guarded by one lock.
 """
@@ -17,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import viser
 
-from app.paths import PathFileError, load_path_file, page_file, save_path_file
+from app.formats.paths import PathFileError, load_path_file, page_file, save_path_file
 from controller.planning import (
     ArmGeometry,
     PlanningError,

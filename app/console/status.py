@@ -98,7 +98,7 @@ def status_text(snapshot, timing) -> str:
 
 
 def engine_line(snapshot) -> str:
-    """What runs the loop, for the status panel (`app.runner.LoopCore`'s engines)."""
+    """What runs the loop, for the status panel (`app.loop.runner.LoopCore`'s engines)."""
     if snapshot.engine != "compiled":
         return f"engine **Python** · {snapshot.engine_status or 'the reference implementation'}"
     swap = snapshot.engine_swap

@@ -58,7 +58,7 @@ class TunePanel:
     def begin(self) -> None:
         if self.process is not None and self.process.poll() is None:
             return
-        from app.tune import gains_toml
+        from app.tune.command import gains_toml
 
         console = self.console
         stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -74,7 +74,7 @@ class TunePanel:
         if console.reference.value != "path":
             command += ["--duration", f"{float(self.seconds.value):g}"]
         if console.reference.value == "path":  # the sketched path the loop runs
-            from app.paths import save_path_file
+            from app.formats.paths import save_path_file
 
             try:
                 path_file = save_path_file(console.sketch.sketch(), out / "path.json")
@@ -110,7 +110,7 @@ class TunePanel:
             error = process.stderr.read().strip().splitlines()
             self.line.content = f"⚠ tuning ended ({code}): {error[-1] if error else ''}"
             return
-        from app.tune import load_gains_file
+        from app.formats.gains import load_gains_file
 
         try:
             self.best = load_gains_file(self.out / "gains.toml")
@@ -145,7 +145,7 @@ def tuning_threads() -> int:
 
 
 def _lower_priority() -> None:
-    """The tuning process at the lowest CPU priority (as `app.tune.lowest_priority`; here in
+    """The tuning process at the lowest CPU priority (as `app.tune.command.lowest_priority`; here in
     the forked child before exec, where nothing may be imported: the console has threads)."""
     try:
         os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))

@@ -1,4 +1,5 @@
-"""The headless closed loop run whole in compiled code: `app.simulate.simulate`'s fast path.
+"""The headless closed loop run whole in compiled code: `app.headless.simulate.simulate`'s fast
+path.
 
 The loop `simulate` runs through `ControlLoop.tick` and `SimulatedPlant.step` — read the state,
 sample the reference, step the law, send the torque, integrate the period — goes here into one
@@ -53,7 +54,7 @@ def run_periods(
 ):  # fmt: skip
     """Periods k_start … k_stop − 1 of the closed loop from the plant state x (13,) and the
     controller state (W_hat, integral_x2). Rows k of the out_ arrays: q (6), dq (6), signals
-    (10, ·, 5) in `app.simulate.SIGNALS5` order, ‖Ŵ‖, saturated.
+    (10, ·, 5) in `app.headless.simulate.SIGNALS5` order, ‖Ŵ‖, saturated.
 
     Returns (k, status, joint, x, W_hat, integral_x2): k the first period not completed
     (k_stop when all were), status STATUS_*, joint the one past the bound.
@@ -133,7 +134,7 @@ CHUNK = 512  # periods `variant_stats` runs through `run_periods` between two re
 (STAT_STATUS, STAT_PERIODS, STAT_AFTER, STAT_SATURATED) = range(4)
 STAT_E2, STAT_TAU2 = 4, 9  # then 5 columns each: Σ e² and Σ τ² after the transient
 N_STATS = 14
-_SIG_E, _SIG_TAU = 5, 7  # rows of run_periods' out_signals (app.simulate.SIGNALS5)
+_SIG_E, _SIG_TAU = 5, 7  # rows of run_periods' out_signals (app.headless.simulate.SIGNALS5)
 
 
 @njit(cache=True, nogil=True)
@@ -240,19 +241,19 @@ class ScenarioBatch:
     cores (`run_variants`): what `ductbot tune` runs a trial with.
 
     Built once (each scenario's compiled law and plant models, its reference sampled and its
-    measurement noise drawn as `app.simulate.simulate` does, its payload changes as segments),
-    then `run(gains)` any number of times: each run starts from the scenario's initial state, and
-    gives the same sums as `simulate(scenario)` does (a test holds them to 1e-9). The scenarios
-    must share the friction model's kind and shape of d̄(t) (variants of one scenario do), and
-    each must have a compiled law and plant (an RBF network, a friction and disturbance model
-    with compiled forms); else BatchUnsupported.
+    measurement noise drawn as `app.headless.simulate.simulate` does, its payload changes as
+    segments), then `run(gains)` any number of times: each run starts from the scenario's initial
+    state, and gives the same sums as `simulate(scenario)` does (a test holds them to 1e-9). The
+    scenarios must share the friction model's kind and shape of d̄(t) (variants of one scenario
+    do), and each must have a compiled law and plant (an RBF network, a friction and disturbance
+    model with compiled forms); else BatchUnsupported.
     """
 
     def __init__(self, scenarios):
         from numba.typed import List
 
-        from app.assembly import build_controller, build_plant
-        from app.simulate import measurement_noise, sampled_reference
+        from app.headless.run_inputs import measurement_noise, sampled_reference
+        from app.loop.assembly import build_controller, build_plant
         from robot_description import DuctRobot
         from robot_description.compiled import compiled_model
 
@@ -274,7 +275,7 @@ class ScenarioBatch:
                 raise BatchUnsupported(
                     f"scenario {scenario.name!r}: its controller or plant has no compiled form "
                     "(the paper's sigmoid network, or a friction or disturbance model of one's "
-                    "own); run it with app.simulate.simulate"
+                    "own); run it with app.headless.simulate.simulate"
                 )
             dt = 1.0 / scenario.rate_hz
             n = round(scenario.duration_s * scenario.rate_hz)

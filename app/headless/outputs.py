@@ -1,5 +1,5 @@
-"""What a headless run writes: metrics.json, log.mcap (`app.recording`) and the paper's
-figures (`app.figures`), and along a path the coverage pictures and the snapshots.
+"""What a headless run writes: metrics.json, log.mcap (`app.loop.recording`) and the paper's
+figures (`app.headless.figures`), and along a path the coverage pictures and the snapshots.
 
 The numbers come first: metrics.json and the log are written before any picture, and each
 picture on its own, so that a picture that fails (matplotlib refusing a diverged run's axes, a
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.simulate import SIGNALS5, Run
+from app.headless.simulate import SIGNALS5, Run
 from robot_description import Q1_JOINT_NAMES
 
 
@@ -94,7 +94,7 @@ def write_json(path: Path, data: dict) -> None:
 
 
 def write_log(run: Run, path: Path) -> int:
-    from app.recording import McapRecorder
+    from app.loop.recording import McapRecorder
 
     count = 0
 
@@ -144,7 +144,7 @@ def write_coverage(grid, out_dir: Path, *, failed: dict[str, str] | None = None)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from app.figures import one_line
+    from app.headless.figures import one_line
     from robot_description.duct import Surface
 
     images = []
@@ -227,7 +227,7 @@ def write_outputs(run: Run, out_dir: Path, *, companion: Run | None = None, duct
     metrics.json's `outputs_failed` ({file or "snapshots": "Error: …"}; empty when all were
     written) and the others are still written. OSError if metrics.json itself cannot be
     written (out_dir not writable: nothing else would be either)."""
-    from app.figures import one_line, write_figures
+    from app.headless.figures import one_line, write_figures
 
     out_dir.mkdir(parents=True, exist_ok=True)
     result = metrics(run)

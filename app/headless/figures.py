@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from app.simulate import Run
+    from app.headless.simulate import Run
 
 COLOURS = {"desired": "black", "on": "tab:red", "off": "tab:blue"}
 Q_LABELS = ("x [m]", "y [m]", "θ [rad]", "θ1 [rad]", "θ2 [rad]", "θ3 [rad]")

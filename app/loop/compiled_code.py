@@ -9,7 +9,7 @@ takes ≈ 1–2 min (then it is cached on disk: `robot_description.numba_cache`)
 
 - `is_cached(part)`: whether a process has compiled and run `part` from this cache directory
   (a marker file it wrote there). Parts: LOOP — the law and the plant period a real-time loop
-  calls; BATCH — the headless kernel (`app.batch`).
+  calls; BATCH — the headless kernel (`app.headless.batch`).
 - `BackgroundCompile`: a child process compiles LOOP into the disk cache at the lowest CPU
   priority (it dies with its parent), then a thread here loads it from the cache (0.1–0.5 s, with
   a short GIL switch interval so the loop thread beside it keeps its periods); `ready` is set when
@@ -37,7 +37,7 @@ What is compiled, and what holds it to the Python reference (tests):
   Gershgorin's bound (up to four 5 × 5 problems a period; ≈ 5× faster than the Jacobi rotations
   it replaced) — the Python law along closed-loop runs (τ, d̂, Ŵ to 1e-10), λ_max to LAPACK's to
   1e-14 on double and nearly double eigenvalues;
-- `app.batch`: the whole headless loop — `simulate(..., engine="python")`: signals to 1e-6,
+- `app.headless.batch`: the whole headless loop — `simulate(..., engine="python")`: signals to 1e-6,
   noise streams to 1e-12, the same divergence message.
 `SimulatedPlant(engine="compiled")` and `AdaptiveRobustController(engine="compiled")` are the
 defaults; each falls back to Python where there is no compiled form (the paper's sigmoid network,
@@ -116,7 +116,7 @@ class BackgroundCompile:
                 [
                     sys.executable,
                     "-m",
-                    "app.compiled_code",
+                    "app.loop.compiled_code",
                     str(os.getpid()),
                     f"{warm_up.__module__}:{warm_up.__qualname__}",
                 ],

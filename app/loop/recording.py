@@ -124,7 +124,7 @@ class McapRecorder:
         self.images += 1
 
     def write_event(self, t_s: float, line: str) -> None:
-        """An audit line (`app.audit`, JSON text) at loop time t_s on `/ductbot/audit`."""
+        """An audit line (`app.loop.audit`, JSON text) at loop time t_s on `/ductbot/audit`."""
         if self._event_channel is None:
             schema = self._writer.register_schema(
                 "ductbot.AuditEvent", "jsonschema",

@@ -32,14 +32,15 @@ import threading
 CONSOLE_MESSAGE_BYTES = 5_000_000
 """The largest message a robot side's console session accepts at the transport (Zenoh's
 `transport/link/rx/max_message_size`; its default is 1 GiB): the largest honest one is a path,
-≤ 4 MB (`app.onboard.MAX_COMMAND_BYTES`); each key refuses beyond its own limit before decoding."""
+≤ 4 MB (`app.robot.onboard.MAX_COMMAND_BYTES`); each key refuses beyond its own limit before
+decoding."""
 DURATION_MAX_S = 1e7
 """The longest --duration [s] (116 days; without it the robot side serves until stopped). A nan
 never ended the run, a negative one ended it at once."""
 
 
 def main(args) -> int:
-    from app.scenario import ScenarioError, load_scenario
+    from app.formats.scenario import ScenarioError, load_scenario
     from bridge.security import SecureSpec, SecurityError
     from bridge.wire import ROS_PROFILES, Wire, WireError
     from bridge.zenoh_session import (
@@ -151,14 +152,14 @@ def main(args) -> int:
 
 
 def _start_cameras(args, wire, session):
-    """`--cameras`: the camera node (`app.robot_cameras`) in a spawned process, connected to
+    """`--cameras`: the camera node (`app.robot.cameras`) in a spawned process, connected to
     this robot's first listen endpoint; None without cameras."""
     import multiprocessing as mp
     import os
 
     if not args.cameras_list:
         return None
-    from app.robot_cameras import CameraForwarder, camera_node_main
+    from app.robot.cameras import CameraForwarder, camera_node_main
     from bridge.security import SecureSpec
     from bridge.zenoh_session import DEFAULT_ENDPOINT, DEFAULT_SECURE_ENDPOINT
     from robot_description.duct import default_layout
@@ -185,7 +186,7 @@ def _start_cameras(args, wire, session):
 
 def _priority(real_time: bool) -> str:
     """`--realtime`: the stock robot and the agent at real-time priority where the OS allows
-    it, as a robot's ros2_control loop runs (`app.runner.raise_priority`, before their Zenoh
+    it, as a robot's ros2_control loop runs (`app.loop.runner.raise_priority`, before their Zenoh
     sessions open, so Zenoh's threads inherit it). On this 2-core VM the agent's pipelined
     answers then act two periods late 199 times in 200 (at normal priority 16–25 % of them act
     three periods late, tracking 10× worse). Not the default: both poll at 1 kHz, and beside them
@@ -194,7 +195,7 @@ def _priority(real_time: bool) -> str:
     priority starved the stock robot's loop (RMS 100× worse). '' when not asked."""
     if not real_time:
         return ""
-    from app.runner import raise_priority
+    from app.loop.runner import raise_priority
 
     return f"priority {raise_priority()}"
 
@@ -251,8 +252,8 @@ def _refuse(message: str) -> int:
 
 
 def _serve_sim(args, scenario, wire, config, stop, node_options: dict) -> int:
-    from app.assembly import build_plant, warm_up_compiled
-    from app.compiled_code import LOOP, is_cached
+    from app.loop.assembly import build_plant, warm_up_compiled
+    from app.loop.compiled_code import LOOP, is_cached
     from bridge.stock_robot import StockEffortRobot
     from bridge.zenoh_robot import RobotNode
     from bridge.zenoh_session import ZenohConfigError, open_session
@@ -290,7 +291,7 @@ def _serve_sim(args, scenario, wire, config, stop, node_options: dict) -> int:
                 lockstep=args.lockstep,
                 **node_options,
             )
-            from app.onboard import OnboardLoop
+            from app.robot.onboard import OnboardLoop
 
             node.onboard = OnboardLoop(scenario, node, session, wire)
             what = "simulated robot"
@@ -316,8 +317,8 @@ def _serve_sim(args, scenario, wire, config, stop, node_options: dict) -> int:
 
 
 def _serve_agent(args, scenario, ros_wire, ductbot_wire, configs, stop, node_options: dict) -> int:
-    from app.assembly import warm_up_compiled
-    from app.compiled_code import LOOP, is_cached
+    from app.loop.assembly import warm_up_compiled
+    from app.loop.compiled_code import LOOP, is_cached
     from bridge.interface import LinkLostError
     from bridge.zenoh_client import ZenohRobot
     from bridge.zenoh_robot import RobotNode
@@ -355,7 +356,7 @@ def _serve_agent(args, scenario, ros_wire, ductbot_wire, configs, stop, node_opt
             hold_until_commanded=False,
             paced=True,
         )
-        from app.onboard import OnboardLoop
+        from app.robot.onboard import OnboardLoop
 
         node.onboard = OnboardLoop(scenario, node, console_session, ductbot_wire)
         from bridge.camera_relay import CameraRelay
@@ -390,7 +391,7 @@ def _run(node, stop, duration_s, *also_close) -> None:
 def _swap_when_compiled(scenario, plant):
     """Start a `BackgroundCompile`; a thread swaps the plant to the compiled period when it is
     ready (at the start of a period: `SimulatedPlant.use_engine`) and says so."""
-    from app.assembly import background_compile
+    from app.loop.assembly import background_compile
 
     background = background_compile(scenario)
 

@@ -1,8 +1,9 @@
 """`ductbot headless`: the control loop with no browser — metrics, figures and a log out.
 
 The same `ControlLoop`, controller, plant and reference code as the console, stepped as fast as
-the machine allows at a fixed control period (sim time, not wall time): `app.simulate` runs it,
-`app.outputs` writes what it recorded, `app.compare` runs the comparison table.
+the machine allows at a fixed control period (sim time, not wall time): `app.headless.simulate`
+runs it, `app.headless.outputs` writes what it recorded, `app.headless.compare` runs the comparison
+table.
 """
 
 from __future__ import annotations
@@ -15,27 +16,24 @@ from pathlib import Path
 
 import numpy as np
 
-from app.assembly import compile_ahead
-from app.compare import run_compare, variant_of, with_disturbance_toggled
-from app.outputs import rms_per_joint, write_outputs
-from app.scenario import Scenario
-from app.simulate import compile_headless_ahead, preflight, simulate
+from app.formats.gains import load_gains_file
+from app.formats.paths import PathFileError, load_duct, plan_path_file
+from app.formats.scenario import Scenario, ScenarioError, load_scenario
+from app.headless.compare import run_compare, variant_of, with_disturbance_toggled
+from app.headless.outputs import rms_per_joint, write_outputs
+from app.headless.simulate import compile_headless_ahead, preflight, simulate
+from app.loop.assembly import compile_ahead
 from bridge.interface import LinkLostError
+from controller.exceptions import ControllerError
 from robot_description import Q1_JOINT_NAMES, DuctRobot
 
 
 def main(args) -> int:
     """Entry point of `ductbot headless` (args from app.cli)."""
-    from app.paths import PathFileError
-    from app.scenario import ScenarioError, load_scenario
-    from controller.exceptions import ControllerError
-
     duct = None  # with a path: the duct it runs in (coverage)
     try:
         scenario = load_scenario(args.scenario)
         if getattr(args, "gains", None):  # a gains file (`ductbot tune`'s gains.toml)
-            from app.tune import load_gains_file
-
             scenario = dataclasses.replace(scenario, gains=load_gains_file(args.gains))
         if getattr(args, "path", None):
             scenario = scenario.with_path(plan_path_file(args.path, getattr(args, "layout", None)))
@@ -140,16 +138,16 @@ def _say_outputs_failed(result: dict, out: Path) -> bool:
 
 
 def _run_onboard(scenario: Scenario, args, out: Path) -> int:
-    """`--robot zenoh --control onboard`: the loop runs on the robot side (`app.onboard`); this
-    side sends the scenario's controller and gains, starts, waits for its duration on the
+    """`--robot zenoh --control onboard`: the loop runs on the robot side (`app.robot.onboard`);
+    this side sends the scenario's controller and gains, starts, waits for its duration on the
     robot's clock, and writes metrics.json from the status's 100 Hz history (the errors and
     torques per joint; no figures or MCAP log: the 1 kHz signals stay on the robot side). The
-    reference: a `--path` goes over (sampled, `app.onboard`); otherwise the robot side's
+    reference: a `--path` goes over (sampled, `app.robot.onboard`); otherwise the robot side's
     scenario's (`ductbot robot --scenario …`)."""
     import json
 
-    from app.loop_history import HISTORY_RATE_HZ
-    from app.onboard import REFUSED, OnboardRunner
+    from app.loop.history import HISTORY_RATE_HZ
+    from app.robot.onboard import REFUSED, OnboardRunner
     from bridge.wire import WireError
     from bridge.zenoh_client import LinkSpec
     from bridge.zenoh_session import ZenohConfigError
@@ -257,32 +255,3 @@ def _run_remote(scenario: Scenario, args, out: Path, progress: bool) -> int:
         print(f"STOPPED: {run.divergence_reason}")
     incomplete = _say_outputs_failed(result, out)
     return 1 if run.diverged or incomplete else 0
-
-
-def plan_path_file(path_file: str, layout_file: str | None = None):
-    """Load a path file and plan it against the packaged robot and the duct layout (default
-    layout unless given). Raises PathFileError naming the file and the field."""
-    from app.paths import PathFileError, load_path_file
-    from controller.planning import PlanningError, plan_path
-
-    sketch = load_path_file(path_file)
-    duct = load_duct(layout_file)
-    try:
-        return plan_path(sketch, DuctRobot.load(), duct)
-    except PlanningError as error:
-        raise PathFileError(f"path file {path_file}: {error}") from None
-
-
-def load_duct(layout_file: str | None = None):
-    """The duct scene of a layout file (default: the packaged layout); PathFileError naming the
-    file otherwise."""
-    from app.paths import PathFileError
-    from robot_description.duct import DuctLayoutError, DuctScene, default_layout, load_layout
-
-    try:
-        layout = load_layout(layout_file) if layout_file else default_layout()
-    except DuctLayoutError as error:  # "FILE: field: why"
-        raise PathFileError(f"layout {error}") from None
-    except OSError as error:
-        raise PathFileError(f"layout {layout_file}: cannot be read ({error.strerror})") from None
-    return DuctScene.build(layout)

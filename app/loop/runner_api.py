@@ -1,17 +1,17 @@
-"""The commands every loop runner offers — `app.runner`'s thread and process runners and
-`app.onboard.OnboardRunner` (the loop on the robot side) — in one place: each implements `_send`
-and the reads (`snapshot`, `history`, `timing`). Gains and a controller change are checked for
-sampled-data stability (`GainsChecker`) in the caller's process before they are sent: a refused
+"""The commands every loop runner offers — `app.loop.runner`'s thread and process runners and
+`app.robot.onboard.OnboardRunner` (the loop on the robot side) — in one place: each implements
+`_send` and the reads (`snapshot`, `history`, `timing`). Gains and a controller change are checked
+for sampled-data stability (`GainsChecker`) in the caller's process before they are sent: a refused
 set never reaches the loop."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from app.assembly import GainsChecker
-from app.loop_core import CONTROLLERS
-from app.loop_history import history_arrays
-from app.scenario import Scenario
+from app.formats.scenario import Scenario
+from app.loop.assembly import GainsChecker
+from app.loop.core import CONTROLLERS
+from app.loop.history import history_arrays
 from controller.gains import Gains
 from controller.stability import StabilityReport, require_stable
 
@@ -94,7 +94,7 @@ class RunnerApi:
         self._send("record", str(path) if path else None)
 
     def record_event(self, line: str) -> None:
-        """An audit line (`app.audit`) into the recording, if one is being written."""
+        """An audit line (`app.loop.audit`) into the recording, if one is being written."""
         self._send("record_event", str(line))
 
     def record_image(self, camera: str, frame_id: str, image_format: str, data: bytes) -> None:

@@ -5,7 +5,7 @@ rate against the local robot, and the console sends only what an operator change
 Robot side: `OnboardLoop`, polled by `bridge.zenoh_robot.RobotNode` every period. Its LoopCore
 drives an `OnboardPlant`: the state the node read this period in, a torque out that still goes
 through the node's guard (`bridge.link_guard`), so sequence numbers, the controlled stop and the
-e-stop hold in both placements. Console side: `OnboardRunner`, the runner API of `app.runner`
+e-stop hold in both placements. Console side: `OnboardRunner`, the runner API of `app.loop.runner`
 over the wire, so the console is the same in every placement.
 
 Keys (ductbot's, `bridge.wire`): `<ns>/ductbot/loop/command` (console → robot side, JSON) and
@@ -67,10 +67,10 @@ import time
 
 import numpy as np
 
-from app.loop_core import CONTROLLERS, LoopCore, Snapshot
-from app.loop_history import HISTORY_RATE_HZ
-from app.runner_api import ReceivedStatus, RunnerApi
-from app.scenario import Scenario
+from app.formats.scenario import Scenario
+from app.loop.core import CONTROLLERS, LoopCore, Snapshot
+from app.loop.history import HISTORY_RATE_HZ
+from app.loop.runner_api import ReceivedStatus, RunnerApi
 from bridge.clock import Timing
 from bridge.interface import RobotState
 from controller.exceptions import ControllerError
@@ -178,7 +178,7 @@ class OnboardLoop:
     """The robot side of onboard control (module docstring), polled by a `RobotNode`."""
 
     def __init__(self, scenario: Scenario, node, session, wire, *, engine: str = "auto"):
-        from app.assembly import GainsChecker
+        from app.loop.assembly import GainsChecker
 
         self.scenario, self.node = scenario, node
         self.plant = OnboardPlant(node)
@@ -209,7 +209,7 @@ class OnboardLoop:
         self.console_lost = ""
         self._lost_at_s = 0.0
         self._spare: LoopCore | None = None
-        from app.compiled_code import LOOP, is_cached
+        from app.loop.compiled_code import LOOP, is_cached
 
         if engine != "auto" or is_cached(LOOP):  # (a first run on a machine compiles once, in
             # the robot side's own background compile: this loop is built at the first command)
@@ -640,7 +640,7 @@ def path_to_dict(path) -> dict:
 
 # ----------------------------------------------------------------------------- console side
 class OnboardRunner(ReceivedStatus, RunnerApi):
-    """The runner API (`app.runner`) for a loop that runs on the robot side: commands go over
+    """The runner API (`app.loop.runner`) for a loop that runs on the robot side: commands go over
     the wire, snapshots, history and timing come back in the status."""
 
     def __init__(self, scenario: Scenario, link, *, history_s: float = 10.0, wait: bool = True):

@@ -2,7 +2,7 @@
 path runs, Start, Stop, E-STOP, refusals), and link losses — with time and page — as JSON lines
 in `runs/audit/console-<date>.jsonl` (one file a console session, appended as it happens, so a
 crash keeps what came before), and, while a recording runs, on its `/ductbot/audit` channel
-(`app.recording.McapRecorder.write_event`).
+(`app.loop.recording.McapRecorder.write_event`).
 
 A line: {"time": ISO 8601 with zone, "unix_s": …, "event": …, "client": "page N", …}.
 """

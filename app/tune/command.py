@@ -24,7 +24,7 @@ a step (`trial.report(cost, step=variant)`), so optuna's `WilcoxonPruner` (made 
 over problem instances") prunes a trial as soon as it is significantly worse than the best on
 the variants it has seen.
 
-**Batched evaluation** (`VariantRunner`, `app.batch.ScenarioBatch`): the variants' plants,
+**Batched evaluation** (`VariantRunner`, `app.headless.batch.ScenarioBatch`): the variants' plants,
 compiled laws, sampled references and noise are built once per worker; a chunk of variants then
 runs in one compiled call, parallel over Numba's threads (`run_variants`), each run through the
 same `run_periods` kernel as `ductbot headless`, kept as the sums the cost needs. A scenario
@@ -67,7 +67,9 @@ from pathlib import Path
 
 import numpy as np
 
-from app.scenario import Scenario, UncertaintyChange
+from app.formats.gains import load_gains_file
+from app.formats.paths import plan_path_file
+from app.formats.scenario import Scenario, UncertaintyChange
 from controller.gains import Gains
 
 RATES_HZ = (500.0, 750.0, 1000.0, 1500.0, 2000.0)
@@ -225,8 +227,8 @@ class VariantRun:
 
 def run_variant(base: Scenario, variant: Variant, gains: Gains | None = None) -> VariantRun:
     """One variant's closed loop (compiled); UnstableGains if the check refuses the gains."""
-    from app.outputs import rms_per_joint
-    from app.simulate import simulate
+    from app.headless.outputs import rms_per_joint
+    from app.headless.simulate import simulate
 
     scenario = variant_scenario(base, variant, gains)
     run = simulate(scenario)
@@ -315,7 +317,7 @@ def suggest_gains(trial, space: str = "per-joint", baseline: Gains | None = None
 
 
 def gains_toml(gains: Gains, comment: str = "") -> str:
-    """A `[controller.gains]` table, as a scenario file has it (`app.scenario`)."""
+    """A `[controller.gains]` table, as a scenario file has it (`app.formats.scenario`)."""
     lines = [f"# {line}" for line in comment.splitlines()] + ["[controller.gains]"]
     for name, value in gains.to_dict().items():
         if isinstance(value, list):
@@ -324,30 +326,6 @@ def gains_toml(gains: Gains, comment: str = "") -> str:
             value = f"{value:.6g}"
         lines.append(f"{name} = {value}")
     return "\n".join(lines) + "\n"
-
-
-def load_gains_file(path: str | Path) -> Gains:
-    """A gains file (`gains_toml`, or any scenario file's [controller.gains]; a table without
-    a preset starts from "sim-tuned"); ScenarioError naming the field if it is not one."""
-    import tomllib
-
-    from app.scenario import ScenarioError, parse_scenario
-
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_bytes().decode("utf-8"))
-    except OSError as error:
-        raise ScenarioError(f"--gains {path}: {error.strerror}") from None
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as error:
-        raise ScenarioError(f"--gains {path}: not a TOML file: {error}") from None
-    controller = data.get("controller")
-    table = controller.get("gains") if isinstance(controller, dict) else None
-    if not isinstance(table, dict | str):
-        raise ScenarioError(f"--gains {path}: no [controller.gains] table")
-    try:
-        return parse_scenario({"controller": {"gains": table}}, name=path.stem).gains
-    except ScenarioError as error:
-        raise ScenarioError(f"--gains {path}: {error}") from None
 
 
 # ------------------------------------------------------------------------------- study
@@ -365,8 +343,7 @@ class TuneSetup:
     space: str = "per-joint"  # SPACES
 
     def scenario(self) -> Scenario:
-        from app.headless import plan_path_file
-        from app.scenario import load_scenario
+        from app.formats.scenario import load_scenario
 
         scenario = load_scenario(self.scenario_name)
         if self.gains_file:
@@ -382,11 +359,11 @@ class TuneSetup:
 
 class VariantRunner:
     """The variants' closed loops with any gains: all in one compiled call over both cores
-    (`app.batch.ScenarioBatch`: built once, then ≈ 2 s a trial of 16 × 20 s here), or — a
+    (`app.headless.batch.ScenarioBatch`: built once, then ≈ 2 s a trial of 16 × 20 s here), or — a
     scenario without compiled forms (`BatchUnsupported`) — one `run_variant` after another."""
 
     def __init__(self, base: Scenario, variants: list[Variant]):
-        from app.batch import BatchUnsupported, ScenarioBatch
+        from app.headless.batch import BatchUnsupported, ScenarioBatch
 
         self.base, self.variants = base, variants
         try:
@@ -431,7 +408,7 @@ def make_objective(setup: TuneSetup, baselines: list[VariantRun], seed: int, wor
     """optuna's objective for this study (module docstring)."""
     import optuna
 
-    from app.assembly import GainsChecker
+    from app.loop.assembly import GainsChecker
     from controller.exceptions import ControllerError
     from controller.stability import require_stable
 
@@ -594,7 +571,7 @@ def lowest_priority() -> str:
 def held_out(setup: TuneSetup, tuned: Gains) -> dict:
     """Tuned vs the scenario's gains on variants drawn with another seed (never tuned on), and
     the tuned gains' stability check at every rate 500–2000 Hz."""
-    from app.simulate import preflight
+    from app.headless.simulate import preflight
     from controller.exceptions import ControllerError
 
     scenario = setup.scenario()
@@ -725,8 +702,8 @@ def main(args) -> int:
 
     import optuna
 
-    from app.paths import PathFileError
-    from app.scenario import ScenarioError
+    from app.formats.paths import PathFileError
+    from app.formats.scenario import ScenarioError
     from controller.exceptions import ControllerError
 
     try:

@@ -9,8 +9,8 @@ import time
 
 import numpy as np
 
-from app.compiled_code import LOOP, BackgroundCompile, compile_notice, is_cached, mark_cached
-from app.scenario import Scenario
+from app.formats.scenario import Scenario
+from app.loop.compiled_code import LOOP, BackgroundCompile, compile_notice, is_cached, mark_cached
 from bridge.interface import PlantDivergedError, RobotState
 from bridge.sim_plant import SimulatedPlant
 from controller.gains import Gains
@@ -163,7 +163,7 @@ def warm_up_compiled(scenario: Scenario) -> float:
     """Compile — or load from Numba's disk cache — the compiled control law and plant period
     that the scenario's period-by-period loop calls, so that a real-time loop (the console's,
     `ductbot robot --sim`, a controller on the wire) does not stall on its first period; then
-    mark them cached (`app.compiled_code`). Both controllers (arc, baseline) and the plant run
+    mark them cached (`app.loop.compiled_code`). Both controllers (arc, baseline) and the plant run
     a few periods, so every argument type the loop meets is compiled. Returns the seconds it
     took (≈ 80 s the first time on a machine, 0.1–0.5 s from the disk cache).
     """
@@ -198,5 +198,5 @@ def compile_ahead(scenario: Scenario, who: str, *, hint: str = "") -> float:
 
 def background_compile(scenario: Scenario) -> BackgroundCompile:
     """The scenario's loop code compiled in a child process and loaded here, while a loop
-    runs on the Python engine (`app.compiled_code`)."""
+    runs on the Python engine (`app.loop.compiled_code`)."""
     return BackgroundCompile(scenario, warm_up_compiled)

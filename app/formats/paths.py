@@ -77,3 +77,31 @@ def page_file(directory: str | os.PathLike[str], name: str, *, suffix: str = ".j
     if path.is_symlink():
         raise PathFileError(f"{path} is a symbolic link: refused (it could lead elsewhere)")
     return path
+
+
+def plan_path_file(path_file: str, layout_file: str | None = None):
+    """Load a path file and plan it against the packaged robot and the duct layout (default
+    layout unless given). Raises PathFileError naming the file and the field."""
+    from controller.planning import plan_path
+    from robot_description import DuctRobot
+
+    sketch = load_path_file(path_file)
+    duct = load_duct(layout_file)
+    try:
+        return plan_path(sketch, DuctRobot.load(), duct)
+    except PlanningError as error:
+        raise PathFileError(f"path file {path_file}: {error}") from None
+
+
+def load_duct(layout_file: str | None = None):
+    """The duct scene of a layout file (default: the packaged layout); PathFileError naming the
+    file otherwise."""
+    from robot_description.duct import DuctLayoutError, DuctScene, default_layout, load_layout
+
+    try:
+        layout = load_layout(layout_file) if layout_file else default_layout()
+    except DuctLayoutError as error:  # "FILE: field: why"
+        raise PathFileError(f"layout {error}") from None
+    except OSError as error:
+        raise PathFileError(f"layout {layout_file}: cannot be read ({error.strerror})") from None
+    return DuctScene.build(layout)

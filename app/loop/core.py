@@ -1,11 +1,11 @@
-"""One period of the console's control loop and its bookkeeping, with no threads (`app.runner`
+"""One period of the console's control loop and its bookkeeping, with no threads (`app.loop.runner`
 drives it in a thread or a process; the robot agent will drive it on the robot).
 
 `LoopCore`: the `ControlLoop` against the simulated plant or a robot over the wire, the commands
 the console sends (start, pause, e-stop, reset, gains, controller, disturbance, payload, weights,
 paths, teleop, recording) and a `Snapshot` of the latest tick; the engine it runs on and the
 swap to the compiled one (`EngineSwap`). The reference it follows and the switches between them
-are `app.loop_reference`'s; the history for the plots and the brush error `app.loop_history`'s.
+are `app.loop.reference`'s; the history for the plots and the brush error `app.loop.history`'s.
 """
 
 from __future__ import annotations
@@ -16,12 +16,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.assembly import background_compile, build_controller, build_plant, warm_up_compiled
-from app.compiled_code import LOOP, BackgroundCompile, is_cached
-from app.loop import ControlLoop, advance_desired_pose, tick_signals
-from app.loop_history import BrushErrorStats, LoopHistory
-from app.loop_reference import PATH_BLEND_S, ReferenceSwitch
-from app.scenario import Scenario
+from app.formats.scenario import Scenario
+from app.loop.assembly import (
+    background_compile,
+    build_controller,
+    build_plant,
+    warm_up_compiled,
+)
+from app.loop.compiled_code import LOOP, BackgroundCompile, is_cached
+from app.loop.history import BrushErrorStats, LoopHistory
+from app.loop.period import ControlLoop, advance_desired_pose, tick_signals
+from app.loop.reference import PATH_BLEND_S, ReferenceSwitch
 from bridge.disturbance import NoDisturbance, PaperDisturbance
 from bridge.interface import LinkLostError, PlantDivergedError, RobotState
 from bridge.zenoh_client import LinkSpec
@@ -114,8 +119,8 @@ class Snapshot:
 class LoopCore:
     """One control period at a time, and the commands between periods. Not thread-safe.
 
-    With a `link` (or a `robot` the caller drives: the onboard loop, `app.onboard`), the robot is
-    remote: its states pace the loop (no fixed-rate clock here),
+    With a `link` (or a `robot` the caller drives: the onboard loop, `app.robot.onboard`), the
+    robot is remote: its states pace the loop (no fixed-rate clock here),
     Reset restarts the controller and the reference but not the robot, payload and d(t) are
     the robot's business, and a lost link stops the loop until Re-arm.
 
@@ -132,7 +137,8 @@ class LoopCore:
     ):
         self.scenario = scenario
         self.link = link
-        self.remote = robot  # a robot of the caller's (`app.onboard.OnboardPlant`), or the link's
+        # a robot of the caller's (`app.robot.onboard.OnboardPlant`), or the link's
+        self.remote = robot
         self.dt_s = 1.0 / scenario.rate_hz
         self.engines = EngineSwap(scenario, engine)  # before the first period and any link
         self._nominal = DuctRobot.load()
@@ -212,7 +218,7 @@ class LoopCore:
         """Stop (IEC 60204-1 stop category 2: a controlled stop, held with power). Across a
         link (the loop here, the robot over the wire): the robot side holds the robot
         (`bridge.link_guard`) and this loop stops.
-        Otherwise — the simulated plant, or the loop on the robot (`app.onboard`) — the law
+        Otherwise — the simulated plant, or the loop on the robot (`app.robot.onboard`) — the law
         itself stops the robot where it is: the reference decelerates over STOP_BLEND_S to rest
         at q1d + q̇1d·STOP_BLEND_S/2 and is held there, so Ŵ, ∫x2 and the robust term keep
         holding against gravity, friction and d(t) (the guard's PD hold knows none of them)."""
@@ -333,7 +339,7 @@ class LoopCore:
         elif name == "jog_stop":
             self.reference.jog_stop(self)
         elif name == "record":
-            from app.recording import McapRecorder
+            from app.loop.recording import McapRecorder
 
             old, self.recorder = self.recorder, (McapRecorder(args[0]) if args[0] else None)
             if old is not None:
@@ -442,10 +448,10 @@ class EngineSwap:
 
     engine: "compiled" — the compiled law and plant, loaded (or compiled) before the first
     period; "python" — `controller.law` and the Pinocchio plant throughout; "background" — start
-    on Python at once while `app.compiled_code.BackgroundCompile` compiles and loads the compiled
-    code, then swap at a period boundary (the start of a tick); "auto" (default) — "compiled" if
-    it is in this machine's cache, else "background" (a first start does not wait ≈ 80 s).
-    The swap carries the controller state (Ŵ, ∫x2) and the plant's state over; at the first
+    on Python at once while `app.loop.compiled_code.BackgroundCompile` compiles and loads the
+    compiled code, then swap at a period boundary (the start of a tick); "auto" (default) —
+    "compiled" if it is in this machine's cache, else "background" (a first start does not wait ≈
+    80 s). The swap carries the controller state (Ŵ, ∫x2) and the plant's state over; at the first
     running period after it, the Python law is evaluated beside the compiled one on the same
     measurement and reference, and `engine_swap` keeps the largest difference in τ (the step the
     swap itself puts into the torque; the two are held to 1e-10 by the tests) with the torque

@@ -24,7 +24,7 @@ def camera_node_main(endpoint: str, wire_args: tuple, layout_dict: dict, cameras
                      fps: float, parent_pid: int, frames, secure=None) -> None:  # fmt: skip
     import zenoh
 
-    from app.compiled_code import _die_with
+    from app.loop.compiled_code import _die_with
     from bridge.wire import Wire, WireError, decode_joint_state, decode_odometry
     from bridge.zenoh_session import make_config, open_session
     from robot_description import Q1_JOINT_NAMES, DuctRobot

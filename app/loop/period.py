@@ -50,7 +50,7 @@ class Tick:
 
 
 def tick_signals(tick: Tick, nominal) -> dict:
-    """Every signal of one tick by its log name (`app.recording.FIELDS`): what headless stores
+    """Every signal of one tick by its log name (`app.loop.recording.FIELDS`): what headless stores
     and what the MCAP log carries. `nominal` (a DuctRobot) gives the platform's rates (eq. 4)."""
     m, r, o = tick.measured, tick.ref, tick.output
     return {

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from app.outputs import metrics, write_outputs
-from app.scenario import Scenario
-from app.simulate import Run, preflight, simulate
+from app.formats.scenario import Scenario
+from app.headless.outputs import metrics, write_outputs
+from app.headless.simulate import Run, preflight, simulate
 from bridge.sim_plant import MAX_SUBSTEPS
 from robot_description import Q1_JOINT_NAMES
 

@@ -61,7 +61,7 @@ def _picture(run_dir: Path, name) -> Path | None:
 def build_report(run_dir: Path) -> str:
     """The report's HTML (module docstring); ReportError if `run_dir` has no metrics.json, or
     one that is not a run's metrics (not JSON, not an object, a value of the wrong type)."""
-    from app.figures import one_line
+    from app.headless.figures import one_line
     from robot_description.schema import FileContentError, json_document, read_bytes
 
     run_dir = Path(run_dir)
@@ -142,7 +142,8 @@ def _report(run_dir: Path, m: dict, metrics_file: Path) -> str:
     for file in m.get("figures", []):
         if path := _picture(run_dir, file):
             parts.append(f"<figure>{_image(path, file, 640)}</figure>")
-    if m.get("outputs_failed"):  # the run could not write these (`app.outputs.write_outputs`)
+    # the run could not write these (`app.headless.outputs.write_outputs`)
+    if m.get("outputs_failed"):
         failed = "; ".join(f"{name} ({why})" for name, why in m["outputs_failed"].items())
         parts.append(f"<p>Not written by the run: {html.escape(failed)}.</p>")
     style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto}"

@@ -11,16 +11,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from app.assembly import (
+from app.formats.scenario import Scenario
+from app.headless.run_inputs import measurement_noise, sampled_reference
+from app.loop.assembly import (
     build_controller,
     build_plant,
     initial_state,
     stability_of,
     warm_up_compiled,
 )
-from app.compiled_code import BATCH, LOOP, compile_notice, is_cached, mark_cached
-from app.loop import ControlLoop, advance_desired_pose, tick_signals
-from app.scenario import Scenario
+from app.loop.compiled_code import BATCH, LOOP, compile_notice, is_cached, mark_cached
+from app.loop.period import ControlLoop, advance_desired_pose, tick_signals
 from bridge.interface import LinkLostError, PlantDivergedError
 from controller.planning import ArmGeometry
 from controller.reference import ReferenceSample
@@ -62,12 +63,13 @@ def simulate(
     check refuses the gains at the scenario's rate (enforce_stability=False runs anyway, to
     study what the check prevents). `remote`: a robot over the wire (`ZenohRobot`) instead of
     the in-process plant — it runs in real time and paces the loop; a lost link ends the run.
-    engine "compiled" (default) runs the whole in-process loop in compiled code (`app.batch`)
-    when the controller and plant have compiled forms; "python" runs `ControlLoop.tick` with
-    `controller.law` and `SimulatedPlant.step` with Pinocchio, period by period: the reference
-    implementation, all Python. (A run against a remote robot goes period by period with the
+    engine "compiled" (default) runs the whole in-process loop in compiled code
+    (`app.headless.batch`) when the controller and plant have compiled forms; "python" runs
+    `ControlLoop.tick` with `controller.law` and `SimulatedPlant.step` with Pinocchio, period by
+    period: the reference implementation, all Python. (A run against a remote robot goes period by
+    period with the
     compiled law; the console's loop does too, on Python until a first compile is ready:
-    `app.loop_core`.)"""
+    `app.loop.core`.)"""
     if engine not in ("compiled", "python"):
         raise ValueError(f"engine must be 'compiled' or 'python', got {engine!r}")
     nominal = DuctRobot.load()
@@ -141,9 +143,9 @@ def simulate(
 
 
 def _simulate_compiled(scenario, nominal, controller, plant, stability, progress) -> Run | None:
-    """`simulate` by `app.batch.run_periods`, or None if the controller or the plant has no
+    """`simulate` by `app.headless.batch.run_periods`, or None if the controller or the plant has no
     compiled form (then the Python loop runs)."""
-    from app.batch import STATUS_BOUND, STATUS_SINGULAR, run_periods
+    from app.headless.batch import STATUS_BOUND, STATUS_SINGULAR, run_periods
     from controller.law_compiled import pack_gains
 
     law = controller._compiled
@@ -227,34 +229,6 @@ def _simulate_compiled(scenario, nominal, controller, plant, stability, progress
     return run
 
 
-def sampled_reference(scenario: Scenario, nominal: DuctRobot, t: np.ndarray) -> tuple:
-    """(q1d, q̇1d, q̈1d), each (n, 5) C-contiguous, at the times t (n,): the reference held back
-    before the joint limits, as `ControlLoop.tick` samples it period by period."""
-    from controller.reference import hold_before_limits, sample_many
-
-    limits = nominal.limits
-    *sampled, _ = hold_before_limits(*sample_many(scenario.reference, t),
-                                     limits.lower_rad, limits.upper_rad)  # fmt: skip
-    return tuple(np.ascontiguousarray(a) for a in sampled)
-
-
-def measurement_noise(sigma: tuple[float, float], seed: int, n: int) -> tuple:
-    """(noise on q1, noise on q̇1), each (n, 5), as the plant seeded with `seed` draws them
-    period by period: the Python loop reads the state twice a period (the tick's read, then the
-    one `step` returns, unused), q's noise before q̇'s each time."""
-    sigma_q, sigma_dq = sigma
-    noise_q, noise_dq = np.zeros((n, 5)), np.zeros((n, 5))
-    rng = np.random.default_rng(seed)
-    if sigma_q > 0 and sigma_dq > 0:
-        z = rng.standard_normal((n, 2, 2, 5))
-        noise_q, noise_dq = sigma_q * z[:, 0, 0], sigma_dq * z[:, 0, 1]
-    elif sigma_q > 0:
-        noise_q = sigma_q * rng.standard_normal((n, 2, 5))[:, 0]
-    elif sigma_dq > 0:
-        noise_dq = sigma_dq * rng.standard_normal((n, 2, 5))[:, 0]
-    return np.ascontiguousarray(noise_q), np.ascontiguousarray(noise_dq)
-
-
 def brush_positions(run: Run, nominal: DuctRobot, scenario: Scenario):
     """(desired, actual) brush positions (n, 3) [m] in the world. Desired: the arm's reference
     on the platform pose the reference's wheel rates integrate to (as the console computes it);
@@ -296,7 +270,7 @@ def preflight(scenario: Scenario) -> StabilityReport:
 
 
 def compile_headless_ahead(scenario: Scenario, who: str, *, hint: str = "") -> float:
-    """The loop code (`warm_up_compiled`) and the headless kernel (`app.batch`) compiled or
+    """The loop code (`warm_up_compiled`) and the headless kernel (`app.headless.batch`) compiled or
     loaded, saying so on a first compile (`compile_notice`). Returns the seconds it took."""
     started = time.perf_counter()
     with compile_notice(who, enabled=not (is_cached(LOOP) and is_cached(BATCH)), hint=hint):

@@ -1,6 +1,6 @@
 """The console's control loop, run at a fixed rate in the background — in a thread or a process.
 
-`app.loop_core.LoopCore` is one period of work and its bookkeeping, with no threads. Two runners
+`app.loop.core.LoopCore` is one period of work and its bookkeeping, with no threads. Two runners
 drive it with the same API:
 
 - `ThreadRunner`: a thread in the console's process. Commands take a lock; `estop()` zeroes the
@@ -29,10 +29,10 @@ import time
 
 import numpy as np
 
-from app.loop_core import LoopCore, Snapshot
-from app.loop_history import HISTORY_RATE_HZ, history_arrays
-from app.runner_api import ReceivedStatus, RunnerApi
-from app.scenario import Scenario
+from app.formats.scenario import Scenario
+from app.loop.core import LoopCore, Snapshot
+from app.loop.history import HISTORY_RATE_HZ, history_arrays
+from app.loop.runner_api import ReceivedStatus, RunnerApi
 from bridge.clock import FixedRateClock, Timing
 from bridge.zenoh_client import LinkSpec
 
@@ -99,7 +99,7 @@ def raise_priority() -> str:
     scheduling where allowed (root, or CAP_SYS_NICE), else a lower nice value, else nothing.
     Returns what was granted. Threads started later (Zenoh's) inherit it; so would a process
     started from here, which is why the background compile drops it first thing
-    (`app.compiled_code`). (SCHED_RESET_ON_FORK is no way out: Linux applies it to new threads
+    (`app.loop.compiled_code`). (SCHED_RESET_ON_FORK is no way out: Linux applies it to new threads
     too, and Zenoh's then delivered states late — round trip p99 40 ms, the loop unstable.)"""
     import os
 
@@ -273,10 +273,10 @@ class ProcessRunner(ReceivedStatus, RunnerApi):
 
 def make_runner(scenario: Scenario, mode: str = "process", **kwargs):
     """A `ProcessRunner` ("process") or a `ThreadRunner` ("thread"); with a link whose control
-    is "onboard", an `app.onboard.OnboardRunner` (the loop runs on the robot side)."""
+    is "onboard", an `app.robot.onboard.OnboardRunner` (the loop runs on the robot side)."""
     link = kwargs.get("link")
     if link is not None and link.control == "onboard":
-        from app.onboard import OnboardRunner
+        from app.robot.onboard import OnboardRunner
 
         return OnboardRunner(
             scenario, link, history_s=kwargs.get("history_s", 10.0), wait=kwargs.get("wait", True)

@@ -1,0 +1,7 @@
+"""The robot side, `ductbot robot`:
+
+- `node`: the command — the simulated robot (`--sim`, `--sim --stock`) and the agent in front of
+  a stock ROS 2 robot (`--hardware ros2`), each served behind `bridge.zenoh_robot`'s guard;
+- `onboard`: the console's loop running on the robot side, and the console's runner for it;
+- `cameras`: `robot --sim --cameras`, the simulated robot's camera frames.
+"""
