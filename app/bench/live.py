@@ -93,7 +93,7 @@ def idle_loop(seconds: float, rate_hz: float = 1000.0) -> dict:
 
 
 def _idle_loop_child(seconds: float, results) -> None:
-    from app.loop.runner import raise_priority
+    from app.processes import raise_priority
 
     priority = raise_priority()
     results.put({**idle_loop(seconds), "priority": priority})

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import viser
 
+from app.processes import lowest_priority
+
 PROGRESS = re.compile(r"(\d+)/(\d+) trials, best cost (\S+), (\d+) s, ≈ (\S+) s left")
 
 
@@ -85,7 +87,7 @@ class TunePanel:
         self.best = None
         self.apply.visible = False
         self.process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                        text=True, preexec_fn=_lower_priority)  # fmt: skip
+                                        text=True, preexec_fn=lowest_priority)  # fmt: skip
         self.start.visible, self.stop.visible, self.bar.visible = False, True, True
         self.bar.value = 0.0
         self.line.content = "tuning: the baseline runs first…"
@@ -139,15 +141,5 @@ class TunePanel:
 def tuning_threads() -> int:
     """The console's tuning runs one worker on every core but one: the loop and the browsers
     keep a core (the tuning also runs at SCHED_IDLE)."""
-    import os
 
     return max(1, len(os.sched_getaffinity(0)) - 1)
-
-
-def _lower_priority() -> None:
-    """The tuning process at the lowest CPU priority (as `app.tune.command.lowest_priority`; here in
-    the forked child before exec, where nothing may be imported: the console has threads)."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-    except (AttributeError, OSError):
-        os.nice(19 - os.nice(0))

@@ -59,6 +59,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from app.processes import background_priority, die_with_parent
+
 LOOP, BATCH = "loop", "batch"
 PARTS = (LOOP, BATCH)
 EXPECTED_LOOP_COMPILE_S = 80.0  # the first compile of LOOP on this 2-core VM, 2026-12 (the status)
@@ -220,40 +222,11 @@ def _import_numba_typing() -> None:
     cpu_target.target_context.refresh()
 
 
-def _die_with(parent_pid: int) -> None:
-    """This process gets SIGTERM when its parent ends (Linux prctl PR_SET_PDEATHSIG)."""
-    import ctypes
-    import signal
-
-    if sys.platform.startswith("linux"):
-        try:
-            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM), 0, 0, 0)
-        except (OSError, AttributeError):
-            pass
-    if os.getppid() != parent_pid:  # the parent ended before the signal was set
-        sys.exit(1)
-
-
-def _lowest_priority() -> None:
-    """Normal scheduling at the lowest CPU priority: the loop, the GUI and the browser go
-    first. A child of the console's loop process inherits its real-time policy (SCHED_FIFO):
-    one that kept it ran its ≈ 1 s of imports at the loop's priority, and the loop missed
-    ≈ 200 periods."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    except (AttributeError, OSError):
-        pass
-    try:
-        os.nice(19)
-    except OSError:
-        pass
-
-
 def _child_main(parent_pid: int, warm_up_name: str) -> int:
     """The compile child: a pickled `Scenario` on stdin; `module:function` compiles and runs
     the code once (and marks it cached)."""
-    _lowest_priority()  # first: nothing heavy has been imported yet
-    _die_with(parent_pid)
+    background_priority()  # first: nothing heavy has been imported yet
+    die_with_parent(parent_pid)
     scenario = pickle.loads(sys.stdin.buffer.read())
     module, _, function = warm_up_name.partition(":")
     getattr(importlib.import_module(module), function)(scenario)

@@ -33,11 +33,11 @@ from app.formats.scenario import Scenario
 from app.loop.core import LoopCore, Snapshot
 from app.loop.history import HISTORY_RATE_HZ, history_arrays
 from app.loop.runner_api import ReceivedStatus, RunnerApi
+from app.processes import raise_priority
 from bridge.clock import FixedRateClock, Timing
 from bridge.zenoh_client import LinkSpec
 
 STATUS_PERIOD_S = 0.02  # ProcessRunner: status messages up the pipe at 50 Hz
-LOOP_RT_PRIORITY = 20  # SCHED_FIFO priority of the loop process, where the OS allows it
 SPIN_S = 0.3e-3  # ProcessRunner: spin the last 0.3 ms before each deadline (its own core)
 
 
@@ -92,27 +92,6 @@ class ThreadRunner(RunnerApi):
         self._stop.set()
         self._thread.join(timeout=2.0)
         self._core.close()
-
-
-def raise_priority() -> str:
-    """Ask the OS to run this process ahead of the GUI and the browsers: real-time FIFO
-    scheduling where allowed (root, or CAP_SYS_NICE), else a lower nice value, else nothing.
-    Returns what was granted. Threads started later (Zenoh's) inherit it; so would a process
-    started from here, which is why the background compile drops it first thing
-    (`app.loop.compiled_code`). (SCHED_RESET_ON_FORK is no way out: Linux applies it to new threads
-    too, and Zenoh's then delivered states late — round trip p99 40 ms, the loop unstable.)"""
-    import os
-
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(LOOP_RT_PRIORITY))
-        return f"SCHED_FIFO {LOOP_RT_PRIORITY}"
-    except (AttributeError, PermissionError, OSError):
-        pass
-    try:
-        os.nice(-10)
-        return "nice -10"
-    except (AttributeError, PermissionError, OSError):
-        return "normal"
 
 
 def _process_main(

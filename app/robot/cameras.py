@@ -12,7 +12,6 @@ a console connected to the robot would not hear a camera node that is just anoth
 
 from __future__ import annotations
 
-import os
 import time
 
 import numpy as np
@@ -24,7 +23,7 @@ def camera_node_main(endpoint: str, wire_args: tuple, layout_dict: dict, cameras
                      fps: float, parent_pid: int, frames, secure=None) -> None:  # fmt: skip
     import zenoh
 
-    from app.loop.compiled_code import _die_with
+    from app.processes import die_with_parent, nice_by
     from bridge.wire import Wire, WireError, decode_joint_state, decode_odometry
     from bridge.zenoh_session import make_config, open_session
     from robot_description import Q1_JOINT_NAMES, DuctRobot
@@ -32,8 +31,8 @@ def camera_node_main(endpoint: str, wire_args: tuple, layout_dict: dict, cameras
     from robot_description.coverage import CoverageGrid
     from robot_description.duct import DuctLayout, DuctScene
 
-    _die_with(parent_pid)
-    os.nice(5)  # behind the robot's loop
+    die_with_parent(parent_pid)
+    nice_by(5)  # behind the robot's loop
     wire = Wire(*wire_args)
     scene = DuctScene.build(DuctLayout.from_dict(layout_dict))
     robot = DuctRobot.load()

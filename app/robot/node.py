@@ -186,7 +186,7 @@ def _start_cameras(args, wire, session):
 
 def _priority(real_time: bool) -> str:
     """`--realtime`: the stock robot and the agent at real-time priority where the OS allows
-    it, as a robot's ros2_control loop runs (`app.loop.runner.raise_priority`, before their Zenoh
+    it, as a robot's ros2_control loop runs (`app.processes.raise_priority`, before their Zenoh
     sessions open, so Zenoh's threads inherit it). On this 2-core VM the agent's pipelined
     answers then act two periods late 199 times in 200 (at normal priority 16–25 % of them act
     three periods late, tracking 10× worse). Not the default: both poll at 1 kHz, and beside them
@@ -195,7 +195,7 @@ def _priority(real_time: bool) -> str:
     priority starved the stock robot's loop (RMS 100× worse). '' when not asked."""
     if not real_time:
         return ""
-    from app.loop.runner import raise_priority
+    from app.processes import raise_priority
 
     return f"priority {raise_priority()}"
 

@@ -70,6 +70,7 @@ import numpy as np
 from app.formats.gains import load_gains_file
 from app.formats.paths import plan_path_file
 from app.formats.scenario import Scenario, UncertaintyChange
+from app.processes import die_with_parent, lowest_priority
 from controller.gains import Gains
 
 RATES_HZ = (500.0, 750.0, 1000.0, 1500.0, 2000.0)
@@ -511,13 +512,14 @@ def worker_main(setup: TuneSetup, storage: str, study_name: str, trials: int, wo
     of Numba's threads (K workers on a machine share its cores)."""
     import sys
 
+    parent_pid = os.getppid()  # before anything slow: `ductbot tune` may end meanwhile
     import numba
     import optuna
     from optuna.study import MaxTrialsCallback
     from optuna.trial import TrialState
 
     lowest_priority()  # a tuning worker yields to a control loop on the same machine
-    _exit_with_parent()
+    die_with_parent(parent_pid)
     numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
     # a failed trial's log carries a traceback: the worker says the error in one line instead
     optuna.logging.set_verbosity(optuna.logging.ERROR)
@@ -537,34 +539,6 @@ def worker_main(setup: TuneSetup, storage: str, study_name: str, trials: int, wo
         print(f"ductbot tune: worker {worker} stopped: {type(error).__name__}: {error}",
               file=sys.stderr, flush=True)  # fmt: skip
         sys.exit(1)
-
-
-def _exit_with_parent() -> None:
-    """A worker ends when `ductbot tune` does (a SIGKILL, the console's *Stop tuning*): a
-    thread watches for the parent to go (the worker is then re-parented)."""
-    import threading
-
-    parent = os.getppid()
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(0.5)
-        os._exit(0)
-
-    threading.Thread(target=watch, name="ductbot-tune-parent", daemon=True).start()
-
-
-def lowest_priority() -> str:
-    """This process at the lowest CPU priority there is: SCHED_IDLE (Linux: it runs only when
-    no other process wants the core), else nice 19. Returns which. Beside the console's Tune
-    folder at nice 19 its loop missed 1.8 % of its periods (0.46 % not tuning, 30 s, two pages);
-    at SCHED_IDLE 0.89 % (1.09 %), p99 0.14 ms (0.13): unchanged within the machine's noise."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-        return "SCHED_IDLE"
-    except (AttributeError, OSError):
-        os.nice(19 - os.nice(0))
-        return "nice 19"
 
 
 # ------------------------------------------------------------------------------- outputs
