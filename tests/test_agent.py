@@ -272,8 +272,8 @@ def test_e_stop_through_the_agent_reaches_the_drives_within_a_few_periods(proces
     robot's drives: one-way to the agent, its next poll, one-way to the robot, its next cycle."""
     from app.bench.placement import estop_latency_s
     from app.formats.scenario import load_scenario
+    from app.loop.onboard_runner import OnboardRunner
     from app.loop.runner import LinkSpec
-    from app.robot.onboard import OnboardRunner
 
     robot, consoles = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
     scenario = ("--scenario", "paper-coulomb-agent")  # gains for the agent's delay: it drives

@@ -551,7 +551,7 @@ WIRE = _wire_payloads()
 
 
 def _decode(kind: str, raw: bytes):
-    from app.robot.onboard import decode_command as decode_loop_command
+    from app.loop.onboard_protocol import decode_command as decode_loop_command
     from bridge.wire import (
         decode_command,
         decode_compressed_image,
@@ -596,7 +596,7 @@ def test_every_wire_decoder_refuses_garbage_in_its_own_words(case):
     """Any bytes on a key the robot side or the console reads: a sample, or the decoder's own
     error (WireError, the loop's CommandError) in one line naming the message type or field —
     never another exception, never a non-finite number let through."""
-    from app.robot.onboard import CommandError
+    from app.loop.onboard_protocol import CommandError
     from bridge.wire import WireError
 
     kind, raw = case

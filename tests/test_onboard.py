@@ -13,8 +13,9 @@ import pytest
 from app.formats.scenario import load_scenario
 from app.headless.outputs import metrics
 from app.headless.simulate import simulate
+from app.loop.onboard_protocol import CommandError, decode_command
 from app.loop.runner import LinkSpec, make_runner
-from app.robot.onboard import CommandError, OnboardLoop, decode_command  # noqa: F401
+from app.robot.onboard import OnboardLoop  # noqa: F401
 from tests.test_zenoh import session_to
 
 pytestmark = pytest.mark.zenoh

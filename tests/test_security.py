@@ -95,7 +95,7 @@ def test_only_the_console_certificate_drives_the_secured_robot(keys, robot_proce
     """Without a certificate signed by the CA a peer sees no robot (peer mode) or cannot open
     (client mode); with a valid certificate in no role it sees nothing and what it puts never
     reaches the robot (its counters); the console's certificate drives it."""
-    from app.robot.onboard import loop_keys
+    from app.loop.onboard_protocol import loop_keys
 
     robot = robot_process("--secure", str(keys), scheme="tls", duration_s=120)
     assert "secure" in robot.banner

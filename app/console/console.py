@@ -164,7 +164,7 @@ class Console:
         """Link losses and returns, the robot side's journal and mode changes into the audit
         log (a robot over Zenoh); a command the robot side refused as a notification on every
         page of this console (it is this console's)."""
-        from app.robot.onboard import REFUSED
+        from app.loop.onboard_protocol import REFUSED
 
         link = snapshot.link or {}
         state = link.get("link_state")

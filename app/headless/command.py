@@ -147,7 +147,8 @@ def _run_onboard(scenario: Scenario, args, out: Path) -> int:
     import json
 
     from app.loop.history import HISTORY_RATE_HZ
-    from app.robot.onboard import REFUSED, OnboardRunner
+    from app.loop.onboard_protocol import REFUSED
+    from app.loop.onboard_runner import OnboardRunner
     from bridge.wire import WireError
     from bridge.zenoh_client import LinkSpec
     from bridge.zenoh_session import ZenohConfigError

@@ -252,10 +252,10 @@ class ProcessRunner(ReceivedStatus, RunnerApi):
 
 def make_runner(scenario: Scenario, mode: str = "process", **kwargs):
     """A `ProcessRunner` ("process") or a `ThreadRunner` ("thread"); with a link whose control
-    is "onboard", an `app.robot.onboard.OnboardRunner` (the loop runs on the robot side)."""
+    is "onboard", an `app.loop.onboard_runner.OnboardRunner` (the loop runs on the robot side)."""
     link = kwargs.get("link")
     if link is not None and link.control == "onboard":
-        from app.robot.onboard import OnboardRunner
+        from app.loop.onboard_runner import OnboardRunner
 
         return OnboardRunner(
             scenario, link, history_s=kwargs.get("history_s", 10.0), wait=kwargs.get("wait", True)

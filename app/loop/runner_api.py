@@ -1,5 +1,5 @@
 """The commands every loop runner offers — `app.loop.runner`'s thread and process runners and
-`app.robot.onboard.OnboardRunner` (the loop on the robot side) — in one place: each implements
+`app.loop.onboard_runner.OnboardRunner` (the loop on the robot side) — in one place: each implements
 `_send` and the reads (`snapshot`, `history`, `timing`). Gains and a controller change are checked
 for sampled-data stability (`GainsChecker`) in the caller's process before they are sent: a refused
 set never reaches the loop."""

@@ -32,7 +32,7 @@ import threading
 CONSOLE_MESSAGE_BYTES = 5_000_000
 """The largest message a robot side's console session accepts at the transport (Zenoh's
 `transport/link/rx/max_message_size`; its default is 1 GiB): the largest honest one is a path,
-≤ 4 MB (`app.robot.onboard.MAX_COMMAND_BYTES`); each key refuses beyond its own limit before
+≤ 4 MB (`app.loop.onboard_protocol.MAX_COMMAND_BYTES`); each key refuses beyond its own limit before
 decoding."""
 DURATION_MAX_S = 1e7
 """The longest --duration [s] (116 days; without it the robot side serves until stopped). A nan

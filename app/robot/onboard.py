@@ -5,36 +5,9 @@ rate against the local robot, and the console sends only what an operator change
 Robot side: `OnboardLoop`, polled by `bridge.zenoh_robot.RobotNode` every period. Its LoopCore
 drives an `OnboardPlant`: the state the node read this period in, a torque out that still goes
 through the node's guard (`bridge.link_guard`), so sequence numbers, the controlled stop and the
-e-stop hold in both placements. Console side: `OnboardRunner`, the runner API of `app.loop.runner`
-over the wire, so the console is the same in every placement.
-
-Keys (ductbot's, `bridge.wire`): `<ns>/ductbot/loop/command` (console → robot side, JSON) and
-`<ns>/ductbot/loop/status` (robot side → console, JSON, 50 Hz: the latest `Snapshot`, the history
-rows since the last status, the loop's timing). A command is `{"sender", "seq", "status_seq",
-"op", "args"}`: `seq` rises by one per command (a repeated or older one is dropped),
-`status_seq` is the newest status the console had received — a command answering a status older
-than 1 s is stale and dropped (nothing the operator decided on a view that old is applied) — and
-`sender` names the console's session (random per runner), each with its own sequence space
-(a seq more than 2^20 ahead is refused, not adopted). Who drives: the first console heard while
-nobody drives; another console's commands are refused while the driver is heard from — except
-**Stop and E-STOP, never refused from any console**; a driver silent for CONSOLE_TIMEOUT_S (or
-whose token went away) is declared lost *before anything else is done* (the loop stops, the
-guard's controlled stop holds, `console_lost` says why), and only then may another console drive,
-by its own explicit re-arm (which, like every command but a heartbeat, E-STOP and Stop, must
-answer a status < 1 s old: once a status was sent, `status_seq` 0 is refused). Every refusal is
-counted in the status and says why (`last_refused`, `refused_sender`): that console's runner
-shows it. An E-STOP is latched: a re-arm does not clear it; Reset from the console in control
-does (`reset` op), or `headless --reset-estop`.
-Ops: start, pause, stop, estop, reset, rearm, reset_weights, heartbeat, teleop, jog_stop, release
-(no args; release ends the loop here while it is not running: the console's switch to console
-placement);
-controller ("arc" | "baseline"); gains (the `Gains` fields: validated and checked for stability at
-the loop's rate on the robot side too); jog (5 numbers: forward m/s, turn rad/s, brush (3,) m/s);
-path (a planned path sampled at 100 Hz: `t_s`, `q1d`, `dq1d`, `ddq1d`, `start_pose`, as
-`controller.reference.SampledReference`; the RBF centres along it are placed on the robot side from
-the scenario's network settings). E-STOP also goes on the guard's control key
-(`bridge.wire.encode_control`), zero torque the moment it is read; Stop is the loop's own
-controlled stop (`LoopCore._stop`: the law decelerates the reference to rest and holds it).
+e-stop hold in both placements. Console side: `app.loop.onboard_runner.OnboardRunner`, the runner
+API of `app.loop.runner` over the wire, so the console is the same in every placement. What goes
+over the wire, who drives, and the refusals: `app.loop.onboard_protocol`.
 
 The console is lost when no command (a heartbeat every 20 ms) has come for 250 ms, or its
 liveliness token went away. The margin is twelve heartbeats — MoveIt Servo stops after 0.1 s of
@@ -45,13 +18,16 @@ an operator notices. Nothing moves meanwhile that the operator asked for: the lo
 robot. Lost: the loop stops at once and hands the robot to the guard's controlled stop
 (`bridge.link_guard`: a PD hold with the nominal gravity, stable with the torque five periods
 late — the law itself, near its sampled-data stability edge behind the agent, was not: its
-own stop let the brush move 494 mm after a console was killed), refuses the console's
-commands until the operator re-arms (then Start resumes, blended in from where the robot is).
-
-Departure from the issue's wording: a path goes over in one message (≈ 40 bytes per sample: a
-60 s path is ≈ 1.5 MB of JSON, well inside Zenoh's fragmentation), not as streamed segments: the
-robot side then holds the whole path, so an outage never starves the reference — and the rule
-above stops the robot anyway.
+own stop let the brush move 494 mm after a console was killed; tried again on 2026-12-21 with
+the guard watching it — saturation or a 0.05 rad stray handing over to the PD hold — the law's
+stop moved the brush 94–101 mm against the PD hold's 35–45 mm in the same row: its reference
+decelerates to rest q̇1d·STOP_BLEND_S/2 further on, and the agent's softer gains sway as much),
+refuses the console's commands until the operator re-arms (then Start resumes, blended in from
+where the robot is). Of the brush's motion after a console's `kill -9` (`ductbot bench`'s
+faults), most comes before the loss is known: the console's liveliness token is seen gone
+80–170 ms after the kill, and meanwhile the loop drives on along the path (the brush at up to
+0.4 m/s); the rest is the paper's d(t) (4 sin 4t N·m on arm_joint3) swaying the held arm
+±0.045 rad.
 """
 
 from __future__ import annotations
@@ -59,53 +35,32 @@ from __future__ import annotations
 import collections
 import dataclasses
 import json
-import math
-import os
-import re
-import threading
 import time
 
 import numpy as np
 
 from app.formats.scenario import Scenario
-from app.loop.core import CONTROLLERS, LoopCore, Snapshot
-from app.loop.history import HISTORY_RATE_HZ
-from app.loop.runner_api import ReceivedStatus, RunnerApi
-from bridge.clock import Timing
+from app.loop.core import LoopCore
+from app.loop.onboard_protocol import (
+    ALWAYS,
+    COMMAND_RING,
+    CONSOLE_TIMEOUT_S,
+    MAX_COMMAND_BYTES,
+    NO_ARGS,
+    SENDERS_KEPT,
+    STALE_STATUS_S,
+    STATUS_PERIOD_S,
+    CommandError,
+    decode_command,
+    loop_keys,
+    snapshot_to_dict,
+)
 from bridge.interface import RobotState
 from controller.exceptions import ControllerError
 from controller.gains import Gains
 from controller.reference import SampledReference
 
-STATUS_PERIOD_S = 0.02  # status at 50 Hz
-HEARTBEAT_S = 0.02  # the console's heartbeat (50 Hz)
-CONSOLE_TIMEOUT_S = 0.25  # no command for this long: the console is lost (12 heartbeats)
-STALE_STATUS_S = 1.0  # a command answering an older status is stale
-STATUS_TIMEOUT_S = 0.3  # the console: no status for this long, the robot side is lost
-REFUSAL_SHOWN_S = 3.0  # a console's own refused command is shown this long in its status
-REFUSED = "refused by the robot side:"
-PATH_SAMPLE_S = 0.01  # a path goes over sampled at 100 Hz
-MAX_COMMAND_BYTES = 4_000_000
-COMMAND_RING = 16  # loop commands kept waiting at most (the newest): bounded work per period
-SENDERS_KEPT = 64  # senders whose sequence is remembered (the oldest forgotten)
-ALWAYS = ("estop", "stop")  # never refused, from any console
-NO_ARGS = (
-    "start", "pause", "stop", "estop", "reset", "rearm", "reset_weights", "heartbeat", "teleop",
-)  # fmt: skip
-OPS = (*NO_ARGS, "jog_stop", "controller", "gains", "jog", "path", "release")
-GAIN_FIELDS = ("alpha", "Lambda", "P", "K_d", "delta", "mu", "K1")
 
-
-class CommandError(ValueError):
-    """A loop command that is not what the wire carries (the message says what)."""
-
-
-def loop_keys(wire) -> tuple[str, str]:
-    """(command key, status key) of a robot's `bridge.wire.Wire`."""
-    return wire.topic("ductbot/loop/command"), wire.topic("ductbot/loop/status")
-
-
-# ----------------------------------------------------------------------------- robot side
 class OnboardPlant:
     """What the onboard LoopCore drives: the node's state for this period and the guard. No
     link of its own: `read_state` never waits, `send_torque` only records the torque for the
@@ -513,275 +468,3 @@ class OnboardLoop:
             if core is not None:
                 core.close()
         self.inbound.undeclare()
-
-
-def decode_command(data) -> dict:
-    """A loop command as a dict with seq, status_seq, op, args; CommandError naming the field
-    otherwise (module docstring)."""
-    raw = bytes(data)
-    if not 2 <= len(raw) <= MAX_COMMAND_BYTES:
-        raise CommandError(f"loop command: payload of {len(raw)} bytes (2..{MAX_COMMAND_BYTES})")
-    try:
-        command = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, ValueError) as error:
-        raise CommandError(f"loop command: not JSON ({error})") from None
-    keys = {"sender", "seq", "status_seq", "op", "args"}
-    if not isinstance(command, dict) or set(command) != keys:
-        raise CommandError(f"loop command: must be an object with keys {sorted(keys)}")
-    sender = command["sender"]
-    if not (isinstance(sender, str) and re.fullmatch(r"[A-Za-z0-9_-]{1,64}", sender)):
-        raise CommandError(
-            f"loop command.sender: must be 1–64 letters, digits, _ or -, got {sender!r}"
-        )
-    for name in ("seq", "status_seq"):
-        value = command[name]
-        if type(value) is not int or not 0 <= value < 2**63:
-            raise CommandError(
-                f"loop command.{name}: must be an integer in [0, 2^63), got {value!r}"
-            )
-    op, args = command["op"], command["args"]
-    if op not in OPS:
-        raise CommandError(f"loop command.op: must be one of {list(OPS)}, got {op!r}")
-    if op in NO_ARGS or op in ("jog_stop", "release"):
-        if args is not None:
-            raise CommandError(f"loop command.args: {op} takes none, got {args!r}")
-    elif op == "controller":
-        if args not in CONTROLLERS:
-            raise CommandError(
-                f"loop command.args: must be one of {list(CONTROLLERS)}, got {args!r}"
-            )
-    elif op == "jog":
-        if not (
-            isinstance(args, list)
-            and len(args) == 5
-            and all(isinstance(v, int | float) and math.isfinite(v) for v in args)
-        ):
-            raise CommandError(f"loop command.args: jog must be 5 finite numbers, got {args!r}")
-    elif op == "gains":
-        if not isinstance(args, dict) or set(args) != set(GAIN_FIELDS):
-            raise CommandError(f"loop command.args: gains must have the keys {list(GAIN_FIELDS)}")
-    elif op == "path":
-        keys = {"t_s", "q1d", "dq1d", "ddq1d", "start_pose"}
-        if not isinstance(args, dict) or set(args) != keys:
-            raise CommandError(f"loop command.args: path must have the keys {sorted(keys)}")
-    return command
-
-
-# ----------------------------------------------------------------------- (de)serialising
-def _plain(value):
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    return value
-
-
-def gains_to_dict(gains: Gains) -> dict:
-    return {name: _plain(getattr(gains, name)) for name in GAIN_FIELDS}
-
-
-def snapshot_to_dict(snapshot: Snapshot) -> dict:
-    out = {}
-    for field in dataclasses.fields(Snapshot):
-        value = getattr(snapshot, field.name)
-        if field.name == "state":
-            value = {
-                "t_s": value.t_s,
-                "base_pose": value.base_pose.tolist(),
-                "q1": value.q1.tolist(),
-                "dq1": value.dq1.tolist(),
-            }
-        elif field.name == "gains":
-            value = gains_to_dict(value)
-        out[field.name] = _plain(value)
-    return out
-
-
-def snapshot_from_dict(data: dict) -> Snapshot:
-    values = dict(data)
-    state = values["state"]
-    values["state"] = RobotState(
-        state["t_s"],
-        np.array(state["base_pose"]),
-        np.array(state["q1"]),
-        np.array(state["dq1"]),
-    )
-    values["gains"] = Gains(**{k: np.asarray(v) if isinstance(v, list) else v
-                               for k, v in values["gains"].items()})  # fmt: skip
-    for name in ("q_desired", "tau_cmd_Nm", "e", "saturated", "ref_dq1d"):
-        values[name] = np.array(values[name], dtype=bool if name == "saturated" else float)
-    if values["estop_latency_s"] is None:
-        values["estop_latency_s"] = math.nan
-    return Snapshot(**values)
-
-
-def path_to_dict(path) -> dict:
-    """A planned path (a `Reference` with `duration_s` and `start_pose`) sampled every
-    PATH_SAMPLE_S, for the `path` op."""
-    from controller.reference import sample_many
-
-    n = max(2, math.ceil(path.duration_s / PATH_SAMPLE_S) + 1)
-    t = np.linspace(0.0, path.duration_s, n)
-    q1d, dq1d, ddq1d = sample_many(path, t)
-    return {
-        "t_s": t.tolist(),
-        "q1d": q1d.tolist(),
-        "dq1d": dq1d.tolist(),
-        "ddq1d": ddq1d.tolist(),
-        "start_pose": np.asarray(path.start_pose, dtype=float).tolist(),
-    }
-
-
-# ----------------------------------------------------------------------------- console side
-class OnboardRunner(ReceivedStatus, RunnerApi):
-    """The runner API (`app.loop.runner`) for a loop that runs on the robot side: commands go over
-    the wire, snapshots, history and timing come back in the status."""
-
-    def __init__(self, scenario: Scenario, link, *, history_s: float = 10.0, wait: bool = True):
-        import zenoh
-
-        super().__init__(scenario)
-        self.link = link
-        self.wire = link.wire()
-        self.session = link.session()
-        command_key, status_key = loop_keys(self.wire)
-        self._pub = self.session.declare_publisher(
-            command_key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
-        )
-        self._control = self.session.declare_publisher(
-            self.wire.control(), congestion_control=zenoh.CongestionControl.BLOCK, express=True
-        )
-        self._lock = threading.Lock()
-        self._send_lock = threading.Lock()
-        self._updated = threading.Condition(self._lock)
-        self._snapshot: Snapshot | None = None
-        self._timing: dict | None = None
-        self.onboard: dict = {}
-        self._history = collections.deque(maxlen=int(history_s * HISTORY_RATE_HZ))
-        self._status_seq = 0
-        self._seq = 0
-        self._sender = os.urandom(8).hex()
-        self._control_seq = 0
-        self._closed = threading.Event()
-        self._status_at, self._lost = time.monotonic(), False
-        self._refused, self._refused_shown_at = 0, -1e9  # this console's refusals, shown 3 s
-        self._sub = self.session.declare_subscriber(status_key, self._on_status)
-        self._token = self.session.liveliness().declare_token(
-            self.wire.liveliness(f"controller-{self._sender}")
-        )
-        self._heartbeat = threading.Thread(target=self._beat, name="ductbot-heartbeat", daemon=True)
-        self._send("heartbeat")  # takes onboard control: the loop is created on the robot side
-        self._heartbeat.start()
-        if wait:
-            self.wait_started()
-
-    def _beat(self) -> None:
-        while not self._closed.wait(HEARTBEAT_S):
-            self._send("heartbeat")
-            with self._updated:
-                quiet_s = time.monotonic() - self._status_at
-                snapshot = self._snapshot
-                if snapshot is not None and quiet_s > STATUS_TIMEOUT_S and not self._lost:
-                    self._lost = True
-                    link = dict(snapshot.link or {}, link_state="lost")
-                    self._snapshot = dataclasses.replace(
-                        snapshot,
-                        running=False,
-                        link=link,
-                        error=f"link lost: no status from the robot side for "
-                        f"{quiet_s * 1e3:.0f} ms — the robot side holds the robot; Re-arm "
-                        "when it is back",
-                    )
-                    self._updated.notify_all()
-
-    def _on_status(self, sample) -> None:
-        try:
-            status = json.loads(sample.payload.to_string())
-            snapshot = snapshot_from_dict(status["snapshot"])
-        except (ValueError, KeyError, TypeError, ControllerError):
-            return
-        with self._updated:
-            self._status_at, self._lost = time.monotonic(), False
-            if self._snapshot is not None and snapshot.sim_t_s < self._snapshot.sim_t_s - 0.5:
-                self._history.clear()  # a reset
-            self._snapshot, self._timing = snapshot, status["timing"]
-            self._status_seq, self.onboard = status["status_seq"], status.get("onboard", {})
-            driver = self.onboard.get("driver")
-            refused = self.onboard.get("refused", 0)
-            if self.onboard.get("refused_sender") == self._sender and refused > self._refused:
-                self._refused, self._refused_shown_at = refused, time.monotonic()
-            if time.monotonic() - self._refused_shown_at < REFUSAL_SHOWN_S:  # on its page too
-                self._snapshot = dataclasses.replace(
-                    snapshot, error=f"{REFUSED} {self.onboard['last_refused']}"
-                )
-            elif driver and driver != self._sender:  # say so: this console's commands are refused
-                self._snapshot = dataclasses.replace(
-                    snapshot, error=f"another console drives the robot ({driver}): this one's "
-                    "commands are refused until it leaves"
-                )  # fmt: skip
-            for row in status["rows"]:
-                t, e, tau, xy, xyd, wn, brush = row
-                self._history.append(
-                    (t, np.array(e), np.array(tau), np.array(xy), np.array(xyd), wn, brush)
-                )
-            self._updated.notify_all()
-
-    def _send(self, name: str, *args) -> None:
-        from bridge.wire import encode_control
-
-        if name == "estop":  # also to the guard: zero torque the moment it is read
-            self._control_seq += 1
-            self._control.put(encode_control(name, self._control_seq, 0, self._sender))
-        if name in ("record_image", "record_event"):  # no recording with the loop on the robot
-            return
-        if name == "path":
-            args = (path_to_dict(args[0]),)
-        elif name == "gains":
-            args = (gains_to_dict(args[0]),)
-        elif name == "jog":
-            args = ([args[0], args[1], *np.asarray(args[2]).tolist()],)
-        elif name in ("disturbance", "payload", "record"):
-            with self._lock:
-                if self._snapshot is not None:
-                    self._snapshot = dataclasses.replace(
-                        self._snapshot, error=f"{name}: not with the loop on the robot"
-                    )
-            return
-        payload = {"op": name, "args": args[0] if args else None}
-        with self._send_lock:  # numbered and put in one step: the heartbeat thread sends too
-            self._seq += 1
-            message = {"sender": self._sender, "seq": self._seq, "status_seq": self._status_seq}
-            self._pub.put(json.dumps({**message, **payload}))
-
-    def release(self) -> None:
-        """Hand the robot back to the node (`OnboardLoop._release`): the loop there ends."""
-        self._send("release")
-
-    def wait_started(self, timeout_s: float = 300.0, progress=None) -> None:
-        started = time.monotonic()
-        with self._updated:
-            while self._snapshot is None:
-                if progress is not None:
-                    progress(time.monotonic() - started)
-                if time.monotonic() - started > timeout_s:
-                    raise RuntimeError(f"no status from the robot side within {timeout_s:g} s")
-                self._updated.wait(timeout=0.2)
-
-    def timing(self) -> Timing:
-        with self._lock:
-            return Timing(**self._timing)
-
-    def close(self) -> None:
-        self._closed.set()
-        self._heartbeat.join(timeout=1.0)
-        try:
-            self._sub.undeclare()
-            self._token.undeclare()
-        finally:
-            self.session.close()
