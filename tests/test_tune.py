@@ -1,4 +1,4 @@
-"""`ductbot tune` (`app.tune.command`): the plant variants, the cost, the gains file, and real
+"""`ductbot tune` (`app.tune`): the plant variants, the cost, the gains file, and real
 studies — one worker reproducible from its seed, two worker processes on one journal study."""
 
 from __future__ import annotations
@@ -10,20 +10,16 @@ import subprocess
 import numpy as np
 import pytest
 
-from app.formats.gains import load_gains_file
+from app.formats.gains import gains_toml, load_gains_file
 from app.formats.scenario import ScenarioError, load_scenario
-from app.tune.command import (
+from app.tune.space import GAIN_RANGES, gains_from_params, params_from_gains, scale_range
+from app.tune.study import trial_cost
+from app.tune.variants import (
     DIVERGED_COST,
-    GAIN_RANGES,
     RATES_HZ,
     VariantRun,
     draw_variants,
-    gains_from_params,
-    gains_toml,
-    params_from_gains,
     run_variant,
-    scale_range,
-    trial_cost,
     variant_cost,
     variant_scenario,
 )
@@ -179,7 +175,7 @@ def test_two_workers_share_one_journal_study(tmp_path):
                  "--storage", f"journal://{journal}", "--study", "shared",
                  "--sampler", "cmaes")  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]
-    from app.tune.command import _storage
+    from app.tune.study import _storage
 
     study = optuna.load_study(study_name="shared", storage=_storage(f"journal://{journal}"))
     finished = [t for t in study.trials if t.state.is_finished()]

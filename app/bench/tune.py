@@ -1,4 +1,4 @@
-"""Tuning figures (`ductbot tune`, `app.tune.command`): closed-loop steps a second of a batch of
+"""Tuning figures (`ductbot tune`, `app.tune`): closed-loop steps a second of a batch of
 variants in one compiled call on every core (`app.headless.batch.ScenarioBatch`) against one
 compiled headless run (`app.headless.simulate.simulate`) and the batch on one thread; in the full
 bench also trials a minute with one worker process and with two on one study (one thread each, the
@@ -46,7 +46,7 @@ def batch_figures(quick: bool) -> list[Figure]:
     from app.formats.scenario import load_scenario
     from app.headless.batch import ScenarioBatch
     from app.headless.simulate import simulate
-    from app.tune.command import draw_variants, variant_scenario
+    from app.tune.variants import draw_variants, variant_scenario
 
     count, seconds = (8, 2.0) if quick else (16, 20.0)
     base = dataclasses.replace(load_scenario("paper"), duration_s=seconds,

@@ -60,7 +60,7 @@ class TunePanel:
     def begin(self) -> None:
         if self.process is not None and self.process.poll() is None:
             return
-        from app.tune.command import gains_toml
+        from app.formats.gains import gains_toml
 
         console = self.console
         stamp = time.strftime("%Y%m%d-%H%M%S")

@@ -28,3 +28,15 @@ def load_gains_file(path: str | Path) -> Gains:
         return parse_scenario({"controller": {"gains": table}}, name=path.stem).gains
     except ScenarioError as error:
         raise ScenarioError(f"--gains {path}: {error}") from None
+
+
+def gains_toml(gains: Gains, comment: str = "") -> str:
+    """A `[controller.gains]` table, as a scenario file has it (`app.formats.scenario`)."""
+    lines = [f"# {line}" for line in comment.splitlines()] + ["[controller.gains]"]
+    for name, value in gains.to_dict().items():
+        if isinstance(value, list):
+            value = "[" + ", ".join(f"{v:.6g}" for v in value) + "]"
+        else:
+            value = f"{value:.6g}"
+        lines.append(f"{name} = {value}")
+    return "\n".join(lines) + "\n"
