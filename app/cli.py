@@ -21,9 +21,6 @@ import time
 
 STARTED_S = time.monotonic()  # the command's start, before the heavy imports (time to controls)
 
-NOT_YET: dict[str, tuple[str, str]] = {}  # sub-command: (issue, what it brings)
-
-
 def _add_robot_choice(p) -> None:
     """serve and headless: which robot the loop drives, and the Zenoh options for it."""
     p.add_argument(
@@ -418,16 +415,7 @@ def _refused_numbers(args) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args, unknown = build_parser().parse_known_args(argv)
-    if unknown and args.command not in NOT_YET:
-        build_parser().parse_args(argv)  # reports the unknown arguments and exits 2
-    if args.command in NOT_YET:
-        issue, what = NOT_YET[args.command]
-        print(
-            f"ductbot {args.command} is not available yet: it arrives with issue {issue} ({what}).",
-            file=sys.stderr,
-        )
-        return 2
+    args = build_parser().parse_args(argv)
     refused = _refused_numbers(args)
     if refused:
         print(f"ductbot {args.command}: {refused}", file=sys.stderr)
