@@ -21,6 +21,7 @@ import time
 
 STARTED_S = time.monotonic()  # the command's start, before the heavy imports (time to controls)
 
+
 def _add_robot_choice(p) -> None:
     """serve and headless: which robot the loop drives, and the Zenoh options for it."""
     p.add_argument(

@@ -68,6 +68,13 @@ def open_console(browser, url):
     return page
 
 
+def shows(page, text: str) -> bool:
+    """Whether `text` is on the page and visible (polled from here: a page busy rendering
+    answers a Playwright `wait_for` late)."""
+    found = page.get_by_text(text, exact=False)
+    return found.count() > 0 and found.first.is_visible()
+
+
 def wait_until(predicate, timeout=15.0, what="condition"):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -554,15 +561,17 @@ def test_the_camera_pane_shows_new_frames_of_the_duct(console, browser, tmp_path
         # each page's own camera: a second page switched off leaves the first one's pane on
         ids = set(app.server.get_clients())
         other = open_console(browser, url)
-        (other_id,) = wait_until(lambda: set(app.server.get_clients()) - ids, what="page 2")
-        app.camera.choose("off", client_id=other_id)
-        other.get_by_text("camera: off", exact=False).first.wait_for(timeout=10_000)
-        frames = app.camera.frames
-        wait_until(lambda: app.camera.frames >= frames + 3, what="the first page's frames")
-        assert page.get_by_text("camera: off", exact=False).count() == 0
-        other.close()
+        try:
+            (other_id,) = wait_until(lambda: set(app.server.get_clients()) - ids, what="page 2")
+            app.camera.choose("off", client_id=other_id)
+            wait_until(lambda: shows(other, "camera: off"), timeout=30, what="page 2 off")
+            frames = app.camera.frames
+            wait_until(lambda: app.camera.frames >= frames + 3, what="the first page's frames")
+            assert page.get_by_text("camera: off", exact=False).count() == 0
+        finally:
+            other.close()
         app.camera.choose("off")
-        page.get_by_text("camera: off", exact=False).first.wait_for(timeout=10_000)
+        wait_until(lambda: shows(page, "camera: off"), timeout=30, what="page 1 off")
         frames = app.camera.frames
         time.sleep(0.6)
         assert app.camera.frames == frames  # no rendering while every page has it off

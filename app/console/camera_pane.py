@@ -129,6 +129,17 @@ class CameraPane:
                 "image": gui.add_image(np.zeros((240, 320, 3), dtype=np.uint8), format="jpeg"),
             }
             self._pages[client.client_id] = page
+        choice = page["choice"]
+        choice.on_update(lambda _: self._chose(page, str(choice.value)))
+        if choice.value == "off":
+            self._off([page])
+
+    def _chose(self, page: dict, camera: str) -> None:
+        """A page's choice, said at once (the feed's next frame follows)."""
+        if camera == "off":
+            self._off([page])
+        else:
+            self._say([page], f"camera **{camera}**: starting…")
 
     def _page_closed(self, client: viser.ClientHandle) -> None:
         self._pages.pop(client.client_id, None)
