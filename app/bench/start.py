@@ -32,7 +32,7 @@ from pathlib import Path
 
 from app.bench.figure import Figure, with_goal
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]  # the repository (this file is app/bench/start.py)
 READY = re.compile(r"ready ([\d.]+) s after the command")
 URL = re.compile(r"ductbot console: (http://\S+)\s+starting")
 
