@@ -430,9 +430,9 @@ def main(argv: list[str] | None = None) -> int:
 
         link = None
         if args.robot == "zenoh":
-            from bridge.zenoh_client import LinkSpec
+            from app.link_options import link_spec
 
-            link = LinkSpec.from_args(args)
+            link = link_spec(args)
         return serve(
             host=args.host,
             port=args.port,
