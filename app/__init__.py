@@ -12,7 +12,5 @@
 - `app.console`: `ductbot serve`, the operator console;
 - `app.formats`: the files an operator writes — scenarios (TOML), paths (JSON);
 - `app.bench`: `ductbot bench`;
-- `cli`: the command line (`ductbot`), dispatching to the rooms; `link_options`: its Zenoh
-  options as a `LinkSpec`; `describe`: `ductbot describe`; `processes`: priority, dying with the
-  parent.
+- `cli`: the command line (`ductbot`), dispatching to the rooms; `describe`: `ductbot describe`.
 """

@@ -430,9 +430,9 @@ def main(argv: list[str] | None = None) -> int:
 
         link = None
         if args.robot == "zenoh":
-            from app.link_options import link_spec
+            from bridge.zenoh_client import LinkSpec
 
-            link = link_spec(args)
+            link = LinkSpec.from_args(args)
         return serve(
             host=args.host,
             port=args.port,

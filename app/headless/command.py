@@ -146,16 +146,16 @@ def _run_onboard(scenario: Scenario, args, out: Path) -> int:
     scenario's (`ductbot robot --scenario …`)."""
     import json
 
-    from app.link_options import link_spec
     from app.loop.history import HISTORY_RATE_HZ
     from app.loop.onboard_protocol import REFUSED
     from app.loop.onboard_runner import OnboardRunner
     from bridge.wire import WireError
+    from bridge.zenoh_client import LinkSpec
     from bridge.zenoh_session import ZenohConfigError
 
     try:
         runner = OnboardRunner(
-            scenario, link_spec(args), history_s=scenario.duration_s + 5.0, wait=False
+            scenario, LinkSpec.from_args(args), history_s=scenario.duration_s + 5.0, wait=False
         )
         runner.wait_started(timeout_s=30.0)
     except (WireError, ZenohConfigError, RuntimeError) as error:
@@ -224,12 +224,11 @@ def _run_onboard(scenario: Scenario, args, out: Path) -> int:
 def _run_remote(scenario: Scenario, args, out: Path, progress: bool) -> int:
     """`--robot zenoh`: the scenario's loop against a robot serving the wire."""
     compile_ahead(scenario, "ductbot headless")  # before the link: no stall in the first period
-    from app.link_options import link_spec
     from bridge.wire import WireError
-    from bridge.zenoh_client import ms_text
+    from bridge.zenoh_client import LinkSpec, ms_text
     from bridge.zenoh_session import ZenohConfigError
 
-    spec = link_spec(args)
+    spec = LinkSpec.from_args(args)
     try:
         session, robot = spec.open(DuctRobot.load(), timeout_s=10.0)
     except (WireError, ZenohConfigError, LinkLostError) as error:
