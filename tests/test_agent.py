@@ -48,6 +48,22 @@ class Process:
         self.proc.wait(10)
 
 
+def agent_scenario(tmp_path, duration_s: float = 20.0) -> str:
+    """paper-coulomb-agent at 500 Hz, for the tests that drive the onboard loop through the
+    agent for seconds: at 1 kHz the chain of four processes on 2 cores (the stock robot, the
+    agent, a console, this test's 1 kHz subscriber) fell behind on a slower CI machine — the
+    agent's states 300–500 a second late — and its loop chattered into the saturation stop
+    within 3 s (here too with one more busy process; at 500 Hz it held). `--realtime` for the
+    robot side was no cure: the agent then noticed a killed console later (brush 92–154 mm
+    instead of 24–37 mm). How the agent tracks at 1 kHz is the placement bench's figure."""
+    text = (REPO / "app/scenarios/paper-coulomb-agent.toml").read_text()
+    path = tmp_path / "paper-coulomb-agent-500.toml"
+    path.write_text(text.replace('name = "paper-coulomb-agent"',
+                                 'name = "paper-coulomb-agent-500"\nrate_hz = 500.0\n'
+                                 f"duration_s = {duration_s}"))  # fmt: skip
+    return str(path)
+
+
 @pytest.fixture
 def processes():
     started = []
@@ -211,11 +227,11 @@ def test_onboard_behind_the_agent_a_killed_console_leaves_the_robot_held(process
     once; its heartbeat within 100 ms), stops the robot where it is and holds it with the law."""
     robot, consoles = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
     # gains for the agent's delay (its scenario file says why: the paper's chatter behind it)
-    scenario = REPO / "app/scenarios/paper-coulomb-agent.toml"
-    processes("robot", "--sim", "--stock", "--listen", robot, "--scenario", str(scenario))
+    scenario = agent_scenario(tmp_path)
+    processes("robot", "--sim", "--stock", "--listen", robot, "--scenario", scenario)
     agent = processes(
         "robot", "--hardware", "ros2", "--connect", robot, "--listen", consoles,
-        "--scenario", str(scenario), ready="guard",
+        "--scenario", scenario, ready="guard",
     )  # fmt: skip
     session, rows = watch_stock(robot)
     link = {}
@@ -229,13 +245,13 @@ def test_onboard_behind_the_agent_a_killed_console_leaves_the_robot_held(process
     )
     console = subprocess.Popen(
         [*ductbot_command(), "headless", "--robot", "zenoh", "--connect", consoles,
-         "--scenario", str(scenario), "--out", str(tmp_path / "run")],
+         "--scenario", scenario, "--out", str(tmp_path / "run")],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
         deadline = time.monotonic() + 120
-        while link.get("commands_applied", 0) < 6000:  # 6 s into the 20 s run
-            assert console.poll() is None, console.stderr.read()
+        while link.get("commands_applied", 0) < 3000:  # 6 s into the run, at 500 Hz
+            assert console.poll() is None, console.stdout.read()[-1500:] + console.stderr.read()
             assert time.monotonic() < deadline, link
             time.sleep(0.05)
         console.send_signal(signal.SIGKILL)
@@ -355,7 +371,7 @@ def test_a_secured_console_drives_the_stock_robot_through_the_secured_agent(proc
     keys = tmp_path / "keys"
     make_keys(keys)
     robot, consoles = f"tcp/127.0.0.1:{free_port()}", f"tls/127.0.0.1:{free_port()}"
-    scenario = ("--scenario", "paper-coulomb-agent")
+    scenario = ("--scenario", agent_scenario(tmp_path, duration_s=8.0))
     processes("robot", "--sim", "--stock", "--listen", robot, *scenario)
     processes("robot", "--hardware", "ros2", "--secure", str(keys), "--connect", robot,
               "--listen", consoles, *scenario, ready="guard")  # fmt: skip

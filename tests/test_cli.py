@@ -73,9 +73,8 @@ BROWSER_FAMILIES = (
     "plot updates applied in the browser (slowest plot, 3D view on",
     "plot updates applied in the browser (slowest plot, 3D view off",
     "idle 1 kHz loop beside it",
-    "time to controls, cold (empty) compile cache (command → Start clicked in Chromium",
     "time to controls, warm compile cache (command → Start clicked in Chromium",
-    "console start, cold (empty) compile cache: the page's first status text",
+    "console start, warm compile cache: the page's first status text",
 )
 
 
@@ -100,9 +99,7 @@ def test_bench_quick_writes_the_figures(bench_report):
         "link round trip, median",
         "link round trip, p99",
         "paper scenario over Zenoh in real time",
-        "time to controls, cold (empty) compile cache",
-        "time to controls, warm compile cache",
-        "robot --sim, cold (empty) compile cache: command → first state on the wire",
+        "time to controls, warm compile cache",  # quick: no cold starts (the bench says so)
         "robot --sim, warm compile cache",
         "engine swap in the running console loop: largest τ change",
         "engine swap: missed periods",

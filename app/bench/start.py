@@ -209,7 +209,8 @@ def engine_swap(timeout_s: float = 120.0) -> dict:
 def measure_start_up(quick: bool, browser_reason: str | None) -> list[Figure]:
     """Time to controls (console) and to state on the wire (robot), cold and warm, and the
     engine swap (the functions above), each naming the engine it started on. With Chromium the
-    console's figure is to Start moving the robot in a page; without, to its ready line."""
+    console's figure is to Start moving the robot in a page; without, to its ready line.
+    `quick`: the warm starts only."""
     from app.formats.scenario import load_scenario
     from app.loop.assembly import compile_ahead
 
@@ -223,8 +224,11 @@ def measure_start_up(quick: bool, browser_reason: str | None) -> list[Figure]:
 
         playwright = sync_playwright().start()
         browser = playwright.chromium.launch(executable_path=chromium_path(), args=LAUNCH_ARGS)
+    # quick (CI): warm only — a cold start compiles every kernel (≈ 1 min of both cores);
+    # tests/test_cli.py's empty-cache tests hold what a cold start must do
+    caches = ((False, 5.0),) if quick else ((True, 15.0), (False, 5.0))
     try:
-        for cold, goal_s in ((True, 15.0), (False, 5.0)):
+        for cold, goal_s in caches:
             cache = "cold (empty) compile cache" if cold else "warm compile cache"
             result = console_start(
                 cold, browser=browser, wait_swap_s=0 if quick or not cold else 300
@@ -273,7 +277,7 @@ def measure_start_up(quick: bool, browser_reason: str | None) -> list[Figure]:
         if browser is not None:
             browser.close()
             playwright.stop()
-    for cold, goal_s in ((True, 15.0), (False, 5.0)):
+    for cold, goal_s in caches:
         cache = "cold (empty) compile cache" if cold else "warm compile cache"
         result = robot_start(cold)
         if "error" in result:
