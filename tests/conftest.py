@@ -1,6 +1,6 @@
-"""Session set-up: compile the Numba kernels once, before any test, so that the processes the
-tests start (robot nodes, console loops, CLI runs) load them from the disk cache instead of each
-compiling them at once (≈ 1–2 min of CPU each on a first run)."""
+"""Session set-up: compile the Numba kernels once, before any test and on both cores, so that
+the processes the tests start (robot nodes, console loops, CLI runs) load them from the disk
+cache instead of each compiling them at once (≈ 1–2 min of CPU each on a first run)."""
 
 from __future__ import annotations
 
@@ -8,20 +8,37 @@ import os
 
 import pytest
 
+# `ductbot tune`'s batch kernel, compiled (or loaded) in a child meanwhile: the console's Tune
+# folder runs it at SCHED_IDLE beside a loop and a browser, where a first compile (≈ 1 min of
+# CPU) would take the test's time
+BATCH_KERNEL = """
+import dataclasses
+from app.formats.scenario import load_scenario
+from app.headless.batch import ScenarioBatch
+tiny = dataclasses.replace(load_scenario("paper"), duration_s=0.01, transient_s=0.0)
+ScenarioBatch([tiny]).run(tiny.gains)
+"""
+
 
 def pytest_sessionstart(session) -> None:
-    import dataclasses
+    """The kernels compiled on both cores: the loop's law and plant and the headless kernel
+    here, the batch kernel in a child. On an empty cache (CI's) that took 290 s one after the
+    other on this 2-core machine and 115 s so — a time pytest's own clock leaves out, since it
+    starts after this hook."""
+    import subprocess
+    import sys
+    from pathlib import Path
 
     from app.formats.scenario import load_scenario
-    from app.headless.batch import ScenarioBatch
     from app.headless.simulate import compile_headless_ahead
 
-    paper = load_scenario("paper")
-    compile_headless_ahead(paper, "tests")
-    # and `ductbot tune`'s batch kernel: the console's Tune folder runs it at SCHED_IDLE beside
-    # a loop and a browser, where a first compile (≈ 1 min of CPU) would take the test's time
-    tiny = dataclasses.replace(paper, duration_s=0.01, transient_s=0.0)
-    ScenarioBatch([tiny]).run(tiny.gains)
+    root = Path(__file__).resolve().parents[1]
+    batch = subprocess.Popen([sys.executable, "-c", BATCH_KERNEL], cwd=root)
+    try:
+        compile_headless_ahead(load_scenario("paper"), "tests")
+    finally:
+        if batch.wait() != 0:
+            raise RuntimeError("tests: compiling the batch kernel failed (its error above)")
 
 
 @pytest.fixture(scope="session")

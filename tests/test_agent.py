@@ -48,19 +48,22 @@ class Process:
         self.proc.wait(10)
 
 
-def agent_scenario(tmp_path, duration_s: float = 20.0) -> str:
-    """paper-coulomb-agent at 500 Hz, for the tests that drive the onboard loop through the
-    agent for seconds: at 1 kHz the chain of four processes on 2 cores (the stock robot, the
-    agent, a console, this test's 1 kHz subscriber) fell behind on a slower CI machine — the
-    agent's states 300–500 a second late — and its loop chattered into the saturation stop
-    within 3 s (here too with one more busy process; at 500 Hz it held). `--realtime` for the
-    robot side was no cure: the agent then noticed a killed console later (brush 92–154 mm
-    instead of 24–37 mm). How the agent tracks at 1 kHz is the placement bench's figure."""
+# The stock robot and the agent as a robot's computer runs them, at real-time priority
+# (`--realtime`: SCHED_FIFO as root, as in CI), where the onboard loop drives through the agent
+# for seconds. At normal priority, beside a console, this test's 1 kHz subscriber and one more
+# busy process on 2 cores, the agent's states came 300–500 a second late and its loop on
+# paper-coulomb-agent chattered into the saturation stop within 3 s (as on CI's slower machine,
+# 2026-12-21); with --realtime it drove its 20 s (3 of 3). At 500 Hz the paper's wheel gains
+# chattered there instead. Beside real-time processes this process reads the states late and
+# in bursts: motion is timed by the states' stamps (`watch_stock(stamped=True)`).
+REALTIME = ("--realtime",)
+
+
+def agent_scenario(tmp_path, duration_s: float) -> str:
+    """paper-coulomb-agent, `duration_s` [s] of it (> its 5 s transient)."""
     text = (REPO / "app/scenarios/paper-coulomb-agent.toml").read_text()
-    path = tmp_path / "paper-coulomb-agent-500.toml"
-    path.write_text(text.replace('name = "paper-coulomb-agent"',
-                                 'name = "paper-coulomb-agent-500"\nrate_hz = 500.0\n'
-                                 f"duration_s = {duration_s}"))  # fmt: skip
+    path = tmp_path / "paper-coulomb-agent.toml"
+    path.write_text(text.replace("[friction]", f"duration_s = {duration_s}\n\n[friction]", 1))
     return str(path)
 
 
@@ -78,18 +81,31 @@ def processes():
         process.kill()
 
 
-def watch_stock(endpoint: str):
+def watch_stock(endpoint: str, stamped: bool = False):
     """(session, rows) where rows collects (arrival time [s], q1 (5,), effort (5,)) of the
-    stock robot's joint states."""
+    stock robot's joint states, and (`stamped`) their header stamp [s] (`robot_timed`)."""
     session = open_session(make_config(connect=[endpoint], listen=[]))
     rows = []
 
     def on_state(sample):
         msg = typestore().deserialize_cdr(bytes(sample.payload.to_bytes()), JOINT_STATE)
-        rows.append((time.monotonic(), np.array(msg.position), np.array(msg.effort)))
+        row = (time.monotonic(), np.array(msg.position), np.array(msg.effort))
+        if stamped:
+            row += (msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec,)
+        rows.append(row)
 
     session.declare_subscriber("joint_states", on_state)
     return session, rows
+
+
+def robot_timed(rows, before_s: float):
+    """`stamped` rows as (time [s], q1, effort), timed by the robot: the stamps (its simulated
+    time since its start: they stand still until its first effort) moved onto this process's
+    clock by the smallest delivery lag seen in the 3 s before `before_s`. Beside real-time
+    processes this process reads the states late and in bursts: by arrival, motion before an
+    event counted as motion after it."""
+    lag = min(a - stamp for a, _, _, stamp in rows if before_s - 3.0 <= a <= before_s)
+    return [(stamp + lag, q1, effort) for _, q1, effort, stamp in rows]
 
 
 def brush_moved_m(rows, since_s: float, seconds: float) -> float:
@@ -227,13 +243,13 @@ def test_onboard_behind_the_agent_a_killed_console_leaves_the_robot_held(process
     once; its heartbeat within 100 ms), stops the robot where it is and holds it with the law."""
     robot, consoles = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
     # gains for the agent's delay (its scenario file says why: the paper's chatter behind it)
-    scenario = agent_scenario(tmp_path)
-    processes("robot", "--sim", "--stock", "--listen", robot, "--scenario", scenario)
+    scenario = str(REPO / "app/scenarios/paper-coulomb-agent.toml")
+    processes("robot", "--sim", "--stock", "--listen", robot, "--scenario", scenario, *REALTIME)
     agent = processes(
         "robot", "--hardware", "ros2", "--connect", robot, "--listen", consoles,
-        "--scenario", scenario, ready="guard",
+        "--scenario", scenario, *REALTIME, ready="guard",
     )  # fmt: skip
-    session, rows = watch_stock(robot)
+    session, rows = watch_stock(robot, stamped=True)
     link = {}
     agent_session = open_session(make_config(connect=[consoles], listen=[]))
     agent_session.declare_subscriber(
@@ -250,7 +266,7 @@ def test_onboard_behind_the_agent_a_killed_console_leaves_the_robot_held(process
     )  # fmt: skip
     try:
         deadline = time.monotonic() + 120
-        while link.get("commands_applied", 0) < 3000:  # 6 s into the run, at 500 Hz
+        while link.get("commands_applied", 0) < 6000:  # 6 s into the 20 s run
             assert console.poll() is None, console.stdout.read()[-1500:] + console.stderr.read()
             assert time.monotonic() < deadline, link
             time.sleep(0.05)
@@ -260,6 +276,7 @@ def test_onboard_behind_the_agent_a_killed_console_leaves_the_robot_held(process
         time.sleep(2.5)
         assert loop["onboard"]["console_lost"], loop["onboard"]  # the loop noticed
         assert link["mode"] == "lost", link  # and the guard's controlled stop holds it
+        rows = robot_timed(rows, killed)
         drop = brush_moved_m(rows, killed, 2.0)  # with the stop's deceleration of the arm
         sag = brush_moved_m(rows, killed + 0.5, 2.0)  # once stopped: does it hold?
         window = [q1 for t, q1, _ in rows if killed + 0.5 <= t <= killed + 2.0]
@@ -372,9 +389,9 @@ def test_a_secured_console_drives_the_stock_robot_through_the_secured_agent(proc
     make_keys(keys)
     robot, consoles = f"tcp/127.0.0.1:{free_port()}", f"tls/127.0.0.1:{free_port()}"
     scenario = ("--scenario", agent_scenario(tmp_path, duration_s=8.0))
-    processes("robot", "--sim", "--stock", "--listen", robot, *scenario)
+    processes("robot", "--sim", "--stock", "--listen", robot, *scenario, *REALTIME)
     processes("robot", "--hardware", "ros2", "--secure", str(keys), "--connect", robot,
-              "--listen", consoles, *scenario, ready="guard")  # fmt: skip
+              "--listen", consoles, *scenario, *REALTIME, ready="guard")  # fmt: skip
     out = tmp_path / "run"
     done = subprocess.run(
         [*ductbot_command(), "headless", "--robot", "zenoh", "--secure", str(keys), "--connect",

@@ -77,8 +77,10 @@ def run_bench(*, quick: bool, json_path: str | None, soak_s: float = 0.0) -> int
     print(f"\n({'quick' if quick else 'full'} bench, {time.perf_counter() - started:.1f} s: "
           f"{took})")  # fmt: skip
     if quick:
-        print("(quick leaves out the fault rows, the cold-cache starts, the second scenario "
-              "and the console placement: `ductbot bench` measures them)")
+        print(
+            "(quick leaves out the fault rows, the cold-cache starts, the second scenario "
+            "and the console placement: `ductbot bench` measures them)"
+        )
     if json_path:
         report = {
             "figures": [asdict(f) for f in figures],
