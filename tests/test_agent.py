@@ -62,8 +62,9 @@ REALTIME = ("--realtime",)
 def agent_scenario(tmp_path, duration_s: float) -> str:
     """paper-coulomb-agent, `duration_s` [s] of it (> its 5 s transient)."""
     text = (REPO / "app/scenarios/paper-coulomb-agent.toml").read_text()
+    assert "\nduration_s" not in text and "\n[friction]" in text  # the key goes before the tables
     path = tmp_path / "paper-coulomb-agent.toml"
-    path.write_text(text.replace("[friction]", f"duration_s = {duration_s}\n\n[friction]", 1))
+    path.write_text(text.replace("\n[friction]", f"\nduration_s = {duration_s}\n\n[friction]", 1))
     return str(path)
 
 
