@@ -301,8 +301,13 @@ def test_control_is_never_handed_over_unasked(console):
 def test_the_audit_log_says_who_opened_each_page(console):
     app, url, _ = console
     page, cid = _open_page(app, url)
+
+    def opened():  # written once the page's panels are built, after viser lists the client
+        return [line for line in _audited(app, "page opened") if f'"page {cid}"' in line]
+
+    _wait(opened, what="the page's audit line")
     page.close()
-    lines = [line for line in _audited(app, "page opened") if f'"page {cid}"' in line]
+    lines = opened()
     assert lines and '"remote": "127.0.0.1:' in lines[-1] and '"user_agent": "' in lines[-1]
     assert '"came_with_token": true' in lines[-1]
 
