@@ -27,6 +27,24 @@ def ductbot_command() -> list[str]:
 REPO = Path(__file__).resolve().parents[1]
 
 
+def scenario_with_duration(name: str, out_dir: Path, duration_s: float) -> str:
+    """`app/scenarios/<name>.toml`, `duration_s` [s] of it (longer than its transient), written
+    to `out_dir`: the tests run the packaged scenarios shorter than a user does."""
+    import re
+
+    text = (REPO / f"app/scenarios/{name}.toml").read_text()
+    line = f"duration_s = {duration_s}"
+    if re.search(r"(?m)^duration_s\s*=", text):
+        text = re.sub(r"(?m)^duration_s\s*=.*$", line, text, count=1)
+    else:  # the key goes before the first table
+        table = re.search(r"(?m)^\[", text)
+        assert table is not None, f"{name}.toml: no table to put duration_s before"
+        text = text[: table.start()] + line + "\n\n" + text[table.start() :]
+    path = out_dir / f"{name}-{duration_s:g}s.toml"
+    path.write_text(text)
+    return str(path)
+
+
 class RobotProcess:
     """`ductbot robot --sim` listening on a free loopback port."""
 

@@ -374,6 +374,7 @@ def test_a_first_start_says_what_it_does_from_the_first_moment_and_start_moves_t
                     const m = document.body.innerText.match(/RUNNING[\s\S]*?sim ([\d.]+) s/);
                     return m && parseFloat(m[1]) > 0.2; }""",
                 timeout=30_000,
+                polling=250,  # innerText forces a layout: not at every frame of a busy page
             )
         except Exception as error:  # say what the page said instead
             text = page.evaluate("() => document.body.innerText")

@@ -14,7 +14,7 @@ import pytest
 from bridge.security import ROLE_CN, SecureSpec, make_keys
 from bridge.wire import Wire, encode_command, encode_control
 from bridge.zenoh_session import ZenohConfigError, make_config, open_session
-from tests.ductbot_cli import REPO, ductbot_command
+from tests.ductbot_cli import REPO, ductbot_command, scenario_with_duration
 
 pytestmark = pytest.mark.zenoh
 
@@ -146,9 +146,10 @@ def test_a_secured_console_runs_the_paper_scenario_on_the_secured_robot(keys, ro
     loop on the robot tracks as it does on a plain link."""
     robot = robot_process("--secure", str(keys), scheme="tls", duration_s=120)
     out = tmp_path / "run"
+    scenario = scenario_with_duration("paper", tmp_path, 8.0)  # 3 s after the 5 s transient
     done = subprocess.run(
         [*ductbot_command(), "headless", "--robot", "zenoh", "--secure", str(keys), "--connect",
-         robot.endpoint, "--out", str(out), "--quiet", "--no-overlay"],
+         robot.endpoint, "--scenario", scenario, "--out", str(out), "--quiet", "--no-overlay"],
         capture_output=True, text=True, cwd=REPO, timeout=300,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr[-2000:]

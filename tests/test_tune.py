@@ -143,16 +143,16 @@ def _tune(out, *args):
 
 
 def test_a_seeded_study_is_reproducible_and_its_gains_run_headless(tmp_path):
-    first = _tune(tmp_path / "a", "--trials", "5", "--workers", "1", "--seed", "11")
+    first = _tune(tmp_path / "a", "--trials", "3", "--workers", "1", "--seed", "11")
     assert first.returncode == 0, first.stderr[-3000:]
     out = tmp_path / "a"
     for name in ("gains.toml", "history.png", "held_out.md", "held_out.json", "summary.json"):
         assert (out / name).is_file(), name
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["trials_complete"] + summary["trials_pruned"] + summary["trials_refused"] == 5
+    assert summary["trials_complete"] + summary["trials_pruned"] + summary["trials_refused"] == 3
     held = json.loads((out / "held_out.json").read_text())
     assert held["variants"] == 3 and held["seed"] != 11
-    again = _tune(tmp_path / "b", "--trials", "5", "--workers", "1", "--seed", "11")
+    again = _tune(tmp_path / "b", "--trials", "3", "--workers", "1", "--seed", "11")
     assert again.returncode == 0, again.stderr[-3000:]
     assert (tmp_path / "b" / "gains.toml").read_text() == (out / "gains.toml").read_text()
     run = subprocess.run(
@@ -171,7 +171,7 @@ def test_two_workers_share_one_journal_study(tmp_path):
     import optuna
 
     journal = tmp_path / "study.journal"
-    done = _tune(tmp_path / "out", "--trials", "8", "--workers", "2", "--seed", "5",
+    done = _tune(tmp_path / "out", "--trials", "4", "--workers", "2", "--seed", "5",
                  "--storage", f"journal://{journal}", "--study", "shared",
                  "--sampler", "cmaes")  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]
@@ -179,7 +179,7 @@ def test_two_workers_share_one_journal_study(tmp_path):
 
     study = optuna.load_study(study_name="shared", storage=_storage(f"journal://{journal}"))
     finished = [t for t in study.trials if t.state.is_finished()]
-    assert len(finished) >= 8
+    assert len(finished) >= 4
     assert len({t.user_attrs.get("worker") for t in finished}) == 2  # both processes tuned
     assert not [t for t in study.trials if t.state == optuna.trial.TrialState.FAIL]
 

@@ -245,6 +245,7 @@ def _start_tuning(console, timeout_s: float = 300.0) -> None:
 
 def measure_live(quick: bool, soak_s: float) -> list[Figure]:
     """2, 4, 5. The console's loop with two Chromium clients, plots in the browser, memory."""
+    from app.console.console import PLOT_HZ
 
     seconds = 5.0 if quick else 60.0
     idle = idle_loop(min(seconds, 10.0))
@@ -307,8 +308,8 @@ def measure_live(quick: bool, soak_s: float) -> list[Figure]:
                 live["plot_updates_sent_per_s"],
                 live["plot_updates_per_s"] / max(live["plot_updates_sent_per_s"], 1e-9),
             ),
-            live["plot_updates_per_s"] >= 20,
-            "≥ 20 Hz",
+            live["plot_updates_per_s"] >= 0.8 * PLOT_HZ,
+            f"≥ {0.8 * PLOT_HZ:.0f} Hz",
         ),
     ]
     figures.append(_camera_figure(live, "3D view on, 2 pages"))
@@ -327,8 +328,8 @@ def measure_live(quick: bool, soak_s: float) -> list[Figure]:
                     plots_only["plot_updates_per_s"]
                     / max(plots_only["plot_updates_sent_per_s"], 1e-9),
                 ),
-                plots_only["plot_updates_per_s"] >= 20,
-                "≥ 20 Hz",
+                plots_only["plot_updates_per_s"] >= 0.8 * PLOT_HZ,
+                f"≥ {0.8 * PLOT_HZ:.0f} Hz",
             )
         )
     if soak_s > 0:

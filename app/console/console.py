@@ -3,7 +3,7 @@ loop runner (`app.loop.runner`), and the display thread that keeps them current.
 
 Threads: viser runs GUI callbacks in its thread pool; they only call the runner's thread-safe
 commands (which swap an immutable object or set a flag) and set handle values. One display
-thread refreshes the scene at 30 Hz, the plots at 25 Hz and the status at 4 Hz. The control loop
+thread refreshes the scene at 30 Hz, the plots at 10 Hz and the status at 4 Hz. The control loop
 itself runs in its own process by default (`--loop thread` keeps it in this one), where it waits
 on its command pipe between periods: an e-stop clicked is zero torque held 0.2–0.7 ms after the
 click's callback, within one 1 ms period. This process, the GUI side, uses 16–30 % of a core
@@ -40,7 +40,13 @@ from app.loop.runner import PlacementSwitch, make_runner
 from robot_description import DuctRobot
 from robot_description.duct import DuctScene
 
-SCENE_HZ, PLOT_HZ, STATUS_HZ, TRAIL_HZ = 30.0, 25.0, 4.0, 5.0
+# Plots at 10 Hz, 100 points a series (`app.console.plots`): a page's renderer does all its work
+# on one main thread, and what it cannot apply piles up ahead of its clicks (E-STOP's too). Two
+# pages of one headless Chromium beside the running loop on two cores, the page's answer to an
+# evaluate() after 10 s of running: 25 Hz × 300 points (before) and 10 Hz × 300 grew to 5–22 s
+# and kept growing (CI's clicks timed out at 30 s); 10 Hz × 100 and 5 Hz × 300 stayed at
+# 4–125 ms. One page alone, 3D view off: 66 % of a core at 25 Hz × 300, 13.5 % without plots.
+SCENE_HZ, PLOT_HZ, STATUS_HZ, TRAIL_HZ = 30.0, 10.0, 4.0, 5.0
 COVERAGE_HZ = 10.0  # brush samples for coverage: ≤ 3 cm apart at 0.3 m/s, the brush is 9 cm wide
 
 

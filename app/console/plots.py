@@ -2,7 +2,7 @@
 against the desired ones, the brush tip error and ‖Ŵ‖ — from the loop's 100 Hz history, at most
 PLOT_POINTS per series (every plot update re-sends whole series: browser-testing.md).
 
-How many of the 25 Hz updates a page applies depends on the 3D view. viser's client applies a
+How many of the 10 Hz updates (`app.console.console.PLOT_HZ`) a page applies depends on the 3D view. viser's client applies a
 message batch that holds scene updates inside its render loop, so plot updates wait for a 3D
 frame, and a frame of this scene takes 0.15–1 s in software WebGL (SwiftShader, headless
 Chromium; a bare viser page with four plots applies 19/s, and no Chromium flag, viewport or pixel
@@ -30,8 +30,10 @@ import viser.uplot
 from app.console.gains_panel import SHORT_NAMES
 
 JOINT_COLOURS = ("#d62728", "#1f77b4", "#2ca02c", "#ff7f0e", "#9467bd")
-X_RANGE_HZ, X_LOOKAHEAD_S = 2.0, 0.6  # explicit x ranges re-sent at 2 Hz, 0.6 s ahead
-PLOT_POINTS = 300  # per series
+# explicit x ranges re-sent at 1 Hz, reaching 1.1 s ahead: each re-send rebuilds the five charts
+# in the page (at 2 Hz ≈ 15 % of a core of the page's renderer, measured)
+X_RANGE_HZ, X_LOOKAHEAD_S = 1.0, 1.1
+PLOT_POINTS = 100  # per series (why 100 and 10 Hz: `app.console.console.PLOT_HZ`)
 
 
 class PlotsPanel:
@@ -115,7 +117,7 @@ class PlotsPanel:
                 # Blank-plot guard: viser can leave a chart whose scale was automatic with a
                 # broken x scale when it streams during a page load. Every chart carries an
                 # explicit x range instead, re-sent at X_RANGE_HZ (each one rebuilds the chart
-                # in the client: too costly at the plots' 25 Hz) and reaching X_LOOKAHEAD_S
+                # in the client: too costly at the plots' rate) and reaching X_LOOKAHEAD_S
                 # past the newest sample, so the data stays inside it until the next one.
                 x = {
                     "time": False,

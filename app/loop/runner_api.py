@@ -112,7 +112,14 @@ class ReceivedStatus:
         """Block until a snapshot satisfies `predicate` (for tests and the console)."""
         with self._updated:
             if not self._updated.wait_for(lambda: predicate(self._snapshot), timeout=timeout):
-                raise TimeoutError("the loop did not reach the expected state")
+                s = self._snapshot
+                link = getattr(s, "link", None) or {}
+                raise TimeoutError(
+                    f"the loop did not reach the expected state in {timeout:g} s; it is at sim "
+                    f"{getattr(s, 'sim_t_s', float('nan')):.3f} s, running "
+                    f"{getattr(s, 'running', None)}, error {getattr(s, 'error', '')!r}, link "
+                    f"{link.get('link_state', '-')}"
+                )
             return self._snapshot
 
     def snapshot(self):
