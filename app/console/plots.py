@@ -2,21 +2,21 @@
 against the desired ones, the brush tip error and ‖Ŵ‖ — from the loop's 100 Hz history, at most
 PLOT_POINTS per series (every plot update re-sends whole series: browser-testing.md).
 
-How many of the 10 Hz updates (`app.console.console.PLOT_HZ`) a page applies depends on the 3D view. viser's client applies a
-message batch that holds scene updates inside its render loop, so plot updates wait for a 3D
-frame, and a frame of this scene takes 0.15–1 s in software WebGL (SwiftShader, headless
-Chromium; a bare viser page with four plots applies 19/s, and no Chromium flag, viewport or pixel
-ratio changes it with the scene on). What helped: no shadow or environment maps
-(`app.console.scene`), the panel docked beside the 3D view (a smaller canvas: 1.7 → 3.4 updates
-applied per second) and the Controller folder's 3D view switch, which hides the scene and stops
-updating it (16–17 updates/s in a 1000 × 720 window, 20.6 in 500 × 360; ≈ 24 in `ductbot bench`'s
-page). Counted with an in-page counter (each chart's `setData` wrapped, a 5 ms poll:
-`app.bench.live`).
+How many of the 10 Hz updates (`app.console.console.PLOT_HZ`) a page applies depends on the 3D
+view. viser's client applies a message batch that holds scene updates inside its render loop, so
+plot updates wait for a 3D frame, and a frame of this scene takes 0.15–1 s in software WebGL
+(SwiftShader, headless Chromium; a bare viser page with four plots applies 19/s, and no Chromium
+flag, viewport or pixel ratio changes it with the scene on). What helped: no shadow or
+environment maps (`app.console.scene`), the panel docked beside the 3D view (a smaller canvas:
+1.7 → 3.4 updates applied per second) and the Controller folder's 3D view switch, which hides
+the scene and stops updating it (16–17 updates/s in a 1000 × 720 window, 20.6 in 500 × 360; ≈ 24
+in `ductbot bench`'s page). Counted with an in-page counter (each chart's `setData` wrapped, a 5
+ms poll: `app.bench.live`).
 
 The blank-plot guard (below, in `update`) reproduced in CI about one page load in 30 whenever a
 chart was created with an automatic x scale — also when explicit ranges followed for a few
 seconds after the page connected: once broken, a chart stayed broken. A browser test loads the
-page five times and checks that every plot advances with an x scale covering its data.
+page three times and checks that every plot advances with an x scale covering its data.
 """
 
 from __future__ import annotations
