@@ -103,7 +103,6 @@ def test_bench_quick_writes_the_figures(bench_report):
         "robot --sim, warm compile cache",
         "engine swap in the running console loop: largest τ change",
         "engine swap: missed periods",
-        "paper, loop onboard, loopback",
         "paper, loop onboard, 50 ± 20 ms one way",
         "paper-coulomb-agent onboard through the agent",
         "E-STOP through the agent",

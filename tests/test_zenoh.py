@@ -391,7 +391,10 @@ def test_the_paper_scenario_over_zenoh_stays_within_1_2x_the_in_process_error(
     # in ≈ 20 000 in about a third of full-suite runs); the robot then refuses that answer and
     # applies zero torque for the period, as it must.
     robot = remote["link"]["robot"]
-    assert robot["commands_applied"] >= 9_500  # of the 10 000 periods, robot
+    from app.formats.scenario import load_scenario
+
+    periods = round(load_scenario(scenario).duration_s * 1000)  # the 1 kHz loop's periods
+    assert robot["commands_applied"] >= 0.95 * periods, (robot["commands_applied"], periods)
     assert robot["stale"] <= 0.001 * robot["commands_received"], (
         robot,
         remote["link"]["controller"]["slowest_answer_ms"],

@@ -153,7 +153,8 @@ def placement_figures(table: dict) -> list[Figure]:
         runs = table.get(control)
         if not runs:
             continue
-        at_zero = runs[0]["rms"]
+        # the delay's cost against the loopback run, where there is one (quick has none)
+        at_zero = runs[0]["rms"] if table["delays_s"][0][0] == 0 else None
         for (delay, jitter), run in zip(table["delays_s"], runs, strict=True):
             j, ratio = _worst(run["rms"], base)
             link = "loopback" if delay == 0 else f"{1e3 * delay:g} ± {1e3 * jitter:g} ms one way"
@@ -163,7 +164,7 @@ def placement_figures(table: dict) -> list[Figure]:
                 f"(baseline: in-process){note}",
                 float(run["rms"][j]), "rad", float(base[j]), ratio,
             )  # fmt: skip
-            if control == "onboard" and delay == 0:
+            if control == "onboard" and (delay == 0 or at_zero is None):
                 figure = with_goal(figure, ratio <= 1.5, "≤ 1.5× in-process")
             elif control == "onboard":
                 _, vs_zero = _worst(run["rms"], at_zero)
@@ -342,12 +343,12 @@ def outage_run(outage_s: float = 0.3, delay_s: float = 0.002, jitter_s: float = 
 
 def measure_placement(quick: bool) -> list[Figure]:
     """The issue's placement figures (full: both scenarios, four delays and both placements,
-    the agent, the outage; quick: onboard on the paper scenario at two delays, the agent)."""
+    the agent, the outage; quick: onboard on the paper scenario at 50 ± 20 ms, the agent)."""
     seconds = 7.0 if quick else 20.0  # > the 5 s transient
     figures = []
     scenarios = ("paper",) if quick else ("paper", "paper-coulomb")
     for name in scenarios:
-        delays = (DELAYS_S[0], DELAYS_S[3]) if quick else DELAYS_S
+        delays = (DELAYS_S[3],) if quick else DELAYS_S
         table = placement_table(name, seconds, delays=delays, controls=("onboard",))
         if not quick:
             table["console"] = [placement_run(name, "console", d, j, seconds) for d, j in delays]

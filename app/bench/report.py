@@ -78,8 +78,8 @@ def run_bench(*, quick: bool, json_path: str | None, soak_s: float = 0.0) -> int
           f"{took})")  # fmt: skip
     if quick:
         print(
-            "(quick leaves out the fault rows, the cold-cache starts, the second scenario "
-            "and the console placement: `ductbot bench` measures them)"
+            "(quick leaves out the fault rows, the cold-cache starts, the second scenario, "
+            "the console placement and loopback onboard: `ductbot bench` measures them)"
         )
     if json_path:
         report = {
