@@ -714,8 +714,9 @@ def test_each_page_has_its_own_3d_view_and_follow(console, browser):
         first.get_by_text("View", exact=True).click()
         first.get_by_role("checkbox", name="3D view").click()
         first.wait_for_function(f"({triangles})() < 200", timeout=20_000)
-        time.sleep(0.5)
-        assert second.evaluate(triangles) > 1000  # the other page still shows the duct
+        # the other page still shows the duct (a frame's count, read between two of its render
+        # calls, once read 2: polled, not read once)
+        second.wait_for_function(f"({triangles})() > 1000", timeout=5_000, polling=100)
         assert app.views.any_3d()
         first.get_by_role("checkbox", name="3D view").click()
         first.wait_for_function(f"({triangles})() > 1000", timeout=20_000)
