@@ -12,5 +12,7 @@
 - `app.console`: `ductbot serve`, the operator console;
 - `app.formats`: the files an operator writes — scenarios (TOML), paths (JSON);
 - `app.bench`: `ductbot bench`;
-- `cli`: the command line (`ductbot`), dispatching to the rooms; `describe`: `ductbot describe`.
+- `cli`: the command line (`ductbot`), dispatching to the rooms; `link_options`: the Zenoh link's
+  options and the `LinkSpec` they make; `processes`: priority and dying with the parent;
+  `describe`: `ductbot describe`.
 """

@@ -19,6 +19,8 @@ import argparse
 import sys
 import time
 
+from app.link_options import add_link_options, link_spec
+
 STARTED_S = time.monotonic()  # the command's start, before the heavy imports (time to controls)
 
 
@@ -38,50 +40,7 @@ def _add_robot_choice(p) -> None:
         help="--robot zenoh: where the control loop runs — on the robot side (default) or here, "
         "closing the torque loop across the wire",
     )
-    _add_link(p)
-
-
-def _add_link(p, *, ros_keys: bool = False) -> None:
-    """The Zenoh options every side of the wire takes (ros_keys: and a ROS robot's keys)."""
-    g = p.add_argument_group("Zenoh link (README 'The Zenoh wire')")
-    if ros_keys:
-        g.add_argument(
-            "--profile",
-            choices=("ros2dds", "rmw_zenoh"),
-            default=None,
-            help="--stock / --hardware: the ROS robot's key and attachment layout "
-            "(default ros2dds)",
-        )
-        g.add_argument("--domain", type=int, default=0, help="ROS domain id (rmw_zenoh keys)")
-    g.add_argument("--namespace", default="", help="the robot's namespace: keys under it")
-    g.add_argument(
-        "--listen",
-        action="append",
-        default=None,
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7448 (repeatable)",
-    )
-    g.add_argument(
-        "--connect",
-        action="append",
-        default=None,
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to connect to (repeatable)",
-    )
-    g.add_argument(
-        "--zenoh-config",
-        default=None,
-        metavar="FILE.json5",
-        help="a Zenoh configuration file, passed through (TLS, auth, ACL)",
-    )
-    g.add_argument(
-        "--secure",
-        default=None,
-        metavar="DIR",
-        help="a secure link with the certificates in DIR (`ductbot keys DIR`): mutual TLS on "
-        "tls/ endpoints only, and access control — only the console's certificate drives, only "
-        "the robot's publishes the robot's state",
-    )
+    add_link_options(p)
 
 
 def _add_serve(sub) -> None:
@@ -378,7 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
         "answering its state before it steps, as a fraction of the period, in (0, 0.95] "
         "(default 0.6); a later answer is applied from the next period",
     )
-    _add_link(robot, ros_keys=True)
+    add_link_options(robot, ros_keys=True)
     _add_bench(sub)
     _add_describe(sub)
     _add_schema(sub)
@@ -430,9 +389,7 @@ def main(argv: list[str] | None = None) -> int:
 
         link = None
         if args.robot == "zenoh":
-            from bridge.zenoh_client import LinkSpec
-
-            link = LinkSpec.from_args(args)
+            link = link_spec(args)
         return serve(
             host=args.host,
             port=args.port,

@@ -393,20 +393,6 @@ class LinkSpec:
         )
         return open_session(config)
 
-    @classmethod
-    def from_args(cls, args) -> LinkSpec:
-        """From the command line's Zenoh options (`app.cli`)."""
-        return cls(
-            profile=getattr(args, "profile", "ductbot"),
-            namespace=args.namespace,
-            domain=getattr(args, "domain", 0),
-            connect=tuple(args.connect or ()),
-            listen=tuple(args.listen or ()),
-            config_file=args.zenoh_config,
-            control=getattr(args, "control", "onboard"),
-            secure_dir=getattr(args, "secure", None),
-        )
-
     def open(self, nominal, *, timeout_s: float = 30.0):
         """(session, ZenohRobot) once the robot's first state has arrived; LinkLostError if
         none within timeout_s (the session is closed then)."""

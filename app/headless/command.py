@@ -22,6 +22,7 @@ from app.formats.scenario import Scenario, ScenarioError, load_scenario
 from app.headless.compare import run_compare, variant_of, with_disturbance_toggled
 from app.headless.outputs import rms_per_joint, write_outputs
 from app.headless.simulate import compile_headless_ahead, preflight, simulate
+from app.link_options import link_spec
 from app.loop.assembly import compile_ahead
 from bridge.interface import LinkLostError
 from controller.exceptions import ControllerError
@@ -150,12 +151,11 @@ def _run_onboard(scenario: Scenario, args, out: Path) -> int:
     from app.loop.onboard_protocol import REFUSED
     from app.loop.onboard_runner import OnboardRunner
     from bridge.wire import WireError
-    from bridge.zenoh_client import LinkSpec
     from bridge.zenoh_session import ZenohConfigError
 
     try:
         runner = OnboardRunner(
-            scenario, LinkSpec.from_args(args), history_s=scenario.duration_s + 5.0, wait=False
+            scenario, link_spec(args), history_s=scenario.duration_s + 5.0, wait=False
         )
         runner.wait_started(timeout_s=30.0)
     except (WireError, ZenohConfigError, RuntimeError) as error:
@@ -225,10 +225,10 @@ def _run_remote(scenario: Scenario, args, out: Path, progress: bool) -> int:
     """`--robot zenoh`: the scenario's loop against a robot serving the wire."""
     compile_ahead(scenario, "ductbot headless")  # before the link: no stall in the first period
     from bridge.wire import WireError
-    from bridge.zenoh_client import LinkSpec, ms_text
+    from bridge.zenoh_client import ms_text
     from bridge.zenoh_session import ZenohConfigError
 
-    spec = LinkSpec.from_args(args)
+    spec = link_spec(args)
     try:
         session, robot = spec.open(DuctRobot.load(), timeout_s=10.0)
     except (WireError, ZenohConfigError, LinkLostError) as error:
