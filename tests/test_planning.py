@@ -1,4 +1,4 @@
-"""Path planning (controller/planning.py): the arm's closed-form kinematics against Pinocchio,
+"""Path planning (`controller.planning`): the arm's closed-form kinematics against Pinocchio,
 the platform's wheel angles against the differential drive, q1d's continuity and limits, the
 brush on its targets, refusals that name the field, path files, reference blending and the
 wall-pass pattern. Real URDF, real default duct, no mocks."""
