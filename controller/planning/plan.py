@@ -284,22 +284,9 @@ def _brush_in_time(sketch: Sketch, arm: ArmGeometry, path: _PlatformPath, drive_
             "the sketch has no platform waypoint and no brush target: nothing to do",
         )
     # brush targets in the platform frame at their times, then a spline through them in time
-    p_base_knots = [p_base_start]
-    t_knots = [0.0]
-    for k in range(m):
-        xk, yk, thk = path.pose_at_station(s_of_t(np.asarray(knot_times[k]) - lead_in))
-        p_base = _to_base(targets[k], float(xk), float(yk), float(thk))
-        try:  # each target itself first: the error names it, with its own distance
-            arm.inverse(p_base, elbow=settings.elbow)
-        except ArmUnreachable as error:
-            raise PlanningError(
-                f"brush_targets[{k}]",
-                f"{np.round(p_base, 3).tolist()} (platform frame, when the platform is at "
-                f"({xk:.3f}, {yk:.3f})) {error}",
-                index=k,
-            ) from None
-        p_base_knots.append(p_base)
-        t_knots.append(float(knot_times[k]))
+    p_base_knots = [p_base_start, *_targets_in_platform_frame(sketch, arm, path, s_of_t,
+                                                              knot_times, lead_in)]  # fmt: skip
+    t_knots = [0.0, *(float(t) for t in knot_times)]
     if not m:
         return _BrushInTime(lead_in, knot_times, t_end_nominal, t_knots, p_base_knots, None, 1.0,
                             None, False)  # fmt: skip
@@ -316,6 +303,27 @@ def _brush_in_time(sketch: Sketch, arm: ArmGeometry, path: _PlatformPath, drive_
     )
     return _BrushInTime(lead_in, knot_times, t_end_nominal, t_knots, p_base_knots, spline,
                         stretch, arm_first, approach_in_joints)  # fmt: skip
+
+
+def _targets_in_platform_frame(sketch: Sketch, arm: ArmGeometry, path: _PlatformPath, s_of_t,
+                               knot_times, lead_in_s: float) -> list:  # fmt: skip
+    """Each brush target (3,) in the platform frame when the platform passes it, checked
+    reachable on its own first: the error names it, with its own distance."""
+    p_base_knots = []
+    for k, target in enumerate(sketch.brush_targets):
+        xk, yk, thk = path.pose_at_station(s_of_t(np.asarray(knot_times[k]) - lead_in_s))
+        p_base = _to_base(target, float(xk), float(yk), float(thk))
+        try:
+            arm.inverse(p_base, elbow=sketch.settings.elbow)
+        except ArmUnreachable as error:
+            raise PlanningError(
+                f"brush_targets[{k}]",
+                f"{np.round(p_base, 3).tolist()} (platform frame, when the platform is at "
+                f"({xk:.3f}, {yk:.3f})) {error}",
+                index=k,
+            ) from None
+        p_base_knots.append(p_base)
+    return p_base_knots
 
 
 def _dense_samples(sketch: Sketch, arm: ArmGeometry, robot, path: _PlatformPath, s_of_t,
