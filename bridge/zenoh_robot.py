@@ -28,9 +28,10 @@ Safety at the boundary:
 - bounded work per period: every key is read through a ring channel that keeps the newest
   messages (a flood replaces, never queues), each payload's size is checked before it is
   decoded, and traffic is counted per key and per sender (`inbound` in the figures);
-- the law's torque at an effort limit for `SATURATION_LIMIT_S` (50 ms) hands the robot to the
-  controlled stop (a loop that cannot hold its rate or its delay destabilises into the limits
-  first); overruns — states later than 1.5 periods — are counted and journalled;
+- the law's torque at an effort limit for 50 ms, or at one in most of the last 200 periods
+  (`bridge.saturation`), hands the robot to the controlled stop (a loop that cannot hold its
+  rate or its delay destabilises into the limits first); overruns — states later than 1.5
+  periods — are counted and journalled;
 - one way out (`shutdown`): SIGINT, SIGTERM, `--duration` or an exception → the controlled stop,
   parking, zero torque, then exit, within `WAY_OUT_S`, each step journalled and printed;
 - malformed payloads (wrong size, wrong type, NaN, beyond the effort limits, garbage) are
@@ -72,9 +73,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bridge.clock import FixedRateClock
+from bridge.delay_estimate import DelayEstimate
 from bridge.interface import LinkLostError, TorqueCommandError
 from bridge.link_guard import HOLD_TIMEOUT_S, LINK_TIMEOUT_S, LinkGuard
 from bridge.robot_journal import RobotJournal
+from bridge.saturation import SaturationWatch
 from bridge.wire import (
     MAX_CONTROL_BYTES,
     MAX_PAYLOAD_BYTES,
@@ -87,19 +90,11 @@ from bridge.wire import (
     rmw_attachment,
 )
 from bridge.zenoh_session import POLL_S, TOKEN_GRACE_S, reduce_timer_slack
-from controller.prediction import (
-    MAX_DELAY_PERIODS,
-    delay_from_effort,
-    predict_state,
-    velocity_residual,
-)
 from controller.safe_stop import PARK_POSE_RAD, ControlledStop
 
 COMMAND_TIMEOUT_S = 0.05
 SEQ_AHEAD_MAX = 2**20  # a sequence number further ahead than this is refused, not adopted
 ESTOP_REPEAT_S = 1.0  # E-STOP's zero is sent every period until the states report it, or this
-SATURATION_LIMIT_S = 0.05  # a joint's torque at one limit this long: the controlled stop instead
-SATURATION_WINDOW = 200  # … or at a limit in more than half of this many periods
 WAY_OUT_S = 30.0  # the way out's whole bound: the stop, parking (≈ 10 s), zero torque
 WAY_OUT_STOP_S = 1.5  # of which the controlled stop at most (it ends once the arm is at rest)
 CONTROL_SENDERS_KEPT = 64  # control senders whose sequence is remembered (the oldest forgotten)
@@ -312,6 +307,7 @@ class RobotNode:
         # then sees no transport delay, as in-process; the sim runs at the controller's pace.
         self.lockstep = lockstep
         self.limits_Nm = np.asarray(nominal.limits.effort_Nm, dtype=float)
+        self.saturation = SaturationWatch(self.limits_Nm, self.dt_s, self.names)
         self.counters = LinkCounters()
         self._lock = threading.Lock()
         self._command = None  # (tau, received_ns, state_stamp_ns, valid_until_ns)
@@ -338,7 +334,6 @@ class RobotNode:
         # The loop on the robot (`app.robot.onboard.OnboardLoop`, set by the caller): polled every
         # period; while a console drives it, its torque is this node's command.
         self.onboard = None
-        self.sent_torques: collections.deque = collections.deque(maxlen=16)  # newest last
         self._control_seqs = SequenceSpaces()
         self._gone: dict[str, float] = {}  # token → when it went away (the callback's news)
         self._started_ns = time.monotonic_ns()
@@ -351,23 +346,15 @@ class RobotNode:
         self._estop_until_s = -1.0  # E-STOP's zero is repeated until then, or until it shows
         self._last_zero_s = -1.0
         self._gap_since_s: float | None = None  # the robot's states paused (paced)
-        self._saturated_run = np.zeros(5)  # per joint: how long at a limit with one sign [s]
-        self._saturated_sign = np.zeros(5)
-        self._saturated_recent: collections.deque = collections.deque(maxlen=SATURATION_WINDOW)
         self._last_state_mono: float | None = None
         self._loop_t_s = 0.0  # the onboard loop's time (paced: disciplined, class docstring)
         self._last_robot_t_s: float | None = None
         self._next_link_s = 0.0
         self._pipelined = None
         self.exiting = ""  # the way out's reason, once it began
-        # the delay (paced) measured from the reported effort — the mode of the last 200
-        # (None until measured) — and the last velocity residual: the hold's prediction and
-        # the onboard loop's (`app.robot.onboard.OnboardPlant`) both read them here
-        self.measured_delay: int | None = None
-        self._delays: collections.deque = collections.deque(maxlen=200)
-        self._delay_counts: collections.Counter = collections.Counter()
-        self._previous_state = None
-        self.residual_dq1 = np.zeros(5)
+        # the delay (paced) measured from the reported effort and the last velocity residual:
+        # the hold's prediction and the onboard loop's (`app.robot.onboard.OnboardPlant`)
+        self.delay = DelayEstimate(nominal, self.dt_s, paced=paced)
         if paced and hasattr(robot, "on_wait"):  # waiting for a state: the control key still
             robot.on_wait = self._while_waiting
         self.journal.write("start", paced=paced, rate_hz=rate, on_release=on_release,
@@ -417,7 +404,7 @@ class RobotNode:
         figures["journal"] = str(self.journal.path) if self.journal.path else ""
         figures["robot_gap"] = self._gap_since_s is not None
         figures["exiting"] = self.exiting
-        figures["delay_periods"] = self.delay_periods
+        figures["delay_periods"] = self.delay.periods
         return figures
 
     def link_figures(self) -> dict:
@@ -650,61 +637,6 @@ class RobotNode:
             c.overruns += 1
             self.journal.write("overrun", period_ms=round(period_ms, 3))
 
-    def _measure_delay(self, state) -> None:
-        """How many periods after the state it answers a torque acts (from the effort the robot
-        reports with this state, `controller.prediction.delay_from_effort`: a robot that
-        reports none, the simulated plant in this process, has no delay), and the last
-        period's velocity residual — what the predictions need (`predicted`)."""
-        effort = getattr(self.robot, "reported_effort_Nm", None)
-        previous, self._previous_state = self._previous_state, state
-        if effort is None:
-            return
-        k = delay_from_effort(effort, list(self.sent_torques))
-        if k is not None:
-            if len(self._delays) == self._delays.maxlen:
-                self._delay_counts[self._delays[0]] -= 1
-            self._delays.append(k)
-            self._delay_counts[k] += 1
-            self.measured_delay = max(self._delay_counts, key=self._delay_counts.__getitem__)
-        if previous is None:
-            return
-        periods = round((state.t_s - previous.t_s) / self.dt_s)
-        if not 1 <= periods <= MAX_DELAY_PERIODS:  # a gap (or a restart): start afresh
-            self.residual_dq1 = np.zeros(5)
-            return
-        residual = velocity_residual(
-            self.nominal, previous.base_pose, previous.q1, previous.dq1, state.dq1, effort,
-            self.dt_s, periods,
-        )  # fmt: skip
-        self.residual_dq1 = residual if np.all(np.isfinite(residual)) else np.zeros(5)
-
-    @property
-    def delay_periods(self) -> int:
-        """The hold's delay: the measured one; paced until measured, 2 (the pipelined
-        answer's); else 0."""
-        if self.measured_delay is not None:
-            return self.measured_delay
-        return 2 if self.paced else 0
-
-    def delay_counts(self) -> dict[int, int]:
-        """How many of the last 200 measured delays were k periods, by k."""
-        return {k: n for k, n in sorted(self._delay_counts.items()) if n}
-
-    def predicted(self, state, k: int):
-        """(pose, q1, q̇1) of `state` carried k periods forward under the last k torques sent,
-        with the last residual (`controller.prediction`); None if fewer were sent, or if the
-        prediction is not finite."""
-        in_flight = list(self.sent_torques)[-k:] if k else []
-        if k == 0 or len(in_flight) < k:
-            return None
-        pose, q1, dq1 = predict_state(
-            self.nominal, state.base_pose, state.q1, state.dq1, in_flight, self.dt_s,
-            self.residual_dq1,
-        )  # fmt: skip
-        if not (np.all(np.isfinite(q1)) and np.all(np.isfinite(dq1))):
-            return None
-        return pose, q1, dq1
-
     def _hold_state(self, state):
         """The state the guard's torque will meet: paced, the measured state carried over the
         measured delay under the torques still in flight (`predicted`, the onboard loop's
@@ -713,7 +645,7 @@ class RobotNode:
         2 s, simulated); with it the hold (ω = 40 rad/s) moves the brush 8.9 mm at 500–2000 Hz
         with 1–5 periods of delay — d(t)'s sway (paper-coulomb, the arm moving when the stop
         began; `controller.safe_stop` says why not stiffer)."""
-        predicted = self.predicted(state, self.delay_periods) if self.paced else None
+        predicted = self.delay.predicted(state, self.delay.periods) if self.paced else None
         if predicted is None:
             return state
         from bridge.interface import RobotState
@@ -786,7 +718,7 @@ class RobotNode:
         if self._gap_since_s is not None:
             self._robot_back()
         self._timing()
-        self._measure_delay(state)
+        self.delay.measure(state, getattr(self.robot, "reported_effort_Nm", None))
         loop_state = self._loop_state(state)
         onboard = self.onboard
         if onboard is not None and not self.exiting:
@@ -918,7 +850,7 @@ class RobotNode:
                 return
 
     def _send(self, tau) -> None:
-        self.sent_torques.append(tau)
+        self.delay.sent(tau)
         try:
             self.robot.send_torque(tau)
         except TorqueCommandError as error:  # checked already; never keep a bad one
@@ -979,33 +911,16 @@ class RobotNode:
         return tau
 
     def _watch_saturation(self, tau, now_s: float) -> None:
-        """The commanded torque driving the arm into its limits: one joint at an effort limit
-        with the same sign for SATURATION_LIMIT_S (a runaway), or at a limit in more than half
-        of the last SATURATION_WINDOW periods (chatter the onboard loop cannot hold) — the
-        controlled stop instead. Saturation that alternates briefly (the paper's gains chatter
-        through the agent at 1 kHz here, 13–65 ms at a time, and track) is left to the law."""
-        at_limit = np.abs(tau) >= 0.999 * self.limits_Nm
-        sign = np.sign(tau) * at_limit
-        same = at_limit & (sign == self._saturated_sign)
-        self._saturated_run = np.where(same, self._saturated_run + self.dt_s,
-                                       np.where(at_limit, self.dt_s, 0.0))  # fmt: skip
-        self._saturated_sign = sign
-        self._saturated_recent.append(bool(at_limit.any()))
-        share = sum(self._saturated_recent) / self._saturated_recent.maxlen
+        """The commanded torque into the arm's limits (`bridge.saturation`): the controlled
+        stop instead."""
         onboard = self.onboard is not None and self.onboard.active
-        if self._saturated_run.max() <= SATURATION_LIMIT_S and (share <= 0.5 or not onboard):
-            return  # (chatter from a console's loop across the wire: its own business)
-        j = int(np.argmax(self._saturated_run))
-        why = (f"{self.names[j]}'s torque at its limit for {SATURATION_LIMIT_S * 1e3:.0f} ms"
-               if self._saturated_run.max() > SATURATION_LIMIT_S
-               else f"the torque at a limit in {100 * share:.0f} % of the last "
-                    f"{self._saturated_recent.maxlen} periods")  # fmt: skip
-        self._saturated_run = np.zeros(5)
-        self._saturated_recent.clear()
+        why = self.saturation.check(tau, chatter_stops=onboard)
+        if why is None:
+            return
         self.counters.saturation_stops += 1
         why = f"{why}: the controlled stop holds; Re-arm"
         self.guard.lose(why, now_s)
-        if self.onboard is not None and self.onboard.active:
+        if onboard:
             self.onboard.halt(why)
 
     def close(self) -> None:

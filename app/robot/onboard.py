@@ -77,12 +77,12 @@ class OnboardPlant:
     @property
     def delay_periods(self) -> int:
         """How many periods later than in-process a torque takes effect: the node's measured
-        delay (`RobotNode.measured_delay`; 0 until measured, and for a robot that reports no
-        effort)."""
-        return self._node.measured_delay or 0
+        delay (`bridge.delay_estimate.DelayEstimate.measured`; 0 until measured, and for a
+        robot that reports no effort)."""
+        return self._node.delay.measured or 0
 
     def delay_counts(self) -> dict[int, int]:
-        return self._node.delay_counts()
+        return self._node.delay.counts()
 
     def _relative(self, state: RobotState) -> RobotState:
         return dataclasses.replace(state, t_s=state.t_s - self._t0_s)
@@ -93,7 +93,7 @@ class OnboardPlant:
         time."""
         state = self._relative(self.state)
         k = self.delay_periods
-        predicted = self._node.predicted(state, k)
+        predicted = self._node.delay.predicted(state, k)
         if predicted is None:
             return state
         return RobotState(state.t_s + k * self._node.dt_s, *predicted)

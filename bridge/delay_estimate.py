@@ -1,0 +1,94 @@
+"""The link's delay, measured on the robot side: how many periods after the state it answers a
+torque acts, read from the effort the robot reports (`controller.prediction.delay_from_effort`),
+and the last period's velocity residual — what the predictions of the guard's hold and of the
+onboard loop (`app.robot.onboard.OnboardPlant`) need (`DelayEstimate.predicted`).
+
+State only, no thread or socket: `bridge.zenoh_robot.RobotNode` feeds it each state and each
+torque it sends.
+"""
+
+from __future__ import annotations
+
+import collections
+
+import numpy as np
+
+from controller.prediction import (
+    MAX_DELAY_PERIODS,
+    delay_from_effort,
+    predict_state,
+    velocity_residual,
+)
+
+DELAY_WINDOW = 200  # measured delays kept; the delay is their mode
+TORQUES_KEPT = 16  # torques sent, newest last (≥ MAX_DELAY_PERIODS: the ones in flight)
+
+
+class DelayEstimate:
+    """`nominal` a DuctRobot, `dt_s` the period [s], `paced` whether the robot's states pace
+    the loop (then the pipelined answer's 2 periods until measured)."""
+
+    def __init__(self, nominal, dt_s: float, *, paced: bool):
+        self.nominal, self.dt_s, self.paced = nominal, dt_s, paced
+        self.sent_torques: collections.deque = collections.deque(maxlen=TORQUES_KEPT)
+        self.measured: int | None = None  # the mode of the last DELAY_WINDOW, None until then
+        self.residual_dq1 = np.zeros(5)
+        self._delays: collections.deque = collections.deque(maxlen=DELAY_WINDOW)
+        self._counts: collections.Counter = collections.Counter()
+        self._previous_state = None
+
+    def sent(self, tau_Nm) -> None:
+        """A torque (5,) [N·m] sent to the robot this period."""
+        self.sent_torques.append(tau_Nm)
+
+    def measure(self, state, effort_Nm) -> None:
+        """This period's state and the effort (5,) [N·m] the robot reports with it (None: a
+        robot that reports none, the simulated plant in this process, has no delay)."""
+        previous, self._previous_state = self._previous_state, state
+        if effort_Nm is None:
+            return
+        k = delay_from_effort(effort_Nm, list(self.sent_torques))
+        if k is not None:
+            if len(self._delays) == self._delays.maxlen:
+                self._counts[self._delays[0]] -= 1
+            self._delays.append(k)
+            self._counts[k] += 1
+            self.measured = max(self._counts, key=self._counts.__getitem__)
+        if previous is None:
+            return
+        periods = round((state.t_s - previous.t_s) / self.dt_s)
+        if not 1 <= periods <= MAX_DELAY_PERIODS:  # a gap (or a restart): start afresh
+            self.residual_dq1 = np.zeros(5)
+            return
+        residual = velocity_residual(
+            self.nominal, previous.base_pose, previous.q1, previous.dq1, state.dq1, effort_Nm,
+            self.dt_s, periods,
+        )  # fmt: skip
+        self.residual_dq1 = residual if np.all(np.isfinite(residual)) else np.zeros(5)
+
+    @property
+    def periods(self) -> int:
+        """The hold's delay: the measured one; paced until measured, 2 (the pipelined
+        answer's); else 0."""
+        if self.measured is not None:
+            return self.measured
+        return 2 if self.paced else 0
+
+    def counts(self) -> dict[int, int]:
+        """How many of the last DELAY_WINDOW measured delays were k periods, by k."""
+        return {k: n for k, n in sorted(self._counts.items()) if n}
+
+    def predicted(self, state, k: int):
+        """(pose, q1, q̇1) of `state` carried k periods forward under the last k torques sent,
+        with the last residual (`controller.prediction`); None if fewer were sent, or if the
+        prediction is not finite."""
+        in_flight = list(self.sent_torques)[-k:] if k else []
+        if k == 0 or len(in_flight) < k:
+            return None
+        pose, q1, dq1 = predict_state(
+            self.nominal, state.base_pose, state.q1, state.dq1, in_flight, self.dt_s,
+            self.residual_dq1,
+        )  # fmt: skip
+        if not (np.all(np.isfinite(q1)) and np.all(np.isfinite(dq1))):
+            return None
+        return pose, q1, dq1
