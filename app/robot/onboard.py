@@ -140,7 +140,7 @@ class OnboardLoop:
         self.core: LoopCore | None = None
         self._engine = engine
         self.checker = GainsChecker(scenario)
-        from bridge.zenoh_robot import Inbound, SequenceSpaces
+        from bridge.inbound import Inbound, SequenceSpaces
 
         command_key, status_key = loop_keys(wire)
         self.inbound = Inbound(session, command_key, capacity=COMMAND_RING,
