@@ -112,13 +112,17 @@ class ReceivedStatus:
         """Block until a snapshot satisfies `predicate` (for tests and the console)."""
         with self._updated:
             if not self._updated.wait_for(lambda: predicate(self._snapshot), timeout=timeout):
-                s = self._snapshot
-                link = getattr(s, "link", None) or {}
+                s = self._snapshot  # None until the loop's first report
+                where = (
+                    "no report from the loop yet"
+                    if s is None
+                    else (
+                        f"it is at sim {s.sim_t_s:.3f} s, running {s.running}, error {s.error!r}, "
+                        f"link {(s.link or {}).get('link_state', '-')}"
+                    )
+                )
                 raise TimeoutError(
-                    f"the loop did not reach the expected state in {timeout:g} s; it is at sim "
-                    f"{getattr(s, 'sim_t_s', float('nan')):.3f} s, running "
-                    f"{getattr(s, 'running', None)}, error {getattr(s, 'error', '')!r}, link "
-                    f"{link.get('link_state', '-')}"
+                    f"the loop did not reach the expected state in {timeout:g} s; {where}"
                 )
             return self._snapshot
 

@@ -379,7 +379,7 @@ def _dense_samples(sketch: Sketch, arm: ArmGeometry, robot, path: _PlatformPath,
 
 
 def _check_brush_in_duct(duct, brush: _BrushInTime, t_nom, brush_world) -> None:
-    n, m = len(t_nom), len(brush.p_base_knots) - 1
+    n, m = len(t_nom), len(brush.knot_times)
     outside = [i for i in range(0, n, max(1, n // 400)) if not duct.contains(brush_world[i])]
     if outside:
         i = outside[0]
