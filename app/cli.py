@@ -135,6 +135,15 @@ def _add_headless(sub) -> None:
         "(the in-process baseline of a loop behind a link: through the agent 1–2)",
     )
     p.add_argument(
+        "--no-delay-prediction",
+        dest="predict_delay",
+        action="store_false",
+        default=None,
+        help="with --command-delay, the law runs on the state measured, not on the one "
+        "predicted for when its torque acts (the agent's way; scenario key "
+        "[controller] predict_delay)",
+    )
+    p.add_argument(
         "--engine",
         choices=("compiled", "python"),
         default="compiled",

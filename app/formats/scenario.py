@@ -91,6 +91,7 @@ class Scenario:
     noise: tuple[float, float] = (0.0, 0.0)
     divergence_bound_rad: float = 5.0
     command_delay_periods: int = 0  # each torque acts this many periods late (bridge.command_delay)
+    predict_delay: bool = True  # ...and the law runs on the state predicted for then
     source: str = field(default="", compare=False)
 
     def friction_model(self, robot: DuctRobot):
@@ -104,9 +105,10 @@ class Scenario:
         rate_hz: float | None = None,
         plant_substeps: int | None = None,
         command_delay_periods: int | None = None,
+        predict_delay: bool | None = None,
     ) -> Scenario:
         """The command line's --controller, --disturbance on|off, --rate, --substeps,
-        --command-delay; a value outside the scenario file's ranges is a ScenarioError naming
+        --command-delay, --no-delay-prediction; a value outside the scenario file's ranges is a ScenarioError naming
         the option ("--rate must be in [10, 100000] Hz, got nan (not finite)")."""
         _check_option("--rate", "rate_hz", rate_hz)
         _check_option("--substeps", "plant_substeps", plant_substeps)
@@ -124,6 +126,8 @@ class Scenario:
             changes["plant_substeps"] = plant_substeps
         if command_delay_periods is not None:
             changes["command_delay_periods"] = command_delay_periods
+        if predict_delay is not None:
+            changes["predict_delay"] = bool(predict_delay)
         return dataclasses.replace(self, **changes)
 
     def with_path(self, path, *, settle_s: float = 1.0) -> Scenario:
@@ -182,6 +186,9 @@ class ControllerTable(FileModel):
         Discriminator(_preset_name_or_table),
     ] = "sim-tuned"
     discretisation: Literal[DISCRETISATIONS] = "gain-limited"
+    # with a command delay, the law runs on the state predicted for when its torque acts
+    # (`bridge.delay_prediction`, as the agent does); false: on the state measured
+    predict_delay: bool = True
 
 
 class NetworkTable(FileModel):
@@ -459,6 +466,7 @@ def parse_scenario(data: dict, *, name: str, source: str = "") -> Scenario:
         seed=file.seed,
         plant_substeps=file.plant_substeps,
         command_delay_periods=file.plant_command_delay_periods,
+        predict_delay=file.controller.predict_delay,
         controller=file.controller.kind,
         gains=_gains(file.controller.gains),
         discretisation=file.controller.discretisation,

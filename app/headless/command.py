@@ -94,6 +94,7 @@ def _scenario_of(args) -> tuple[Scenario, object]:
         rate_hz=args.rate,
         plant_substeps=args.substeps,
         command_delay_periods=getattr(args, "command_delay", None),
+        predict_delay=getattr(args, "predict_delay", None),
     )
     return scenario, duct
 

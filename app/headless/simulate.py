@@ -24,6 +24,7 @@ from app.loop.assembly import (
 )
 from app.loop.compiled_code import BATCH, LOOP, compile_notice, is_cached, mark_cached
 from app.loop.period import ControlLoop, advance_desired_pose, tick_signals
+from bridge.delay_prediction import PredictedPlant, predicting
 from bridge.interface import LinkLostError, PlantDivergedError
 from controller.law_compiled import pack_gains
 from controller.planning import ArmGeometry
@@ -89,7 +90,8 @@ def simulate(
         require_stable(stability)
 
     plant = build_plant(scenario, engine="compiled" if engine == "compiled" else "pinocchio")
-    if engine == "compiled" and remote is None:
+    plant = predicting(plant, scenario, nominal)  # a delay predicted: period by period
+    if engine == "compiled" and remote is None and not isinstance(plant, PredictedPlant):
         run = _simulate_compiled(scenario, nominal, controller, plant, stability, progress)
         if run is not None:
             return run

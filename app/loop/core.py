@@ -31,6 +31,7 @@ from app.loop.period import ControlLoop, advance_desired_pose, tick_signals
 from app.loop.recording import McapRecorder
 from app.loop.reference import ReferenceSwitch
 from bridge.disturbance import NoDisturbance, PaperDisturbance
+from bridge.delay_prediction import predicting
 from bridge.interface import LinkLostError, PlantDivergedError, RobotState
 from bridge.zenoh_client import LinkSpec
 from controller.gains import Gains
@@ -173,12 +174,13 @@ class LoopCore:
         if self.remote is not None and self.link is None:  # the caller's robot
             self.plant = self.remote
         elif self.link is None:
-            self.plant = build_plant(
+            plant = build_plant(
                 s,
                 payload_kg=self.payload_kg,
                 disturbance=self._disturbance_model(),
                 engine="compiled" if self.engine == "compiled" else "pinocchio",
             )
+            self.plant = predicting(plant, s, self._nominal)  # with a delay, as the agent
         else:
             if self.remote is None:
                 self._session, self.remote = self.link.open(self._nominal)

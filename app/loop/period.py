@@ -12,6 +12,7 @@ CPython, so a GUI thread may call it while the loop runs).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -103,20 +104,42 @@ class ControlLoop:
         """Ŵ = 0 and ∫x2 = 0: the network starts learning afresh."""
         self.state = self.controller.initial_state()
 
-    def tick(self, t_s: float | None) -> Tick:
-        """One period at time t_s — or, with t_s None, at the measured state's own time (a
-        remote robot, whose clock paces the loop)."""
-        measured = self.robot.read_state()
-        if t_s is None:
-            t_s = measured.t_s
+    def _sample(self, t_s: float, count: bool = True) -> ReferenceSample:
+        """The reference at t_s, held back before the joints' limits (counted if `count`)."""
         ref = self.reference.sample(t_s)
         q1d, dq1d, ddq1d, held = hold_before_limits(
             ref.q1d, ref.dq1d, ref.ddq1d, self._lower_rad, self._upper_rad
         )
         if held.any():
             ref = ReferenceSample(q1d, dq1d, ddq1d)
+        if held.any() and count:
             self.reference_held_periods += 1
             self.reference_held = held
-        self.state, output = self.controller.step(self.state, self._gains, measured, ref)
+        return ref
+
+    def tick(self, t_s: float | None) -> Tick:
+        """One period at time t_s — or, with t_s None, at the measured state's own time (a
+        remote robot, whose clock paces the loop).
+
+        A robot whose torques act k periods late (`robot.ahead`, e.g. `bridge.delay_prediction`
+        in-process, `app.robot.onboard.OnboardPlant` behind the agent) gives the state predicted
+        for when the torque acts, at t_s + k·dt (`controller.prediction`): the law runs on it
+        and on the reference there; the tick keeps the measured state, the reference now and
+        the error e = q1d − q1 measured now — what was tracked, not what was predicted (x2 and
+        the rest are the law's)."""
+        measured = self.robot.read_state()
+        if t_s is None:
+            t_s = measured.t_s
+        ahead = getattr(self.robot, "ahead", None)
+        predicted = ahead(measured) if ahead is not None else None
+        if predicted is None:
+            ref = self._sample(t_s)
+            self.state, output = self.controller.step(self.state, self._gains, measured, ref)
+            self.robot.send_torque(output.tau_cmd_Nm)
+            return Tick(t_s, measured, ref, output)
+        law_ref = self._sample(t_s + (predicted.t_s - measured.t_s))
+        self.state, output = self.controller.step(self.state, self._gains, predicted, law_ref)
         self.robot.send_torque(output.tau_cmd_Nm)
+        ref = self._sample(t_s, count=False)
+        output = dataclasses.replace(output, e=ref.q1d - measured.q1)
         return Tick(t_s, measured, ref, output)

@@ -93,14 +93,17 @@ class OnboardPlant:
         return dataclasses.replace(state, t_s=state.t_s - self._t0_s)
 
     def read_state(self) -> RobotState:
-        """The state the torque computed from it will meet: the measured one carried forward
-        over the measured delay (`RobotNode.predicted`, `controller.prediction`), at its
-        time."""
-        state = self._relative(self.state)
+        """The state the node read this period, on the loop's clock."""
+        return self._relative(self.state)
+
+    def ahead(self, state: RobotState) -> RobotState | None:
+        """The state the torque computed from `state` will meet: carried forward over the
+        measured delay (`DelayEstimate.predicted`, `controller.prediction`), at its time; None
+        without a delay (`app.loop.period.ControlLoop.tick`)."""
         k = self.delay_periods
         predicted = self._node.delay.predicted(state, k)
         if predicted is None:
-            return state
+            return None
         return RobotState(state.t_s + k * self._node.dt_s, *predicted)
 
     def true_state(self) -> RobotState:
