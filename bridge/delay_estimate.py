@@ -31,6 +31,8 @@ class DelayEstimate:
     def __init__(self, nominal, dt_s: float, *, paced: bool):
         self.nominal, self.dt_s, self.paced = nominal, dt_s, paced
         self.sent_torques: collections.deque = collections.deque(maxlen=TORQUES_KEPT)
+        self._ring = np.zeros((TORQUES_KEPT, 5))  # the same torques, slot count mod KEPT
+        self._count = 0
         self.measured: int | None = None  # the mode of the last DELAY_WINDOW, None until then
         self.residual_dq1 = np.zeros(5)
         self._delays: collections.deque = collections.deque(maxlen=DELAY_WINDOW)
@@ -40,6 +42,15 @@ class DelayEstimate:
     def sent(self, tau_Nm) -> None:
         """A torque (5,) [N·m] sent to the robot this period."""
         self.sent_torques.append(tau_Nm)
+        self._ring[self._count % TORQUES_KEPT] = tau_Nm
+        self._count += 1
+
+    def _newest_sent(self) -> np.ndarray:
+        """The last MAX_DELAY_PERIODS + 1 torques sent (n, 5), oldest first (one copy out of
+        the ring, not a list of arrays stacked every period)."""
+        n = min(self._count, MAX_DELAY_PERIODS + 1)
+        slots = np.arange(self._count - n, self._count) % TORQUES_KEPT
+        return self._ring[slots]
 
     def measure(self, state, effort_Nm) -> None:
         """This period's state and the effort (5,) [N·m] the robot reports with it (None: a
@@ -47,7 +58,7 @@ class DelayEstimate:
         previous, self._previous_state = self._previous_state, state
         if effort_Nm is None:
             return
-        k = delay_from_effort(effort_Nm, list(self.sent_torques))
+        k = delay_from_effort(effort_Nm, self._newest_sent())
         if k is not None:
             if len(self._delays) == self._delays.maxlen:
                 self._counts[self._delays[0]] -= 1

@@ -52,12 +52,17 @@ class LinkCounters:
     last_stale: str = ""  # when the last stale command came, and how late
     last_error: str = ""
     rtt_s: collections.deque = field(default_factory=lambda: collections.deque(maxlen=2000))
+    # each period's work, from its state taken to its torque sent (and, onboard, the next one
+    # computed): the budget a paced robot's period leaves (the last 2000)
+    work_s: collections.deque = field(default_factory=lambda: collections.deque(maxlen=2000))
 
     def to_dict(self) -> dict:
-        rtt = np.array(self.rtt_s) * 1e3
-        out = {k: v for k, v in self.__dict__.items() if k != "rtt_s"}
-        out["rtt_ms_p50"] = float(np.percentile(rtt, 50)) if len(rtt) else None
-        out["rtt_ms_p99"] = float(np.percentile(rtt, 99)) if len(rtt) else None
+        out = {k: v for k, v in self.__dict__.items() if k not in ("rtt_s", "work_s")}
+        for name, values in (("rtt_ms", self.rtt_s), ("work_ms", self.work_s)):
+            ms = np.array(values) * 1e3
+            out[f"{name}_p50"] = float(np.percentile(ms, 50)) if len(ms) else None
+            out[f"{name}_p99"] = float(np.percentile(ms, 99)) if len(ms) else None
+        out["work_ms_max"] = float(ms.max()) if len(ms) else None
         return out
 
 

@@ -290,6 +290,7 @@ class RobotNode:
             return
         if self.gap.active:
             self.gap.back()
+        taken = time.perf_counter()
         self.clock.tick()
         self.delay.measure(state, getattr(self.robot, "reported_effort_Nm", None))
         loop_state = self.clock.loop_state(state)
@@ -300,6 +301,7 @@ class RobotNode:
             self._poll_commands()  # pipelined (docstring): last period's torque goes first
             self._send(self.gate.torque(state, self.pipelined_tau))
             self.pipelined_tau = onboard.period(loop_state, self.now_s())
+            self.counters.work_s.append(time.perf_counter() - taken)
             self.telemetry.after_period()
             return
         if onboard is not None and onboard.active:  # the loop is here: no answer to wait for
@@ -311,6 +313,7 @@ class RobotNode:
         self._send(tau)
         if self.engaged:
             self.robot.step(self.dt_s)
+        self.counters.work_s.append(time.perf_counter() - taken)
         self.telemetry.after_period()
         if not (self.lockstep or self.paced):
             missed = self._clock.missed

@@ -48,8 +48,9 @@ def test_command_delay_refuses_what_is_not_a_whole_number_of_periods_in_range():
 
 def test_the_compiled_loop_delays_like_the_python_loop():
     scenario = dataclasses.replace(
-        load_scenario("paper-coulomb"), duration_s=2.0, transient_s=1.0, command_delay_periods=2
-    )
+        load_scenario("paper-coulomb"), duration_s=2.0, transient_s=1.0, command_delay_periods=2,
+        predict_delay=False,
+    )  # fmt: skip
     compiled, python = simulate(scenario), simulate(scenario, engine="python")
     assert (compiled.extra["engine"], python.extra["engine"]) == ("compiled", "python")
     # period by period for 0.5 s; later the delay makes arm_joint3's torque chatter (its error
@@ -69,10 +70,38 @@ def test_the_compiled_loop_delays_like_the_python_loop():
     assert "plant_command_delay_periods" not in metrics(undelayed)  # today's keys without one
 
 
+def test_the_loop_predicts_over_the_delay_as_the_agent_does():
+    """With a delay (and [controller] predict_delay, the default) the law runs on the state
+    predicted for when its torque acts (`bridge.delay_prediction`): two periods late cost
+    paper-coulomb ≈ 1.2× the undelayed run's error, where the law on the measured state is
+    ≥ 20× worse; what is recorded is the error measured now, e = q1d − q1."""
+    base = dataclasses.replace(load_scenario("paper-coulomb"), duration_s=4.0, transient_s=2.0)
+    delayed = dataclasses.replace(base, command_delay_periods=2)
+    runs = {
+        "undelayed": simulate(base),
+        "predicted": simulate(delayed),
+        "measured": simulate(dataclasses.replace(delayed, predict_delay=False)),
+    }
+    rms = {name: max(metrics(run)["rms_error_after_transient"]) for name, run in runs.items()}
+    assert rms["predicted"] <= 1.5 * rms["undelayed"], rms
+    assert rms["measured"] >= 20 * rms["undelayed"], rms
+    predicted = runs["predicted"]
+    assert predicted.extra["engine"] == "period by period (compiled law and plant)"
+    np.testing.assert_array_equal(
+        predicted.signals["e"], predicted.signals["q1d"] - predicted.signals["q1"]
+    )
+    assert metrics(predicted)["delay_predicted"] is True
+    assert metrics(runs["measured"])["delay_predicted"] is False
+
+
 def test_the_delay_is_a_scenario_key_and_a_headless_option(tmp_path):
     key = "plant_command_delay_periods"
     assert parse_scenario({key: 3}, name="delayed").command_delay_periods == 3
     assert parse_scenario({}, name="paper").command_delay_periods == 0
+    assert parse_scenario({}, name="paper").predict_delay is True
+    assert not parse_scenario({"controller": {"predict_delay": False}}, name="x").predict_delay
+    with pytest.raises(ScenarioError, match="predict_delay"):
+        parse_scenario({"controller": {"predict_delay": "yes please"}}, name="x")
     with pytest.raises(ScenarioError, match=key):
         parse_scenario({key: 51}, name="too late")
     done = subprocess.run(

@@ -108,8 +108,9 @@ class Scenario:
         predict_delay: bool | None = None,
     ) -> Scenario:
         """The command line's --controller, --disturbance on|off, --rate, --substeps,
-        --command-delay, --no-delay-prediction; a value outside the scenario file's ranges is a ScenarioError naming
-        the option ("--rate must be in [10, 100000] Hz, got nan (not finite)")."""
+        --command-delay, --no-delay-prediction; a value outside the scenario file's ranges is a
+        ScenarioError naming the option ("--rate must be in [10, 100000] Hz, got nan (not
+        finite)")."""
         _check_option("--rate", "rate_hz", rate_hz)
         _check_option("--substeps", "plant_substeps", plant_substeps)
         _check_option("--command-delay", "plant_command_delay_periods", command_delay_periods)

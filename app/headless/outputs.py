@@ -47,8 +47,10 @@ def metrics(run: Run) -> dict:
         "plant_substeps": s.plant_substeps,
         # only where there is one: a run without a delay writes today's keys
         **(
-            {"plant_command_delay_periods": s.command_delay_periods,
-             "delay_predicted": s.predict_delay}
+            {
+                "plant_command_delay_periods": s.command_delay_periods,
+                "delay_predicted": s.predict_delay,
+            }
             if s.command_delay_periods
             else {}
         ),

@@ -30,8 +30,8 @@ from app.loop.loop_stop import LoopStop
 from app.loop.period import ControlLoop, advance_desired_pose, tick_signals
 from app.loop.recording import McapRecorder
 from app.loop.reference import ReferenceSwitch
-from bridge.disturbance import NoDisturbance, PaperDisturbance
 from bridge.delay_prediction import predicting
+from bridge.disturbance import NoDisturbance, PaperDisturbance
 from bridge.interface import LinkLostError, PlantDivergedError, RobotState
 from bridge.zenoh_client import LinkSpec
 from controller.gains import Gains

@@ -81,13 +81,23 @@ class OnboardPlant:
 
     @property
     def delay_periods(self) -> int:
-        """How many periods later than in-process a torque takes effect: the node's measured
-        delay (`bridge.delay_estimate.DelayEstimate.measured`; 0 until measured, and for a
-        robot that reports no effort)."""
-        return self._node.delay.measured or 0
+        """How many periods later than in-process the loop's torque takes effect. Paced, the
+        answer is pipelined (`bridge.zenoh_robot`: the torque computed from state n goes out
+        when state n + 1 arrives), so one more than the node measures — which counts in
+        torques *sent* (`bridge.delay_estimate.DelayEstimate.measured`: a torque sent when
+        state n arrives acts from cycle n + k) — and 2 until measured (one hop, one pipelined
+        period). Not paced (`ductbot robot --sim`): the measured delay, 0 for a robot that
+        reports no effort."""
+        measured = self._node.delay.measured
+        if not self._node.paced:
+            return measured or 0
+        return 2 if measured is None else measured + 1
 
     def delay_counts(self) -> dict[int, int]:
-        return self._node.delay.counts()
+        """How many of the last answers acted k periods later than in-process, by k (the
+        node's counts, shifted by the pipelined period when paced)."""
+        shift = 1 if self._node.paced else 0
+        return {k + shift: n for k, n in self._node.delay.counts().items()}
 
     def _relative(self, state: RobotState) -> RobotState:
         return dataclasses.replace(state, t_s=state.t_s - self._t0_s)

@@ -22,6 +22,9 @@ from app.loop.onboard_protocol import (
     snapshot_to_dict,
 )
 
+TIMING_EVERY = 25  # the period errors' percentiles once in this many statuses (2 Hz): on the
+# loop's thread they cost ≈ 0.15 ms, which at 50 Hz made the period after a status late
+
 
 class OnboardStatus:
     """The status publisher of an onboard loop, and the period timing it reports: `seq`, the
@@ -37,6 +40,7 @@ class OnboardStatus:
         self._rows_sent = 0
         self._ticks = 0  # running periods
         self._period_errors = collections.deque(maxlen=2000)
+        self._percentiles = None  # (p50, p99) of the period errors [ms], every TIMING_EVERY
         self._last_period_s = None
         self._started_s = time.monotonic()
         self.recording = None  # the robot side's record (`RecordedRobot.recording`), if any
@@ -78,8 +82,10 @@ class OnboardStatus:
             self._times.popitem(last=False)
         rows = core.history.rows_after(self._rows_sent)
         self._rows_sent = core.history.count
-        errors = np.abs(np.array(self._period_errors)) * 1e3 if self._period_errors else [0.0]
         wall = time.monotonic() - self._started_s
+        if self.seq % TIMING_EVERY == 1 or self._percentiles is None:
+            errors = np.abs(np.array(self._period_errors)) * 1e3 if self._period_errors else [0.0]
+            self._percentiles = np.percentile(errors, [50, 99]).tolist()
         status = {
             "status_seq": self.seq,
             "snapshot": snapshot_to_dict(core.snapshot()),
@@ -88,8 +94,8 @@ class OnboardStatus:
             ],
             "timing": {
                 "mean_rate_hz": self._ticks / wall if wall > 0 else 0.0,
-                "p50_period_error_ms": float(np.percentile(errors, 50)),
-                "p99_period_error_ms": float(np.percentile(errors, 99)),
+                "p50_period_error_ms": self._percentiles[0],
+                "p99_period_error_ms": self._percentiles[1],
                 "missed_periods": 0,
                 "periods": len(self._period_errors),
                 "ticks": self._ticks,
