@@ -28,26 +28,28 @@ pytestmark = pytest.mark.zenoh
 def test_the_agent_drives_the_ros2_stock_robot_over_dds(processes, ros_domain, tmp_path):  # noqa: F811
     """The three terminals of README "Wire your ROS 2 robot", with DDS between the agent and
     the robot: the onboard loop runs paper-coulomb-agent through the agent to the rclpy stock
-    robot, the console's side on Zenoh."""
+    robot, the console's side on Zenoh — and a second console started the moment the first
+    one finished is served too (it was once refused: "console lost")."""
     consoles = f"tcp/127.0.0.1:{free_port()}"
-    scenario = ("--scenario", scenario_with_duration("paper-coulomb-agent", tmp_path, 8.0))
+    scenario = ("--scenario", scenario_with_duration("paper-coulomb-agent", tmp_path, 6.0))
     domain = ("--via", "dds", "--domain", str(ros_domain))
     processes("robot", "--sim", "--stock", *domain, *scenario, *REALTIME, ready="over DDS")
     processes("robot", "--hardware", "ros2", *domain, "--listen", consoles, *scenario,
               *REALTIME, ready="guard")  # fmt: skip
-    out = tmp_path / "run"
-    done = subprocess.run(
-        [*ductbot_command(), "headless", "--robot", "zenoh", "--connect", consoles, *scenario,
-         "--out", str(out), "--quiet", "--no-overlay"],
-        capture_output=True, text=True, cwd=REPO, timeout=300,
-    )  # fmt: skip
-    assert done.returncode == 0, done.stdout[-1500:] + done.stderr[-2000:]
-    metrics = json.loads((out / "metrics.json").read_text())
-    rms = metrics["rms_error_after_transient"]
-    print("through the agent over DDS, worst-joint RMS [rad]:", max(rms), metrics.get("link"))
-    assert metrics["control"] == "onboard" and not metrics.get("error"), metrics
-    # exit 0: the whole run, not diverged, never lost; how well it tracks is the bench's figure
-    assert all(np.isfinite(rms)), rms
+    for run in ("first", "next"):
+        out = tmp_path / run
+        done = subprocess.run(
+            [*ductbot_command(), "headless", "--robot", "zenoh", "--connect", consoles,
+             *scenario, "--out", str(out), "--quiet", "--no-overlay"],
+            capture_output=True, text=True, cwd=REPO, timeout=300,
+        )  # fmt: skip
+        assert done.returncode == 0, run + done.stdout[-1500:] + done.stderr[-2000:]
+        metrics = json.loads((out / "metrics.json").read_text())
+        rms = metrics["rms_error_after_transient"]
+        print(f"{run} console through the agent over DDS, worst-joint RMS [rad]:", max(rms))
+        assert metrics["control"] == "onboard" and not metrics.get("error"), metrics
+        # exit 0: the whole run, not diverged, never lost; how well it tracks: the bench
+        assert all(np.isfinite(rms)), rms
 
 
 class RosRobot:
