@@ -1,5 +1,7 @@
-"""The link's delay, measured on the robot side: how many periods after the state it answers a
-torque acts, read from the effort the robot reports (`controller.prediction.delay_from_effort`),
+"""The link's delay, measured on the robot side: how many periods after it was *sent* a torque
+acts, read from the effort the robot reports (`controller.prediction.delay_from_effort`; the
+onboard loop's own torque is one period later still, its answer being pipelined:
+`app.robot.onboard.OnboardPlant.delay_periods`),
 and the last period's velocity residual — what the predictions of the guard's hold and of the
 onboard loop (`app.robot.onboard.OnboardPlant`) need (`DelayEstimate.predicted`).
 

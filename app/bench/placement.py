@@ -256,9 +256,11 @@ def _at_rate(name: str, rate_hz: float) -> str:
 def agent_figures(scenario_name: str, seconds: float, estops: int = 3, via: str = "zenoh",
                   baselines: bool = True) -> dict:  # fmt: skip
     """Onboard through the agent (to the stock robot over its Zenoh, or over DDS): RMS per joint
-    after the transient; the in-process run undelayed and with the command delay the agent
-    measured most often (`in_process`, `in_process_delayed`); and the E-STOP latency from the
-    console's call to the first zero effort in the stock robot's joint states."""
+    after the transient; the in-process run undelayed and with the command delay the agent's
+    loop measured most often (`in_process`, `in_process_delayed`: predicting over it, as the
+    agent does, `bridge.delay_prediction`); the agent's work per period (from the state taken
+    to the next torque computed); and the E-STOP latency from the console's call to the first
+    zero effort in the stock robot's joint states."""
     scenario = load_scenario(scenario_name)
     path = str(packaged_scenario_path(scenario_name)) if "/" not in scenario_name else scenario_name
     domain = 100 + os.getpid() % 133
@@ -273,6 +275,8 @@ def agent_figures(scenario_name: str, seconds: float, estops: int = 3, via: str 
             lambda s: s.sim_t_s >= seconds or s.error or s.estopped, timeout=seconds * 3 + 30
         )
         history = runner.history()
+        robot_figures = (snapshot.link or {}).get("robot", {})
+        work_ms = [robot_figures.get(f"work_ms_{p}") for p in ("p50", "p99", "max")]
         delays = dict(runner.onboard).get("delays_last_200", {})
         latencies = [estop_latency_s(runner, watch.rows)[0] for _ in range(estops)]
     finally:
@@ -294,6 +298,7 @@ def agent_figures(scenario_name: str, seconds: float, estops: int = 3, via: str 
         "estop_latency_s": latencies,
         "rate_hz": scenario.rate_hz,
         "delays": delays,
+        "agent_work_ms_p50_p99_max": work_ms,
         "via": via,
         "discovery_range": env_range,
     }
@@ -507,8 +512,11 @@ def main(argv=None) -> int:
                 base = result
             worst.append(float(np.max(result["rms"])))
             print(json.dumps({k: np.asarray(v).tolist() for k, v in result.items()}))
-        print(f"worst-joint RMS over {args.runs} runs via {args.via}: median "
-              f"{np.median(worst):.3g} rad, max/min {max(worst) / min(worst):.2f}; in-process "
+        done = [w for w in worst if np.isfinite(w)]  # a run stopped (saturation) has none
+        spread = f"{max(done) / min(done):.2f}" if done else "-"
+        print(f"worst-joint RMS over {args.runs} runs via {args.via} ({args.runs - len(done)} "
+              f"stopped): median {np.median(done) if done else float('nan'):.3g} rad, max/min "
+              f"{spread}; in-process "
               f"{np.max(base['in_process']):.3g}, with {base['delay_periods']} periods' delay "
               f"{np.max(base['in_process_delayed']):.3g}")  # fmt: skip
     else:
