@@ -254,21 +254,28 @@ def _at_rate(name: str, rate_hz: float) -> str:
 
 
 def agent_figures(scenario_name: str, seconds: float, estops: int = 3, via: str = "zenoh",
-                  baselines: bool = True) -> dict:  # fmt: skip
+                  baselines: bool = True, console_delay_s: float = 0.0,
+                  console_jitter_s: float = 0.0) -> dict:  # fmt: skip
     """Onboard through the agent (to the stock robot over its Zenoh, or over DDS): RMS per joint
     after the transient; the in-process run undelayed and with the command delay the agent's
     loop measured most often (`in_process`, `in_process_delayed`: predicting over it, as the
     agent does, `bridge.delay_prediction`); the agent's work per period (from the state taken
     to the next torque computed); and the E-STOP latency from the console's call to the first
-    zero effort in the stock robot's joint states."""
+    zero effort in the stock robot's joint states. `console_delay_s` ± `console_jitter_s`: the
+    console's link to the agent through a delay proxy (`app.bench.netem`, one way)."""
     scenario = load_scenario(scenario_name)
     path = str(packaged_scenario_path(scenario_name)) if "/" not in scenario_name else scenario_name
     domain = 100 + os.getpid() % 133
     env_range = os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     processes, consoles, robot = _agent_chain(path, via=via, domain=domain)
     watch = StockWatch(robot, domain)
+    proxy = None
+    if console_delay_s:
+        proxy = DelayProxy(consoles.removeprefix("tcp/"), delay_s=console_delay_s,
+                           jitter_s=console_jitter_s)  # fmt: skip
+    endpoint = proxy.endpoint if proxy else consoles
     runner = make_runner(scenario, "process", history_s=seconds + 5.0,
-                         link=LinkSpec(connect=(consoles,)))  # fmt: skip
+                         link=LinkSpec(connect=(endpoint,)))  # fmt: skip
     try:
         runner.start()
         snapshot = runner.wait_for(
@@ -282,6 +289,8 @@ def agent_figures(scenario_name: str, seconds: float, estops: int = 3, via: str 
     finally:
         runner.close()
         watch.close()
+        if proxy is not None:
+            proxy.close()
         for proc in processes:
             stop(proc)
     after = (history["t"] >= scenario.transient_s) & (history["t"] <= seconds)
@@ -300,6 +309,7 @@ def agent_figures(scenario_name: str, seconds: float, estops: int = 3, via: str 
         "delays": delays,
         "agent_work_ms_p50_p99_max": work_ms,
         "via": via,
+        "console_link_ms": [1e3 * console_delay_s, 1e3 * console_jitter_s],
         "discovery_range": env_range,
     }
 
@@ -497,6 +507,14 @@ def main(argv=None) -> int:
         default=1,
         help="--part agent: runs (median and spread of the worst joint)",
     )
+    parser.add_argument(
+        "--console-delay-ms",
+        type=float,
+        default=0.0,
+        help="--part agent: the console's link to the agent, one way [ms]",
+    )
+    parser.add_argument("--console-jitter-ms", type=float, default=0.0,
+                        help="--part agent: ± that delay [ms]")  # fmt: skip
     args = parser.parse_args(argv)
     if args.part == "table":
         table = placement_table(args.scenario, args.seconds)
@@ -507,7 +525,9 @@ def main(argv=None) -> int:
     elif args.part == "agent":
         worst = []
         for run in range(args.runs):
-            result = agent_figures(args.scenario, args.seconds, via=args.via, baselines=run == 0)
+            result = agent_figures(args.scenario, args.seconds, via=args.via, baselines=run == 0,
+                                   console_delay_s=args.console_delay_ms / 1e3,
+                                   console_jitter_s=args.console_jitter_ms / 1e3)  # fmt: skip
             if run == 0:
                 base = result
             worst.append(float(np.max(result["rms"])))
