@@ -55,11 +55,23 @@ class DelayEstimate:
         return self._ring[slots]
 
     def measure(self, state, effort_Nm) -> None:
-        """This period's state and the effort (5,) [N·m] the robot reports with it (None: a
-        robot that reports none, the simulated plant in this process, has no delay)."""
+        """This period's state and the effort (5,) [N·m] the robot reports with it. None: the
+        robot reports no effort (a joint_state_broadcaster without effort interfaces; the
+        simulated plant in this process) — no delay is measured, and when paced the residual
+        is taken under the torque sent the period before the last (a torque sent with state n
+        acting from cycle n + 1: the least delay, `OnboardPlant.delay_periods`'s 2 for the
+        loop), not under zeros (which made the residual the whole applied torque's effect,
+        and the prediction count it twice)."""
         previous, self._previous_state = self._previous_state, state
         if effort_Nm is None:
-            return
+            if not self.paced or len(self.sent_torques) < 2:
+                return
+            effort_Nm = self.sent_torques[-2]
+        else:
+            self._measure_delay(effort_Nm)
+        self._residual(previous, state, effort_Nm)
+
+    def _measure_delay(self, effort_Nm) -> None:
         k = delay_from_effort(effort_Nm, self._newest_sent())
         if k is not None:
             if len(self._delays) == self._delays.maxlen:
@@ -67,6 +79,9 @@ class DelayEstimate:
             self._delays.append(k)
             self._counts[k] += 1
             self.measured = max(self._counts, key=self._counts.__getitem__)
+
+    def _residual(self, previous, state, effort_Nm) -> None:
+        """The last period's velocity residual, from `previous` to `state` under `effort_Nm`."""
         if previous is None:
             return
         periods = round((state.t_s - previous.t_s) / self.dt_s)

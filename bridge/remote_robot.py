@@ -159,7 +159,8 @@ class RemoteRobot:
             time.sleep(POLL_S)
         joint = intake.joint
         self._returned_stamp = joint.stamp_ns
-        self.reported_effort_Nm = joint.effort  # what the drives applied at this sample
+        # what the drives applied at this sample (None: the robot reports no effort)
+        self.reported_effort_Nm = joint.effort if joint.effort_reported else None
         if not self.armed and self.auto_rearm:
             self.armed = True
         if not self.armed:

@@ -250,7 +250,8 @@ class JointStateSample:
     stamp_ns: int
     position: np.ndarray  # (5,) q1 order
     velocity: np.ndarray  # (5,)
-    effort: np.ndarray  # (5,) the torque applied [N·m]
+    effort: np.ndarray  # (5,) the torque applied [N·m]; zeros if the robot reports none
+    effort_reported: bool = True  # False: the message had no effort (many robots export none)
 
 
 def encode_compressed_image(stamp_ns: int, frame_id: str, jpeg: bytes) -> bytes:
@@ -289,12 +290,13 @@ def decode_joint_state(data, names) -> JointStateSample:
     missing = [n for n in names if n not in index]
     if missing:
         raise WireError(f"{JOINT_STATE}: missing joints {missing} (has {list(msg.name)})")
-    out = []
+    out, effort_reported = [], True
     for field in ("position", "velocity", "effort"):
         values = np.asarray(getattr(msg, field), dtype=float)
         if len(values) != len(msg.name):
             if field == "effort" and len(values) == 0:
                 out.append(np.zeros(len(names)))
+                effort_reported = False
                 continue
             raise WireError(
                 f"{JOINT_STATE}: {field} has {len(values)} values for {len(msg.name)} names"
@@ -304,7 +306,7 @@ def decode_joint_state(data, names) -> JointStateSample:
             raise WireError(f"{JOINT_STATE}: {field} is not finite: {picked.tolist()}")
         out.append(picked)
     stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-    return JointStateSample(int(stamp), *out)
+    return JointStateSample(int(stamp), *out, effort_reported=effort_reported)
 
 
 @dataclass(frozen=True)

@@ -93,6 +93,38 @@ def test_no_effort_reported_means_no_delay_measured():
     assert delay.measured is None and delay.periods == 0 and delay.counts() == {}
 
 
+def test_a_robot_that_reports_no_effort_gets_the_residual_of_the_torque_sent():
+    """A JointState without effort (many robots' joint_state_broadcaster exports none) decodes
+    with `effort_reported` False, and the paced residual is taken under the torque sent the
+    period before the last — so a robot moving exactly as the nominal model says under it has
+    none — not under zeros, which made it the whole torque's effect."""
+    from bridge.wire import decode_joint_state, encode_joint_state
+
+    names = Q1_JOINT_NAMES
+    sample = decode_joint_state(
+        encode_joint_state(7, names, np.zeros(5), np.zeros(5), np.zeros(0)), names
+    )
+    assert not sample.effort_reported and not sample.effort.any()
+    assert decode_joint_state(
+        encode_joint_state(7, names, np.zeros(5), np.zeros(5), np.ones(5)), names
+    ).effort_reported
+    nominal = DuctRobot.load()
+    tau = np.array([1.0, -1.0, 2.0, 5.0, 1.0])
+    q = np.zeros(6)
+    dq1_next = DT_S * nominal.forward_dynamics(q, np.zeros(5), tau)  # from rest, under tau
+    delay = DelayEstimate(nominal, DT_S, paced=True)
+    delay.sent(tau)
+    delay.sent(np.zeros(5))  # the newest, not yet acting
+    delay.measure(_state(0.0), None)
+    delay.measure(_state(DT_S, dq1_next), None)
+    np.testing.assert_allclose(delay.residual_dq1, 0.0, atol=1e-12)
+    assert delay.measured is None  # nothing to read a delay from
+    under_zeros = DelayEstimate(nominal, DT_S, paced=True)
+    under_zeros.measure(_state(0.0), np.zeros(5))
+    under_zeros.measure(_state(DT_S, dq1_next), np.zeros(5))
+    assert np.abs(under_zeros.residual_dq1).max() > 1e-3  # what zeros made of it
+
+
 def _stamp_clock(paced: bool = True):
     counters, journal = LinkCounters(), RobotJournal(None)
     return StampClock(DT_S, paced=paced, counters=counters, journal=journal), counters, journal
