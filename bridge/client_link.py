@@ -147,6 +147,9 @@ class RobotPresence:
     when it went (monotonic s) since — the rule `robot_gone` applies is the same whatever says
     so (a Zenoh liveliness token: `RobotLiveliness`; a DDS publisher: `bridge.dds_link`)."""
 
+    # what went away, in the lost link's words
+    gone_words = "the robot's presence went away"
+
     def __init__(self):
         self.alive = False
         self._gone_s: float | None = None  # when the robot went (monotonic)
@@ -176,6 +179,8 @@ class RobotPresence:
 
 class RobotLiveliness(RobotPresence):
     """The robot's liveliness token on `wire`: present while it is there."""
+
+    gone_words = "the robot's liveliness token went away"
 
     def __init__(self, session, wire: Wire):
         super().__init__()

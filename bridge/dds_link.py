@@ -169,6 +169,8 @@ class DdsLiveliness(RobotPresence):
     every LIVELINESS_CHECK_S). A robot that leaves cleanly is known at once; a killed one when
     DDS's lease runs out (Fast DDS: seconds) — the state timeout (100 ms) knows it first."""
 
+    gone_words = "the robot's joint-state publisher left the DDS graph"
+
     def __init__(self, subscription):
         super().__init__()
         self._subscription = subscription

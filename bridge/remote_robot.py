@@ -147,7 +147,7 @@ class RemoteRobot:
             intake.poll()
             if self._liveliness.robot_gone(intake.joint_arrived):
                 self._liveliness.forget_gone()
-                self._lose("the robot's liveliness token went away (no state since)")
+                self._lose(f"{self._liveliness.gone_words} (no state since)")
                 raise LinkLostError(self.lost_reason)
             if intake.joint is not None and intake.joint.stamp_ns != self._returned_stamp:
                 break

@@ -20,6 +20,10 @@ from bridge.zenoh_session import POLL_S
 
 WAY_OUT_S = 30.0  # the way out's whole bound: the stop, parking (≈ 10 s), zero torque
 WAY_OUT_STOP_S = 1.5  # of which the controlled stop at most (it ends once the arm is at rest)
+# a paced robot's states gone this long: it ended (or its link did) — nothing left to stop or
+# park, only the zero to send (the agent used to park for the whole WAY_OUT_S against a stock
+# robot that had ended first)
+GONE_S = 0.5
 
 
 def way_out(node, why: str) -> None:
@@ -45,12 +49,15 @@ def way_out(node, why: str) -> None:
     elif guard.mode not in ("estopped", "released"):
         say("1/3 the controlled stop (category 1)")
         guard.lose(f"way out: {why}", node.now_s())
-        _run_until(node, lambda s: s is not None and guard.stop.settled(s.dq1),
-                   min(deadline, started + WAY_OUT_STOP_S))  # fmt: skip
-        say("2/3 parking at ≤ 0.05 m/s brush speed")
-        guard.park(f"way out: {why}: parking", node.now_s())
-        _run_until(node, lambda s: guard.parked, deadline)
-        if not guard.parked:
+        there = _run_until(node, lambda s: s is not None and guard.stop.settled(s.dq1),
+                           min(deadline, started + WAY_OUT_STOP_S))  # fmt: skip
+        if there:
+            say("2/3 parking at ≤ 0.05 m/s brush speed")
+            guard.park(f"way out: {why}: parking", node.now_s())
+            there = _run_until(node, lambda s: guard.parked, deadline)
+        if not there:
+            say(f"the robot's states are gone (≥ {GONE_S:g} s): nothing to park")
+        elif not guard.parked:
             say(f"parking did not end within the bound ({guard.mode}: {guard.reason})")
     say("3/3 zero torque")
     guard.release(f"way out: {why}: zero torque", node.now_s())
@@ -59,8 +66,9 @@ def way_out(node, why: str) -> None:
     node.journal.write("exit", why=why)
 
 
-def _run_until(node, done, deadline: float) -> None:
-    """The node's periods until done(state) or the deadline."""
+def _run_until(node, done, deadline: float) -> bool:
+    """The node's periods until done(state) or the deadline; False if the robot's states have
+    been gone for GONE_S (a paced robot that ended: nothing to wait for)."""
     while time.monotonic() < deadline:
         try:
             node.step_period()
@@ -68,7 +76,11 @@ def _run_until(node, done, deadline: float) -> None:
             node.counters.last_error = f"way out: {error}"[:200]
             break
         if done(_last_state(node.robot)):
-            return
+            return True
+        since = node.gap.since_s
+        if node.paced and since is not None and node.now_s() - since >= GONE_S:
+            return False
+    return True
 
 
 def _last_state(robot):

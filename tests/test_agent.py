@@ -242,7 +242,8 @@ def test_onboard_behind_the_agent_a_killed_console_leaves_the_robot_held(process
     robot, consoles = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
     # gains for the agent's delay (its scenario file says why: the paper's chatter behind it)
     scenario = str(REPO / "app/scenarios/paper-coulomb-agent.toml")
-    processes("robot", "--sim", "--stock", "--listen", robot, "--scenario", scenario, *REALTIME)
+    stock = processes("robot", "--sim", "--stock", "--listen", robot, "--scenario", scenario,
+                      *REALTIME)  # fmt: skip
     agent = processes(
         "robot", "--hardware", "ros2", "--connect", robot, "--listen", consoles,
         "--scenario", scenario, *REALTIME, ready="guard",
@@ -299,6 +300,19 @@ def test_onboard_behind_the_agent_a_killed_console_leaves_the_robot_held(process
         console.kill()
         session.close()
         agent_session.close()
+    # then the robot ends first (its own Ctrl-C), and the agent: with the arm held, its way out
+    # has nothing left to stop or park, and says so at once (it parked for its 30 s bound)
+    stock.proc.send_signal(signal.SIGINT)
+    stock.proc.wait(20)
+    time.sleep(0.3)
+    ended = time.monotonic()
+    agent.proc.send_signal(signal.SIGTERM)
+    agent.proc.wait(20)
+    took_s = time.monotonic() - ended
+    said = agent.proc.stderr.read()
+    assert "nothing to park" in said, said[-1500:]
+    assert took_s < 10.0, (took_s, said[-1500:])
+    print(f"the agent's way out after its robot ended: {took_s:.1f} s")
 
 
 def test_e_stop_through_the_agent_reaches_the_drives_within_a_few_periods(processes):
