@@ -15,6 +15,7 @@ import collections
 
 import numpy as np
 
+from bridge.interface import RobotState
 from controller.prediction import (
     MAX_DELAY_PERIODS,
     delay_from_effort,
@@ -32,9 +33,8 @@ class DelayEstimate:
 
     def __init__(self, nominal, dt_s: float, *, paced: bool):
         self.nominal, self.dt_s, self.paced = nominal, dt_s, paced
-        self.sent_torques: collections.deque = collections.deque(maxlen=TORQUES_KEPT)
-        self._ring = np.zeros((TORQUES_KEPT, 5))  # the same torques, slot count mod KEPT
-        self._count = 0
+        self._ring = np.zeros((TORQUES_KEPT, 5))  # the torques sent: slot count mod KEPT
+        self._count = 0  # torques sent in all
         self.measured: int | None = None  # the mode of the last DELAY_WINDOW, None until then
         self.residual_dq1 = np.zeros(5)
         self._delays: collections.deque = collections.deque(maxlen=DELAY_WINDOW)
@@ -42,15 +42,14 @@ class DelayEstimate:
         self._previous_state = None
 
     def sent(self, tau_Nm) -> None:
-        """A torque (5,) [N·m] sent to the robot this period."""
-        self.sent_torques.append(tau_Nm)
+        """A torque (5,) [N·m] sent to the robot this period (copied into the ring)."""
         self._ring[self._count % TORQUES_KEPT] = tau_Nm
         self._count += 1
 
-    def _newest_sent(self) -> np.ndarray:
-        """The last MAX_DELAY_PERIODS + 1 torques sent (n, 5), oldest first (one copy out of
-        the ring, not a list of arrays stacked every period)."""
-        n = min(self._count, MAX_DELAY_PERIODS + 1)
+    def _last_sent(self, n: int) -> np.ndarray:
+        """The last n torques sent (≤ n if fewer were, or more than the ring keeps), (m, 5),
+        oldest first (one copy out of the ring, not a list of arrays stacked every period)."""
+        n = min(n, self._count, TORQUES_KEPT)
         slots = np.arange(self._count - n, self._count) % TORQUES_KEPT
         return self._ring[slots]
 
@@ -64,15 +63,15 @@ class DelayEstimate:
         and the prediction count it twice)."""
         previous, self._previous_state = self._previous_state, state
         if effort_Nm is None:
-            if not self.paced or len(self.sent_torques) < 2:
+            if not self.paced or self._count < 2:
                 return
-            effort_Nm = self.sent_torques[-2]
+            effort_Nm = self._last_sent(2)[0]
         else:
             self._measure_delay(effort_Nm)
         self._residual(previous, state, effort_Nm)
 
     def _measure_delay(self, effort_Nm) -> None:
-        k = delay_from_effort(effort_Nm, self._newest_sent())
+        k = delay_from_effort(effort_Nm, self._last_sent(MAX_DELAY_PERIODS + 1))
         if k is not None:
             if len(self._delays) == self._delays.maxlen:
                 self._counts[self._delays[0]] -= 1
@@ -110,8 +109,8 @@ class DelayEstimate:
         """(pose, q1, q̇1) of `state` carried k periods forward under the last k torques sent,
         with the last residual (`controller.prediction`); None if fewer were sent, or if the
         prediction is not finite."""
-        in_flight = list(self.sent_torques)[-k:] if k else []
-        if k == 0 or len(in_flight) < k:
+        in_flight = self._last_sent(k) if k > 0 else ()
+        if k <= 0 or len(in_flight) < k:
             return None
         pose, q1, dq1 = predict_state(
             self.nominal, state.base_pose, state.q1, state.dq1, in_flight, self.dt_s,
@@ -120,3 +119,11 @@ class DelayEstimate:
         if not (np.all(np.isfinite(q1)) and np.all(np.isfinite(dq1))):
             return None
         return pose, q1, dq1
+
+    def ahead(self, state, k: int) -> RobotState | None:
+        """`predicted` as a RobotState at its time, t_s + k·dt: what the loop's law runs on
+        (`app.loop.period.ControlLoop.tick` through `robot.ahead`); None as `predicted`."""
+        predicted = self.predicted(state, k)
+        if predicted is None:
+            return None
+        return RobotState(state.t_s + k * self.dt_s, *predicted)

@@ -43,11 +43,7 @@ class PredictedPlant:
     def ahead(self, state: RobotState) -> RobotState | None:
         """`state` carried forward over the delay measured, at its time (None until measured,
         or if the prediction is not finite)."""
-        k = self.delay.measured or 0
-        predicted = self.delay.predicted(state, k)
-        if predicted is None:
-            return None
-        return RobotState(state.t_s + k * self.dt_s, *predicted)
+        return self.delay.ahead(state, self.delay.measured or 0)
 
     def send_torque(self, tau_cmd_Nm) -> None:
         self.plant.send_torque(tau_cmd_Nm)  # refuses a bad torque first: never counted as sent

@@ -110,11 +110,7 @@ class OnboardPlant:
         """The state the torque computed from `state` will meet: carried forward over the
         measured delay (`DelayEstimate.predicted`, `controller.prediction`), at its time; None
         without a delay (`app.loop.period.ControlLoop.tick`)."""
-        k = self.delay_periods
-        predicted = self._node.delay.predicted(state, k)
-        if predicted is None:
-            return None
-        return RobotState(state.t_s + k * self._node.dt_s, *predicted)
+        return self._node.delay.ahead(state, self.delay_periods)
 
     def true_state(self) -> RobotState:
         return self._relative(self.state)
