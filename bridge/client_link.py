@@ -24,7 +24,7 @@ from bridge.wire import (
     encode_control,
     rmw_attachment,
 )
-from bridge.zenoh_session import TOKEN_GRACE_S
+from bridge.zenoh_session import POLL_S, TOKEN_GRACE_S
 
 # zenoh is imported inside the constructors and callbacks: `bridge.zenoh_client.LinkSpec` (and so
 # this module) is imported by commands that never open a link.
@@ -34,14 +34,16 @@ class StateIntake:
     """The robot's joint states, odometry and link figures as they arrive.
 
     `take_joint()` / `take_odom()` give the next message's CDR bytes or None (non-blocking:
-    whatever carries them queues them, newest last); `closers` what to close with the intake.
+    whatever carries them queues them, newest last); `wait_joint(timeout_s)`, where the link
+    has one, blocks until a joint state is there to take (`wait`); `closers` what to close with
+    the intake.
     `joint` the newest JointStateSample (None: none yet) and `joint_arrived` when it came
     (monotonic s); `odom`, `odom_arrived` the same for odometry; `robot_link` the robot side's
     figures (its telemetry JSON, `on_link`); `states` joint states taken, `malformed` messages
     dropped.
     """
 
-    def __init__(self, names: tuple[str, ...], take_joint, take_odom, closers=()):
+    def __init__(self, names: tuple[str, ...], take_joint, take_odom, closers=(), wait_joint=None):
         self.names = names
         self.joint = None  # latest JointStateSample
         self.joint_arrived = 0.0
@@ -51,6 +53,7 @@ class StateIntake:
         self.states = 0
         self.robot_link: dict = {}
         self._take_joint, self._take_odom = take_joint, take_odom
+        self._wait_joint = wait_joint
         self._closers = list(closers)
 
     @classmethod
@@ -93,6 +96,15 @@ class StateIntake:
                 self.odom_arrived = time.monotonic()
             except WireError:
                 self.malformed += 1
+
+    def wait(self, timeout_s: float) -> None:
+        """Until a joint state may be there to take, at most `timeout_s`: the link's own wait
+        where it has one (DDS: rclpy's wait set, the GIL released), else one poll interval
+        (Zenoh's ring has no wait with a time-out: `POLL_S`)."""
+        if self._wait_joint is not None:
+            self._wait_joint(timeout_s)
+        else:
+            time.sleep(POLL_S)
 
     def on_link(self, sample) -> None:
         """The robot side's telemetry JSON (a Zenoh sample)."""

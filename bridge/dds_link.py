@@ -48,6 +48,7 @@ from bridge.wire import (
     Wire,
     encode_command,
 )
+from bridge.zenoh_session import POLL_S
 
 INSTALL_HINT = "pip install -e '.[ros]' (rclpy and Fast DDS from PyPI, no ROS sourcing)"
 LIVELINESS_CHECK_S = 0.02  # how often the robot's publisher count is asked of the graph
@@ -157,6 +158,26 @@ def _unused(_message) -> None:
     """The callback of a subscription nobody spins (its messages are taken: `take`)."""
 
 
+def arrival_wait(participant: DdsParticipant, subscription):
+    """wait(timeout_s): block until `subscription` has a message to `take`, at most timeout_s —
+    rclpy's wait set, as its executors wait (the GIL released meanwhile). One wait set, reused.
+    A closed subscription waits one poll interval (the caller finds the link gone)."""
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+    wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, participant.context.handle)
+
+    def wait(timeout_s: float) -> None:
+        try:
+            with subscription.handle:
+                wait_set.clear_entities()
+                wait_set.add_subscription(subscription.handle)
+                wait_set.wait(int(timeout_s * 1e9))
+        except Exception:  # InvalidHandle, a context shut down: nothing to wait on
+            time.sleep(POLL_S)
+
+    return wait
+
+
 def take(subscription) -> bytes | None:
     """The next message's CDR bytes on a raw subscription, or None (non-blocking)."""
     with subscription.handle:
@@ -232,7 +253,12 @@ class DdsRobot(RemoteRobot):
         joint = participant.subscription(JOINT_STATE, topic(wire, "joint_states"), "states_in")
         odom = participant.subscription(ODOMETRY, topic(wire, "odom"), "states_in")
         parts = LinkParts(
-            intake=StateIntake(tuple(model.limits.names), lambda: take(joint), lambda: take(odom)),
+            intake=StateIntake(
+                tuple(model.limits.names),
+                lambda: take(joint),
+                lambda: take(odom),
+                wait_joint=arrival_wait(participant, joint),
+            ),
             liveliness=DdsLiveliness(joint),
             commands=DdsCommands(participant, wire),
             where=f"{topic(wire, 'joint_states')} (DDS domain {domain_id})",

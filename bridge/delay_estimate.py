@@ -16,12 +16,7 @@ import collections
 import numpy as np
 
 from bridge.interface import RobotState
-from controller.prediction import (
-    MAX_DELAY_PERIODS,
-    delay_from_effort,
-    predict_state,
-    velocity_residual,
-)
+from controller.prediction import MAX_DELAY_PERIODS, Predictor, delay_from_effort
 
 DELAY_WINDOW = 200  # measured delays kept; the delay is their mode
 TORQUES_KEPT = 16  # torques sent, newest last (≥ MAX_DELAY_PERIODS: the ones in flight)
@@ -33,6 +28,7 @@ class DelayEstimate:
 
     def __init__(self, nominal, dt_s: float, *, paced: bool):
         self.nominal, self.dt_s, self.paced = nominal, dt_s, paced
+        self._predictor = Predictor(nominal)  # compiled here, not in a period
         self._ring = np.zeros((TORQUES_KEPT, 5))  # the torques sent: slot count mod KEPT
         self._count = 0  # torques sent in all
         self.measured: int | None = None  # the mode of the last DELAY_WINDOW, None until then
@@ -87,9 +83,9 @@ class DelayEstimate:
         if not 1 <= periods <= MAX_DELAY_PERIODS:  # a gap (or a restart): start afresh
             self.residual_dq1 = np.zeros(5)
             return
-        residual = velocity_residual(
-            self.nominal, previous.base_pose, previous.q1, previous.dq1, state.dq1, effort_Nm,
-            self.dt_s, periods,
+        residual = self._predictor.residual(
+            previous.base_pose, previous.q1, previous.dq1, state.dq1, effort_Nm, self.dt_s,
+            periods,
         )  # fmt: skip
         self.residual_dq1 = residual if np.all(np.isfinite(residual)) else np.zeros(5)
 
@@ -112,10 +108,9 @@ class DelayEstimate:
         in_flight = self._last_sent(k) if k > 0 else ()
         if k <= 0 or len(in_flight) < k:
             return None
-        pose, q1, dq1 = predict_state(
-            self.nominal, state.base_pose, state.q1, state.dq1, in_flight, self.dt_s,
-            self.residual_dq1,
-        )  # fmt: skip
+        pose, q1, dq1 = self._predictor.state(
+            state.base_pose, state.q1, state.dq1, in_flight, self.dt_s, self.residual_dq1
+        )
         if not (np.all(np.isfinite(q1)) and np.all(np.isfinite(dq1))):
             return None
         return pose, q1, dq1

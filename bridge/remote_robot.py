@@ -26,9 +26,15 @@ import numpy as np
 
 from bridge.client_link import WheelOdometry
 from bridge.interface import LinkLostError, RobotState, TorqueCommandError
-from bridge.zenoh_session import POLL_S, reduce_timer_slack
+from bridge.zenoh_session import reduce_timer_slack
 
 STATE_TIMEOUT_S = 0.1
+# While read_state waits for the next state: at most this long in the link's wait between
+# looks at the liveliness, the deadline and `on_wait` (the agent's control key: an E-STOP read
+# while a paced robot's states are late). Over DDS the wait ends when a state arrives (rclpy's
+# wait set) — where polling every 20 µs cost the agent ~10⁴ wake-ups a second at real-time
+# priority on the same two cores as the console; over Zenoh it is one poll (`POLL_S`).
+WAIT_SLICE_S = 0.5e-3
 COMMAND_VALID_NS = 50_000_000
 
 
@@ -156,7 +162,7 @@ class RemoteRobot:
                 raise LinkLostError(self.lost_reason)
             if self.on_wait is not None:
                 self.on_wait()
-            time.sleep(POLL_S)
+            intake.wait(min(WAIT_SLICE_S, max(0.0, deadline - time.monotonic())))
         joint = intake.joint
         self._returned_stamp = joint.stamp_ns
         # what the drives applied at this sample (None: the robot reports no effort)

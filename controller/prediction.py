@@ -31,6 +31,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
+
+from robot_description.compiled import UnsupportedModel, compiled_model, forward_dynamics
 
 MAX_DELAY_PERIODS = 8
 
@@ -90,3 +93,110 @@ def delay_from_effort(effort_Nm, sent_Nm) -> int | None:
     window = sent[::-1][: MAX_DELAY_PERIODS + 1]
     matches = np.flatnonzero((window == effort).all(axis=1))
     return int(matches[0]) if len(matches) == 1 else None
+
+
+@njit(cache=True, _nrt=False)
+def _forward(model, x_m, y_m, theta, arm_rad, dq1, tau_Nm, out):
+    """q̈1 into out: `forward_dynamics` inlined once, here (each kernel below inlining it took
+    ≈ 15 s of compiling on this machine)."""
+    forward_dynamics(model, x_m, y_m, math.cos(theta), math.sin(theta), arm_rad, dq1, tau_Nm, out)
+
+
+@njit(cache=True)
+def _predict_kernel(model, pose, q1, dq1, torques, dt_s, residual, half_r, r_over_R, out):
+    """`predict_state`'s arithmetic, compiled: out (13,) = pose (3), q1 (5), q̇1 (5)."""
+    x, y, theta = pose[0], pose[1], pose[2]
+    q = q1.copy()
+    v = dq1.copy()
+    ddq1 = np.empty(5)
+    arm = np.empty(3)
+    for k in range(torques.shape[0]):
+        arm[0], arm[1], arm[2] = q[2], q[3], q[4]
+        _forward(model, x, y, theta, arm, v, torques[k], ddq1)
+        left = right = 0.0
+        for j in range(5):
+            v_next = v[j] + dt_s * ddq1[j] + residual[j]
+            mean = 0.5 * (v[j] + v_next)
+            if j == 0:
+                left = mean
+            elif j == 1:
+                right = mean
+            q[j] += dt_s * mean
+            v[j] = v_next
+        forward = half_r * (left + right)
+        x += dt_s * forward * math.cos(theta)
+        y += dt_s * forward * math.sin(theta)
+        theta += dt_s * r_over_R * (right - left)
+    out[0], out[1], out[2] = x, y, theta
+    out[3:8] = q
+    out[8:13] = v
+
+
+@njit(cache=True)
+def _residual_kernel(model, pose, q1, dq1, dq1_now, effort, dt_s, periods, out):
+    """`velocity_residual`'s arithmetic, compiled, into out (5,)."""
+    arm = np.empty(3)
+    arm[0], arm[1], arm[2] = q1[2], q1[3], q1[4]
+    _forward(model, pose[0], pose[1], pose[2], arm, dq1, effort, out)
+    for j in range(5):
+        out[j] = (dq1_now[j] - dq1[j] - periods * dt_s * out[j]) / periods
+
+
+class Predictor:
+    """`predict_state` and `velocity_residual` for one nominal model, compiled
+    (`robot_description.compiled`: the same algorithms as Pinocchio, tested to ≈ 1e-12) where
+    the model allows, else through Pinocchio (the functions above). The agent predicts every
+    period: through Pinocchio's Python binding the prediction over three periods and the
+    residual took a sixth of the agent's time at 1 kHz (py-spy, 2026-12-22); compiled they take
+    a few µs. Compiles (or loads from the cache) when built: not in a running loop's period.
+    Not for concurrent use (the compiled model's scratch)."""
+
+    def __init__(self, nominal):
+        self.nominal = nominal
+        self._half_r = 0.5 * nominal.wheel_radius_m
+        self._r_over_R = nominal.wheel_radius_m / nominal.wheel_separation_m
+        self._key = None
+        self._model = None
+        self._out13, self._out5 = np.empty(13), np.empty(5)
+        self._refresh()
+        if self._model is not None:  # compiled now, not in the first period that predicts
+            rest = np.zeros(5)
+            self.state(np.zeros(3), rest, rest, np.zeros((1, 5)), 1e-3, rest)
+            self.residual(np.zeros(3), rest, rest, rest, rest, 1e-3, 1)
+
+    def _refresh(self) -> None:
+        key = (self.nominal.payload_kg, self.nominal.mass_scale)
+        if key != self._key:
+            try:
+                self._model = compiled_model(self.nominal)
+            except UnsupportedModel:
+                self._model = None
+            self._key = key
+
+    def state(self, base_pose, q1, dq1, torques_Nm, dt_s: float, residual_dq1=None):
+        """`predict_state` (the same arguments after `nominal`; new arrays out)."""
+        self._refresh()
+        if self._model is None:
+            return predict_state(self.nominal, base_pose, q1, dq1, torques_Nm, dt_s, residual_dq1)
+        residual = np.zeros(5) if residual_dq1 is None else residual_dq1
+        out = self._out13
+        _predict_kernel(
+            self._model, np.asarray(base_pose, dtype=float), np.asarray(q1, dtype=float),
+            np.asarray(dq1, dtype=float), np.asarray(torques_Nm, dtype=float).reshape(-1, 5),
+            float(dt_s), np.asarray(residual, dtype=float), self._half_r, self._r_over_R, out,
+        )  # fmt: skip
+        return out[0:3].copy(), out[3:8].copy(), out[8:13].copy()
+
+    def residual(self, base_pose, q1, dq1, dq1_now, effort_Nm, dt_s: float, periods=1):
+        """`velocity_residual` (the same arguments after `nominal`; a new array out)."""
+        self._refresh()
+        if self._model is None:
+            return velocity_residual(
+                self.nominal, base_pose, q1, dq1, dq1_now, effort_Nm, dt_s, periods
+            )
+        _residual_kernel(
+            self._model, np.asarray(base_pose, dtype=float), np.asarray(q1, dtype=float),
+            np.asarray(dq1, dtype=float), np.asarray(dq1_now, dtype=float),
+            np.asarray(effort_Nm, dtype=float), float(dt_s), int(periods), self._out5,
+        )  # fmt: skip
+        return self._out5.copy()

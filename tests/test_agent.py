@@ -333,8 +333,8 @@ def test_e_stop_through_the_agent_reaches_the_drives_within_a_few_periods(proces
     try:
         latencies = []
         for _ in range(3):
-            latency, held = estop_latency_s(runner, rows)
-            assert np.isfinite(latency), "no zero effort at the robot"
+            latency, held, why = estop_latency_s(runner, lambda t: [r for r in rows if r[0] > t])
+            assert not why and np.isfinite(latency), f"no zero effort at the robot {why}"
             assert held  # and zero it stays
             latencies.append(latency)
         # how fast is the bench's figure (2 periods + 2 one-way hops on loopback: 3–5 ms here,

@@ -39,6 +39,37 @@ def test_reduced_dynamics_match_pinocchio(payload_kg, mass_scale):
         np.testing.assert_allclose(ddq1, expected, rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.parametrize("payload_kg, mass_scale", [(0.0, 1.0), (1.5, 1.3)])
+def test_the_compiled_prediction_is_the_pinocchio_one(payload_kg, mass_scale):
+    """The agent's prediction over the delay and its velocity residual (`Predictor`, compiled)
+    give the numbers `predict_state` and `velocity_residual` give through Pinocchio."""
+    from controller.prediction import Predictor, predict_state, velocity_residual
+
+    nominal = DuctRobot.load(payload_kg=payload_kg, mass_scale=mass_scale)
+    predictor = Predictor(nominal)
+    assert predictor._model is not None  # compiled, not the fallback
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        pose, q1, dq1 = rng.uniform(-2, 2, 3), rng.uniform(-1.5, 1.5, 5), rng.uniform(-3, 3, 5)
+        torques, residual = rng.uniform(-20, 20, (rng.integers(1, 6), 5)), rng.normal(0, 0.01, 5)
+        got = predictor.state(pose, q1, dq1, torques, 1e-3, residual)
+        expected = predict_state(nominal, pose, q1, dq1, torques, 1e-3, residual)
+        for a, b in zip(got, expected, strict=True):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-10)
+        periods = int(rng.integers(1, 4))
+        dq1_now = dq1 + rng.normal(0, 0.05, 5)
+        np.testing.assert_allclose(
+            predictor.residual(pose, q1, dq1, dq1_now, torques[0], 2e-3, periods),
+            velocity_residual(nominal, pose, q1, dq1, dq1_now, torques[0], 2e-3, periods),
+            rtol=0, atol=1e-10,
+        )  # fmt: skip
+    nominal.set_inertial_uncertainty(payload_kg=payload_kg + 1.0, mass_scale=1.0)
+    np.testing.assert_allclose(  # a changed model is followed
+        predictor.state(pose, q1, dq1, torques, 1e-3)[2],
+        predict_state(nominal, pose, q1, dq1, torques, 1e-3)[2], rtol=0, atol=1e-10,
+    )  # fmt: skip
+
+
 def test_payload_change_reaches_the_compiled_plant():
     plant = build_plant(load_scenario("paper"))
     assert plant.uses_compiled_engine

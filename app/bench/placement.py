@@ -206,16 +206,21 @@ def _agent_chain(scenario_file: str, realtime: tuple[str, ...] = ("--realtime",)
 
 
 class StockWatch:
-    """The stock robot's joint states as (arrival time, position, effort) rows: over its Zenoh
-    (robot endpoint) or, robot None, over DDS on `domain` (a raw rclpy subscription taken by a
-    thread of its own)."""
+    """The stock robot's joint states as (arrival time, position, effort) rows while `armed`:
+    over its Zenoh (robot endpoint) or, robot None, over DDS on `domain` (a raw rclpy
+    subscription taken by a thread of its own). Disarmed, nothing is kept; armed, the bytes are
+    kept with their arrival time and decoded only when `rows` is asked for. Armed only around an
+    E-STOP: a watch that decoded the robot's 1 kHz joint states for the whole trial (in the
+    console's process: the bench runs the console) took the GIL from the console's heartbeat and
+    status threads — on CI's machine a 1 kHz trial over DDS ended on the console's "no status
+    for 300 ms"."""
 
     def __init__(self, robot, domain: int = 0):
-        self.rows: list = []
+        self._raw: list = []
+        self.armed = False
         if robot is not None:
             self._session = open_session(make_config(connect=[robot], listen=[]))
-            self._session.declare_subscriber("joint_states", lambda s: self._add(
-                s.payload.to_bytes()))  # fmt: skip
+            self._session.declare_subscriber("joint_states", self._on_sample)
             self.close = self._session.close
             return
         from bridge.dds_link import DdsParticipant, take
@@ -227,8 +232,9 @@ class StockWatch:
         def run():
             while not done.is_set():
                 while (data := take(subscription)) is not None:
-                    self._add(data)
-                time.sleep(0.0005)
+                    if self.armed:
+                        self._raw.append((time.monotonic(), bytes(data)))
+                time.sleep(0.0005 if self.armed else 0.02)  # disarmed: the depth-1 queue drained
 
         thread = threading.Thread(target=run, name="bench-dds-watch", daemon=True)
         thread.start()
@@ -240,9 +246,19 @@ class StockWatch:
 
         self.close = close
 
-    def _add(self, data) -> None:
-        msg = typestore().deserialize_cdr(bytes(data), JOINT_STATE)
-        self.rows.append((time.monotonic(), np.array(msg.position), np.array(msg.effort)))
+    def _on_sample(self, sample) -> None:
+        if self.armed:
+            self._raw.append((time.monotonic(), sample.payload.to_bytes()))
+
+    def rows(self, since_s: float) -> list:
+        """(arrival time, position, effort) of the joint states kept while armed that arrived
+        after `since_s` (time.monotonic)."""
+        rows = []
+        for t, data in list(self._raw):
+            if t > since_s:
+                msg = typestore().deserialize_cdr(data, JOINT_STATE)
+                rows.append((t, np.array(msg.position), np.array(msg.effort)))
+        return rows
 
 
 def _at_rate(name: str, rate_hz: float) -> str:
@@ -285,7 +301,8 @@ def agent_figures(scenario_name: str, seconds: float, estops: int = 3, via: str 
         robot_figures = (snapshot.link or {}).get("robot", {})
         work_ms = [robot_figures.get(f"work_ms_{p}") for p in ("p50", "p99", "max")]
         delays = dict(runner.onboard).get("delays_last_200", {})
-        latencies = [estop_latency_s(runner, watch.rows)[0] for _ in range(estops)]
+        watch.armed = True  # only now: see StockWatch
+        trials = [estop_latency_s(runner, watch.rows) for _ in range(estops)]
     finally:
         runner.close()
         watch.close()
@@ -304,7 +321,8 @@ def agent_figures(scenario_name: str, seconds: float, estops: int = 3, via: str 
         ),
         "delay_periods": int(delay),
         "error": snapshot.error,
-        "estop_latency_s": latencies,
+        "estop_latency_s": [latency for latency, _, why in trials if not why],
+        "estop_not_tried": [why for _, _, why in trials if why],
         "rate_hz": scenario.rate_hz,
         "delays": delays,
         "agent_work_ms_p50_p99_max": work_ms,
@@ -314,26 +332,34 @@ def agent_figures(scenario_name: str, seconds: float, estops: int = 3, via: str 
     }
 
 
-def estop_latency_s(runner, rows) -> tuple[float, bool]:
-    """Reset, start, and 1.2 s in, E-STOP: (seconds from the call to the first zero effort in
-    `rows` — (arrival time, position, effort) of the robot's joint states, filled meanwhile —
-    NaN if none within 0.3 s; whether every effort after it stayed zero)."""
-    runner.rearm()  # after a console loss (this machine's load can starve the console's beat)
+def estop_latency_s(runner, rows) -> tuple[float, bool, str]:
+    """Reset, held 1 s, re-arm, start, and 1.2 s in, E-STOP:
+    (seconds from the call to the first zero effort in `rows(t)` — (arrival time, position,
+    effort) of the robot's joint states since t, kept meanwhile — NaN if none within 0.3 s;
+    whether every effort after it stayed zero; why no E-STOP was sent, or "").
+
+    The second after Reset is the operator's: the previous E-STOP's zero torque left the
+    simulated robot falling and rolling (it has no brakes: the README's "what the robot must do
+    itself"; its wheels reach 30 rad/s), and a Start at once asked the law to brake that — a
+    wheel or the yaw at its effort limit for 50 ms, the guard's stop, in 4 of 20 restarts. Held
+    by the controlled stop for 1 s it is at rest (< 0.25 rad/s)."""
     runner.reset()
+    time.sleep(1.0)
+    runner.rearm()  # the guard's stop held the robot with no loop command: a lost link by now
     runner.start()
     try:
         runner.wait_for(lambda s: s.running and s.sim_t_s > 1.0, timeout=20)
     except TimeoutError:
-        return float("nan"), False
+        return float("nan"), False, f"not restarted: {runner.snapshot().error or 'no reason'}"
     time.sleep(0.2)
     sent = time.monotonic()
     runner.estop()
     time.sleep(0.3)
-    seen = [(t, effort) for t, _, effort in list(rows) if t > sent]
+    seen = [(t, effort) for t, _, effort in rows(sent)]
     zero = [t for t, effort in seen if not np.any(effort)]
     if not zero:
-        return float("nan"), False
-    return zero[0] - sent, all(not np.any(effort) for t, effort in seen if t >= zero[0])
+        return float("nan"), False, ""
+    return zero[0] - sent, all(not np.any(effort) for t, effort in seen if t >= zero[0]), ""
 
 
 def outage_run(outage_s: float = 0.3, delay_s: float = 0.002, jitter_s: float = 0.001) -> dict:
@@ -478,11 +504,16 @@ def _agent_cell_figures(name: str, agent: dict) -> list[Figure]:
 
 
 def _estop_figure(agent: dict) -> Figure:
+    """The worst E-STOP latency of the trials sent; one the loop was not restarted for (a stop
+    on the restart, `estop_latency_s`) is counted apart — it says nothing of the E-STOP."""
     latencies = np.asarray(agent["estop_latency_s"], dtype=float)
     landed = np.isfinite(latencies)
     latency_ms = 1e3 * float(np.max(latencies[landed])) if landed.any() else float("nan")
     period_ms = 1e3 / agent["rate_hz"]
     missed = "" if landed.all() else f"; did NOT land in {int((~landed).sum())} trials"
+    not_tried = agent.get("estop_not_tried", [])
+    if not_tried:
+        missed += f"; {len(not_tried)} not sent ({not_tried[0]})"
     # seen in the stock robot's joint states: the effort a cycle applies is reported with the
     # next state, a period later, one more hop away — both counted in, so the goal gets them
     return with_goal(

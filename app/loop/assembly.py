@@ -15,6 +15,7 @@ from bridge.interface import PlantDivergedError, RobotState
 from bridge.sim_plant import SimulatedPlant
 from controller.gains import Gains
 from controller.law import STEP_GAIN_LIMIT, AdaptiveRobustController
+from controller.prediction import Predictor
 from controller.rbf import PaperSigmoidNetwork, RBFNetwork
 from controller.stability import StabilityReport, check_gains
 from robot_description import DuctRobot
@@ -183,6 +184,7 @@ def warm_up_compiled(scenario: Scenario) -> float:
         plant.step(1.0 / scenario.rate_hz)
     except PlantDivergedError:  # compiled and run all the same; the run reports the divergence
         pass
+    Predictor(nominal)  # the prediction over a delay (the agent's, a delayed plant's): compiles
     mark_cached(LOOP)
     return time.perf_counter() - started
 

@@ -55,6 +55,7 @@ HEARTBEAT_S = 0.02  # the console's heartbeat (50 Hz)
 CONSOLE_TIMEOUT_S = 0.25  # no command for this long: the console is lost (12 heartbeats)
 STALE_STATUS_S = 1.0  # a command answering an older status is stale
 STATUS_TIMEOUT_S = 0.3  # the console: no status for this long, the robot side is lost
+STARVED_BEAT_S = 0.1  # a heartbeat this late: the console itself was starved (not judged then)
 REFUSAL_SHOWN_S = 3.0  # a console's own refused command is shown this long in its status
 REFUSED = "refused by the robot side:"
 PATH_SAMPLE_S = 0.01  # a path goes over sampled at 100 Hz

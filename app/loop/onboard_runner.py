@@ -22,6 +22,7 @@ from app.loop.onboard_protocol import (
     HEARTBEAT_S,
     REFUSAL_SHOWN_S,
     REFUSED,
+    STARVED_BEAT_S,
     STATUS_TIMEOUT_S,
     gains_to_dict,
     loop_keys,
@@ -81,12 +82,25 @@ class OnboardRunner(ReceivedStatus, RunnerApi):
             self.wait_started()
 
     def _beat(self) -> None:
+        """The heartbeat, and the robot side judged lost after STATUS_TIMEOUT_S without a status
+        — but never by a beat that itself woke late: a console starved for longer than a few
+        beats (its process off the CPU, or its GIL held) has its statuses waiting unread, and
+        judged at once would declare a live robot side lost. After a late wake the status
+        receiver gets two beats to catch up; a robot side really gone is then
+        declared at most 40 ms later. The robot side holds the robot on its own rule either
+        way (`app.robot.onboard`)."""
+        beat_at = judge_from = time.monotonic()
         while not self._closed.wait(HEARTBEAT_S):
+            now = time.monotonic()
+            if now - beat_at > STARVED_BEAT_S:
+                judge_from = now + 2 * HEARTBEAT_S
+            beat_at = now
             self._send("heartbeat")
             with self._updated:
                 quiet_s = time.monotonic() - self._status_at
                 snapshot = self._snapshot
-                if snapshot is not None and quiet_s > STATUS_TIMEOUT_S and not self._lost:
+                quiet = snapshot is not None and quiet_s > STATUS_TIMEOUT_S
+                if quiet and time.monotonic() >= judge_from and not self._lost:
                     self._lost = True
                     link = dict(snapshot.link or {}, link_state="lost")
                     self._snapshot = dataclasses.replace(
