@@ -8,7 +8,8 @@ power left on (the operator's Stop: held until re-armed).
 
 Modes, and the torque each applies:
 
-    waiting    no controller yet, or re-armed: the controlled stop holds (never a loss)
+    waiting    no controller yet, re-armed, or the onboard loop idle: the controlled stop
+               holds (never a loss)
     commanded  a valid command this period (sequence, deadline: RobotNode): that command
     holding    commanded before, no valid command now: the controlled stop holds; after
                `link_timeout_s` (100 ms) without one → lost
@@ -147,6 +148,16 @@ class LinkGuard:
             self._hold, self._park = None, None
             self._enter("waiting", "re-armed")
         return True
+
+    def loop_idle(self) -> None:
+        """The onboard loop on this robot side is idle (reset, paused, or stopped on an error:
+        it sends no torque, by the operator's choice — there is no link to lose): from
+        commanded or holding, waiting — the controlled stop holds, never becoming a loss, and
+        the loop's next torque is taken (Start after Reset needs no re-arm). A loss, a Stop,
+        an E-STOP, parking stay as they are; the console's own loss still comes
+        (`app.robot.onboard`)."""
+        if self.mode in ("commanded", "holding"):
+            self._enter("waiting", "the onboard loop is idle")
 
     def park(self, why: str, now_s: float, *, release: bool = True) -> None:
         """Begin parking now (the way out, an operator's release): the plan starts from the

@@ -88,6 +88,29 @@ def test_onboard_stop_holds_start_resumes_and_a_lost_console_stops_the_robot(rob
         runner.close()
 
 
+def test_reset_then_start_later_needs_no_re_arm(robot_process):
+    """An idle onboard loop (Reset, then nothing) is no lost link: the guard holds the robot
+    waiting, and a Start a second later drives — before, the guard's "no valid command for
+    100 ms" made it a loss that refused the Start until a Re-arm."""
+    robot = robot_process()
+    runner = onboard_runner(robot)
+    try:
+        runner.start()
+        runner.wait_for(lambda s: s.sim_t_s > 1.0, timeout=30)
+        runner.reset()
+        time.sleep(1.0)
+        idle = runner.snapshot()
+        assert not idle.running and idle.link["robot"]["mode"] == "waiting", idle.link["robot"]
+        runner.start()
+        again = runner.wait_for(  # the robot side's figures come a status or two behind
+            lambda s: s.running and s.sim_t_s > 1.0 and s.link["robot"]["mode"] == "commanded",
+            timeout=20,
+        )
+        assert again.error == "", again.error
+    finally:
+        runner.close()
+
+
 def test_malformed_stale_and_foreign_loop_commands_are_refused_and_counted(
     robot_process,
 ):

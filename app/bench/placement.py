@@ -345,7 +345,7 @@ def estop_latency_s(runner, rows) -> tuple[float, bool, str]:
     by the controlled stop for 1 s it is at rest (< 0.25 rad/s)."""
     runner.reset()
     time.sleep(1.0)
-    runner.rearm()  # the guard's stop held the robot with no loop command: a lost link by now
+    runner.rearm()  # after a console loss (a loaded machine can starve the console's beat)
     runner.start()
     try:
         runner.wait_for(lambda s: s.running and s.sim_t_s > 1.0, timeout=20)

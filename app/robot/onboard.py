@@ -332,6 +332,8 @@ class OnboardLoop:
         self.status.time_period(core.dt_s)
         core.tick()
         self.status.period_done(core, self._figures)
+        if not core.running and not self.node.exiting:
+            guard.loop_idle()  # a Reset's idle loop is no lost link (`LinkGuard.loop_idle`)
         return self.plant.torque_Nm
 
     def _lose(self, why: str, now_s: float) -> None:
