@@ -27,6 +27,7 @@ COMPILED_MODULES = (
     "robot_description/compiled.py",
     "bridge/plant_compiled.py",
     "controller/law_compiled.py",
+    "controller/prediction.py",
     "app/headless/batch.py",
 )
 _ROOT = Path(__file__).resolve().parents[1]

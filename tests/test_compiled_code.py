@@ -4,6 +4,7 @@ success path runs in tests/test_runner.py, test_cli.py, test_zenoh.py and test_b
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import pytest
 
@@ -35,3 +36,18 @@ def test_a_failed_background_compile_says_why_and_is_never_ready():
         assert not background.ready.is_set()
     finally:
         background.close()
+
+
+def test_every_module_with_compiled_code_names_the_cache():
+    """`numba_cache.COMPILED_MODULES` lists every module that compiles with Numba: one missing
+    would keep running its old cached code after a change to the dynamics it inlines."""
+    from robot_description.numba_cache import COMPILED_MODULES
+
+    root = Path(__file__).resolve().parents[1]
+    compiling = {
+        str(path.relative_to(root))
+        for folder in ("app", "bridge", "controller", "robot_description")
+        for path in (root / folder).rglob("*.py")
+        if "@njit" in path.read_text()
+    }
+    assert compiling == set(COMPILED_MODULES), compiling ^ set(COMPILED_MODULES)
