@@ -142,6 +142,13 @@ def _residual_kernel(model, pose, q1, dq1, dq1_now, effort, dt_s, periods, out):
         out[j] = (dq1_now[j] - dq1[j] - periods * dt_s * out[j]) / periods
 
 
+def _plain(values) -> np.ndarray:
+    """A writable, C-contiguous float64 copy: one type for Numba whatever comes in (a
+    RobotState's read-only arrays, a ring's rows) — a second type was a second compile, in the
+    first period that met it."""
+    return np.array(values, dtype=np.float64, order="C")
+
+
 class Predictor:
     """`predict_state` and `velocity_residual` for one nominal model, compiled
     (`robot_description.compiled`: the same algorithms as Pinocchio, tested to ≈ 1e-12) where
@@ -181,9 +188,9 @@ class Predictor:
         residual = np.zeros(5) if residual_dq1 is None else residual_dq1
         out = self._out13
         _predict_kernel(
-            self._model, np.asarray(base_pose, dtype=float), np.asarray(q1, dtype=float),
-            np.asarray(dq1, dtype=float), np.asarray(torques_Nm, dtype=float).reshape(-1, 5),
-            float(dt_s), np.asarray(residual, dtype=float), self._half_r, self._r_over_R, out,
+            self._model, _plain(base_pose), _plain(q1), _plain(dq1),
+            _plain(torques_Nm).reshape(-1, 5), float(dt_s), _plain(residual), self._half_r,
+            self._r_over_R, out,
         )  # fmt: skip
         return out[0:3].copy(), out[3:8].copy(), out[8:13].copy()
 
@@ -195,8 +202,7 @@ class Predictor:
                 self.nominal, base_pose, q1, dq1, dq1_now, effort_Nm, dt_s, periods
             )
         _residual_kernel(
-            self._model, np.asarray(base_pose, dtype=float), np.asarray(q1, dtype=float),
-            np.asarray(dq1, dtype=float), np.asarray(dq1_now, dtype=float),
-            np.asarray(effort_Nm, dtype=float), float(dt_s), int(periods), self._out5,
+            self._model, _plain(base_pose), _plain(q1), _plain(dq1), _plain(dq1_now),
+            _plain(effort_Nm), float(dt_s), int(periods), self._out5,
         )  # fmt: skip
         return self._out5.copy()

@@ -70,6 +70,25 @@ def test_the_compiled_prediction_is_the_pinocchio_one(payload_kg, mass_scale):
     )  # fmt: skip
 
 
+def test_the_prediction_compiles_once_not_in_a_period():
+    """Built, the Predictor has compiled what a loop's periods call: a RobotState's read-only
+    arrays and a ring's rows meet the same compiled code (a second type was a second compile,
+    16 s, in the agent's first measured period — with an empty cache, as on CI)."""
+    from bridge.interface import RobotState
+    from controller.prediction import Predictor, _predict_kernel, _residual_kernel
+
+    predictor = Predictor(DuctRobot.load())
+    signatures = len(_predict_kernel.signatures), len(_residual_kernel.signatures)
+    state = RobotState(0.0, np.zeros(3), np.full(5, 0.1), np.zeros(5))
+    assert not state.q1.flags.writeable
+    ring = np.zeros((16, 5))
+    predictor.state(state.base_pose, state.q1, state.dq1, ring[np.arange(3)], 1e-3, np.zeros(5))
+    predictor.state(state.base_pose, state.q1, state.dq1, ring[:2], 1e-3)
+    predictor.residual(state.base_pose, state.q1, state.dq1, state.dq1, ring[0], 1e-3, 2)
+    assert (len(_predict_kernel.signatures), len(_residual_kernel.signatures)) == signatures
+    assert signatures == (1, 1)
+
+
 def test_payload_change_reaches_the_compiled_plant():
     plant = build_plant(load_scenario("paper"))
     assert plant.uses_compiled_engine
