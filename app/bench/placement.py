@@ -212,8 +212,8 @@ class StockWatch:
     kept with their arrival time and decoded only when `rows` is asked for. Armed only around an
     E-STOP: a watch that decoded the robot's 1 kHz joint states for the whole trial (in the
     console's process: the bench runs the console) took the GIL from the console's heartbeat and
-    status threads — on CI's machine a 1 kHz trial over DDS ended on the console's "no status
-    for 300 ms"."""
+    status threads — one of the loads behind a 1 kHz trial over DDS that ended on CI's machine
+    on the console's "no status for 300 ms" (the agent, CPU-bound then, was another)."""
 
     def __init__(self, robot, domain: int = 0):
         self._raw: list = []

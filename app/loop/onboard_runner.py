@@ -97,10 +97,11 @@ class OnboardRunner(ReceivedStatus, RunnerApi):
             beat_at = now
             self._send("heartbeat")
             with self._updated:
-                quiet_s = time.monotonic() - self._status_at
+                checked = time.monotonic()  # after the send, which may have blocked
+                quiet_s = checked - self._status_at
                 snapshot = self._snapshot
                 quiet = snapshot is not None and quiet_s > STATUS_TIMEOUT_S
-                if quiet and time.monotonic() >= judge_from and not self._lost:
+                if quiet and checked >= judge_from and not self._lost:
                     self._lost = True
                     link = dict(snapshot.link or {}, link_state="lost")
                     self._snapshot = dataclasses.replace(
